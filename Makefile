@@ -1,0 +1,35 @@
+# Two commands on a fresh clone: `make demo` and `make test`. Each creates .venv when missing.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint diagrams models bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/drake-swing simulate --output results/
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+diagrams: $(STAMP)
+	$(BIN)/drake-swing diagram --output diagrams/
+
+models: $(STAMP)
+	$(BIN)/drake-swing models
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_estimator.py
+
+clean:
+	rm -rf $(VENV) results
