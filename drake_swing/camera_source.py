@@ -1,0 +1,164 @@
+"""The camera source: synchronised cameras with the dynamics of visual sensing (paper section 1).
+
+Frames are triggered together on all cameras (the paper synchronised its two cameras with PTP)
+and each frame k goes through
+
+    t_acq[k]   = t_acq[k-1] + T + e_k,              e_k ~ N(0, jitter_std^2)
+    t_del[k]   = max(t_acq[k] + l_k, t_del[k-1]),  l_k ~ N(latency_mean, latency_std^2)
+    image_c[k] = grey(render_c(t_acq[k])) + noise,  or dropped with probability p per camera
+
+The max keeps delivery in acquisition order (frames share one link). Both normals are truncated
+so that an interval is at least one trigger tick and a latency is >= 0. The source is polled every
+`tick_s` (the plant's time step), so acquisition and delivery times are whole ticks: the image is
+rendered from the state at exactly the time it is stamped with. Random draws for frame k come
+from a generator seeded with (random_seed, k), so a run is reproducible and the Context needs no
+random-number state.
+"""
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.sensors import ImageRgba8U
+
+from drake_swing.scenario import CameraTimingConfig
+
+_STREAM = 0xCA5E  # keeps this source's random stream apart from others fed by random_seed
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One synchronised acquisition: grey images (uint8, H x W, read-only) or None if dropped."""
+
+    seq: int
+    t_acquired: float
+    t_delivered: float
+    camera_names: tuple[str, ...]
+    images: tuple[np.ndarray | None, ...]
+
+    def __deepcopy__(self, memo: dict) -> "CameraFrame":
+        return self  # immutable: Drake copies abstract state on every event
+
+
+@dataclass(frozen=True)
+class _SourceState:
+    next_acquisition: float
+    next_seq: int
+    in_flight: tuple[CameraFrame, ...]
+    latest: CameraFrame | None
+    captured: int = 0
+    delivered: int = 0
+    dropped_images: int = 0
+
+    def __deepcopy__(self, memo: dict) -> "_SourceState":
+        return self
+
+
+def frame_rng(random_seed: int, seq: int) -> np.random.Generator:
+    return np.random.default_rng([random_seed, _STREAM, seq])
+
+
+def to_grey(rgba: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(np.ascontiguousarray(rgba), cv2.COLOR_RGBA2GRAY)
+
+
+def add_noise(grey: np.ndarray, noise_std: float, rng: np.random.Generator) -> np.ndarray:
+    """Additive Gaussian sensor noise, rounded to grey levels; saturates at 0 and 255 like a sensor.
+
+    OpenCV's generator is ~3x faster than numpy's for a full frame; it is reseeded from `rng`
+    for every image, so the noise stays a pure function of (random_seed, frame, camera).
+    """
+    if noise_std == 0.0:
+        return grey
+    cv2.setRNGSeed(int(rng.integers(2**31)))
+    noise = np.empty(grey.shape, np.int16)
+    cv2.randn(noise, 0.0, noise_std)
+    return cv2.add(grey, noise, dtype=cv2.CV_8U)
+
+
+class CameraSource(LeafSystem):
+    """Triggers, degrades and delivers camera frames (module docstring).
+
+    .. pydrake_system::
+
+        name: CameraSource
+        input_ports:
+        - <camera name>_rgba (one per camera)
+        output_ports:
+        - frame
+        - stats
+
+    ``frame`` is the latest delivered ``CameraFrame`` (None before the first). ``stats`` (3) =
+    [frames captured, frames delivered, images dropped].
+    """
+
+    def __init__(self, camera_names: list[str], timing: CameraTimingConfig, tick_s: float,
+                 random_seed: int) -> None:
+        super().__init__()
+        self._names = tuple(camera_names)
+        self._timing = timing
+        self._tick = tick_s
+        self._seed = random_seed
+        for name in self._names:
+            self.DeclareAbstractInputPort(f"{name}_rgba", AbstractValue.Make(ImageRgba8U()))
+        self._state = self.DeclareAbstractState(
+            AbstractValue.Make(_SourceState(0.0, 0, (), None))
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(tick_s, 0.0, self._poll)
+        self.DeclareAbstractOutputPort(
+            "frame", lambda: AbstractValue.Make(None), self._calc_frame,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
+        self.DeclareVectorOutputPort(
+            "stats", 3, self._calc_stats,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
+
+    def _source_state(self, context: Context) -> _SourceState:
+        return context.get_abstract_state(self._state).get_value()
+
+    def _acquire(self, context: Context, seq: int, t: float, t_last_delivery: float
+                 ) -> tuple[CameraFrame, float, int]:
+        timing = self._timing
+        rng = frame_rng(self._seed, seq)
+        interval = max(1.0 / timing.rate_hz + timing.jitter_std_s * rng.standard_normal(),
+                       self._tick)
+        latency = max(timing.latency_mean_s + timing.latency_std_s * rng.standard_normal(), 0.0)
+        images: list[np.ndarray | None] = []
+        for i in range(len(self._names)):
+            if rng.random() < timing.drop_probability:
+                images.append(None)
+                continue
+            rgba = self.get_input_port(i).Eval(context).data
+            image = add_noise(to_grey(rgba), timing.noise_std, rng)
+            image.flags.writeable = False
+            images.append(image)
+        t_delivered = max(t + latency, t_last_delivery)
+        frame = CameraFrame(seq, t, t_delivered, self._names, tuple(images))
+        return frame, interval, sum(image is None for image in images)
+
+    def _poll(self, context: Context, state: State) -> None:
+        s = self._source_state(context)
+        t = context.get_time()
+        half_tick = 0.5 * self._tick
+        if t >= s.next_acquisition - half_tick:
+            last = s.in_flight[-1].t_delivered if s.in_flight else (
+                s.latest.t_delivered if s.latest else -np.inf)
+            frame, interval, dropped = self._acquire(context, s.next_seq, t, last)
+            s = replace(s, next_acquisition=t + interval, next_seq=s.next_seq + 1,
+                        in_flight=s.in_flight + (frame,), captured=s.captured + 1,
+                        dropped_images=s.dropped_images + dropped)
+        arrived = [f for f in s.in_flight if f.t_delivered <= t + half_tick]
+        if arrived:
+            s = replace(s, in_flight=s.in_flight[len(arrived):], latest=arrived[-1],
+                        delivered=s.delivered + len(arrived))
+        state.get_mutable_abstract_state(self._state).set_value(s)
+
+    def _calc_frame(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self._source_state(context).latest)
+
+    def _calc_stats(self, context: Context, output: BasicVector) -> None:
+        s = self._source_state(context)
+        output.SetFromVector([s.captured, s.delivered, s.dropped_images])

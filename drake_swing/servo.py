@@ -1,0 +1,92 @@
+"""The UR controller under servoJ, as the simulated robot's joint servo.
+
+A UR controller takes a joint set-point every 8 ms (UR5 CB3, 125 Hz) and moves the joints towards
+it. Seen from the command stream we model it as
+
+    q_ref[k] = q_ref[k-1] + alpha (q_cmd[k - n] - q_ref[k-1]),   alpha = 1 - exp(-T / tau),
+
+a transport delay of n = delay_s / T periods followed by a first-order lag of time constant tau
+(bandwidth 1 / (2 pi tau) Hz), sampled exactly at the command period T. Between samples the joint
+reference ramps linearly from q_ref[k-1] to q_ref[k] with velocity (q_ref[k] - q_ref[k-1]) / T,
+so the drives see a continuous reference; the ramp adds T of lag. Net small-signal response: a
+delay of delay_s + T followed by the lag tau. The stiff joint PD drives of the MultibodyPlant
+(gravity compensated, like the real controller) then follow that reference.
+"""
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+
+class UrServo(LeafSystem):
+    """Delay plus first-order lag of the UR joint servo, at the command rate (module docstring).
+
+    .. pydrake_system::
+
+        name: UrServo
+        input_ports:
+        - q_desired
+        output_ports:
+        - x_reference
+        - q_reference
+
+    ``q_desired`` (6) is sampled every ``period_s``. ``x_reference`` (12) = [q, v], the
+    interpolated joint reference for the plant's ``desired_state`` port; ``q_reference`` (6) is
+    its position part.
+    """
+
+    def __init__(self, q_initial: np.ndarray, period_s: float, delay_s: float,
+                 time_constant_s: float) -> None:
+        super().__init__()
+        q0 = np.asarray(q_initial, float)
+        self._n = q0.size
+        self._period = period_s
+        self._delay_cycles = int(round(delay_s / period_s))
+        self._alpha = 1.0 - np.exp(-period_s / time_constant_s)
+        self.DeclareVectorInputPort("q_desired", self._n)
+        # Discrete state: [command FIFO (delay_cycles x n), q_ref[k-1], q_ref[k], t_k].
+        self._state = self.DeclareDiscreteState(
+            np.concatenate([np.tile(q0, self._delay_cycles), q0, q0, [0.0]])
+        )
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort("x_reference", 2 * self._n, self._calc_x,
+                                     prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
+        self.DeclareVectorOutputPort("q_reference", self._n, self._calc_q,
+                                     prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
+
+    def set_initial_positions(self, context: Context, q: np.ndarray) -> None:
+        """Starts the servo at rest at `q` (fills the delay line and the filter)."""
+        q = np.asarray(q, float)
+        context.SetDiscreteState(
+            np.concatenate([np.tile(q, self._delay_cycles), q, q, [context.get_time()]])
+        )
+
+    def _split(self, xd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        n, m = self._n, self._delay_cycles * self._n
+        return xd[:m].reshape(-1, n), xd[m:m + n], xd[m + n:m + 2 * n], float(xd[-1])
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        fifo, _, q_ref, _ = self._split(context.get_discrete_state_vector().value())
+        q_cmd = self.get_input_port(0).Eval(context)
+        if self._delay_cycles:
+            # The FIFO holds the commands of periods k-n .. k-1; the oldest takes effect now.
+            q_applied = fifo[0]
+            fifo = np.vstack([fifo[1:], q_cmd])
+        else:
+            q_applied = q_cmd
+        q_next = q_ref + self._alpha * (q_applied - q_ref)
+        discrete_state.set_value(
+            np.concatenate([fifo.ravel(), q_ref, q_next, [context.get_time()]])
+        )
+
+    def _reference(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
+        _, q_prev, q_ref, t_k = self._split(context.get_discrete_state_vector().value())
+        v = (q_ref - q_prev) / self._period
+        s = np.clip(context.get_time() - t_k, 0.0, self._period)
+        return q_prev + v * s, v
+
+    def _calc_x(self, context: Context, output: BasicVector) -> None:
+        q, v = self._reference(context)
+        output.SetFromVector(np.concatenate([q, v]))
+
+    def _calc_q(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._reference(context)[0])
