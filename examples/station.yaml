@@ -11,16 +11,17 @@ simulation:
   realtime_rate: 0.0
 
 trolley:
-  p_WP: [0.0, 0.60, 1.30]
+  p_WP: [0.0, 0.55, 1.65]
   joint_damping_N_m_s: 0.0
   load: null
   initial_angles_deg: [4.0, -3.0, 0.0]
   initial_rates_deg_s: [0.0, 0.0, 0.0]
 
 robot:
-  p_WR: [0.0, 0.0, 0.0]
+  p_WR: [0.0, -0.10, 0.50]   # on a 0.5 m pedestal
   yaw_WR_deg: 0.0
-  home_q_deg: [90.0, -100.0, 100.0, -90.0, -90.0, 0.0]
+  # Cylinder mouth at about (0, 0.30, 1.10), bore axis along +y towards the hooks.
+  home_q_deg: [130.6, -52.8, -115.8, -11.4, 49.3, 0.0]
   servo:
     period_s: 0.008
     delay_s: 0.008
@@ -28,19 +29,19 @@ robot:
     kp: [20000.0, 20000.0, 10000.0, 2000.0, 2000.0, 1000.0]
     kd: [400.0, 400.0, 200.0, 40.0, 40.0, 20.0]
 
-# Two cameras ~2.2 m from the trolley centre (0, 0.6, 0.6), 55 deg either side of the trolley
+# Two cameras ~2.2 m from the trolley centre (0, 0.55, 0.95), 55 deg either side of the trolley
 # plane's normal, so that swings about both x and y move the bars across the image.
 cameras:
   - name: camera_left
-    p_WC: [-1.774, -0.642, 0.99]
-    p_WT: [0.0, 0.60, 0.60]
+    p_WC: [-1.774, -0.692, 1.34]
+    p_WT: [0.0, 0.55, 0.95]
     width: 1024
     height: 768
     focal_px: [1100.0, 1100.0]
     principal_point_px: [511.5, 383.5]
   - name: camera_right
-    p_WC: [1.774, -0.642, 0.99]
-    p_WT: [0.0, 0.60, 0.60]
+    p_WC: [1.774, -0.692, 1.34]
+    p_WT: [0.0, 0.55, 0.95]
     width: 1024
     height: 768
     focal_px: [1100.0, 1100.0]
