@@ -8,9 +8,10 @@ it. Seen from the command stream we model it as
 a transport delay of n = delay_s / T periods followed by a first-order lag of time constant tau
 (bandwidth 1 / (2 pi tau) Hz), sampled exactly at the command period T. Between samples the joint
 reference ramps linearly from q_ref[k-1] to q_ref[k] with velocity (q_ref[k] - q_ref[k-1]) / T,
-so the drives see a continuous reference; the ramp adds T of lag. Net small-signal response: a
-delay of delay_s + T followed by the lag tau. The stiff joint PD drives of the MultibodyPlant
-(gravity compensated, like the real controller) then follow that reference.
+so the drives see a continuous reference. At the sample instants this is exactly a transport
+delay of delay_s followed by a continuous first-order lag tau: a step commanded at t = 0 gives
+q(kT) = step (1 - exp(-(kT - delay_s) / tau)) for kT >= delay_s. The stiff joint PD drives of the
+MultibodyPlant (gravity compensated, like the real controller) then follow that reference.
 """
 
 import numpy as np

@@ -456,7 +456,9 @@ def marginal_alpha(x: np.ndarray, x_prev: np.ndarray, log_w_prev: np.ndarray,
         if not np.all(np.isfinite(row_max)):
             raise ValueError("model.log_transition is NaN/+inf, or -inf for every ancestor of a "
                              "particle")
-        prob = np.exp(logits - row_max)  # per-row log-sum-exp: peaked densities stay finite
+        # Per-row log-sum-exp, so very peaked transition densities stay finite; in place.
+        logits -= row_max
+        prob = np.exp(logits, out=logits)
         prob /= prob.sum(axis=1, keepdims=True)
         grad_f = np.asarray(model.grad_log_transition(xb, x_prev, theta), dtype=np.float64)
         if grad_f.shape != (b, m, p):

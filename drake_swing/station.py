@@ -24,6 +24,7 @@ import numpy as np
 from pydrake.geometry import (
     ClippingRange,
     ColorRenderCamera,
+    Cylinder,
     DepthRange,
     DepthRenderCamera,
     MakeRenderEngineVtk,
@@ -71,6 +72,7 @@ TOOL_FRAME = "cylinder_mouth"
 RENDERER = "vtk"
 LOAD_BODY = "load"
 BACKGROUND_RGB = (0.82, 0.84, 0.86)
+PEDESTAL_RADIUS = 0.08
 
 
 def camera_model(config: CameraConfig) -> PinholeCamera:
@@ -159,8 +161,16 @@ def _add_trolley(plant: MultibodyPlant, parser: Parser, scenario: Scenario
 
 def _add_robot(plant: MultibodyPlant, parser: Parser, scenario: Scenario) -> ModelInstanceIndex:
     robot = parser.AddModels(url=UR5_URL)[0]
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(UR5_BASE, robot),
-                     robot_base_pose(scenario))
+    X_WR = robot_base_pose(scenario)
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(UR5_BASE, robot), X_WR)
+    height = X_WR.translation()[2]
+    if height > 0.0:
+        pedestal = Cylinder(PEDESTAL_RADIUS, height)
+        X_WPedestal = RigidTransform(X_WR.translation() - [0.0, 0.0, height / 2])
+        plant.RegisterVisualGeometry(plant.world_body(), X_WPedestal, pedestal, "pedestal",
+                                     np.array([0.35, 0.37, 0.40, 1.0]))
+        plant.RegisterCollisionGeometry(plant.world_body(), X_WPedestal, pedestal, "pedestal",
+                                        CoulombFriction(0.5, 0.4))
     # The UR controller compensates gravity; the drives below only track the servo reference.
     plant.set_gravity_enabled(robot, False)
     servo = scenario.robot.servo

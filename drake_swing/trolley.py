@@ -72,10 +72,11 @@ class MassProperties:
         Solves Rx(phi_x) Ry(phi_y) p_BCm = (0, 0, -|p_BCm|).
         """
         cx, cy, cz = self.p_BCm
-        phi_y = np.arctan2(cx, np.hypot(cy, cz))
-        # With Ry applied, the CoM lies in the y-z plane at (cy, cz'); Rx then zeroes its y.
+        # Rx leaves x alone, so Ry alone must zero the world x of the CoM ...
+        phi_y = np.arctan2(cx, -cz)
+        # ... leaving it at (0, cy, cz') for Rx to bring straight down.
         cz_rot = -np.sin(phi_y) * cx + np.cos(phi_y) * cz
-        phi_x = np.arctan2(cy, -cz_rot)
+        phi_x = np.arctan2(-cy, -cz_rot)
         return np.array([phi_x, phi_y])
 
     def equivalent_length(self) -> np.ndarray:
@@ -172,6 +173,13 @@ def _pose(p: np.ndarray, R: np.ndarray) -> str:
     return " ".join(f"{v:.12g}" for v in (*p, *rpy))
 
 
+# SDF gives a link without <inertial> 1 kg; the pivot and the gimbal links carry nothing.
+_MASSLESS = """
+      <inertial><mass>0</mass><inertia><ixx>0</ixx><iyy>0</iyy><izz>0</izz>
+        <ixy>0</ixy><ixz>0</ixz><iyz>0</iyz></inertia></inertial>
+    """
+
+
 def to_sdf(geometry: TrolleyGeometry) -> str:
     """The SDF of the trolley hanging from its pivot (module docstring)."""
     mp = geometry.mass_properties()
@@ -197,10 +205,7 @@ def to_sdf(geometry: TrolleyGeometry) -> str:
         <geometry>{box}</geometry>
       </collision>""")
     gimbal = """
-    <link name="{name}">
-      <inertial><mass>0</mass><inertia><ixx>0</ixx><iyy>0</iyy><izz>0</izz>
-        <ixy>0</ixy><ixz>0</ixz><iyz>0</iyz></inertia></inertial>
-    </link>"""
+    <link name="{name}">""" + _MASSLESS + """</link>"""
     joint = """
     <joint name="{name}" type="revolute">
       <parent>{parent}</parent><child>{child}</child>
@@ -212,7 +217,7 @@ def to_sdf(geometry: TrolleyGeometry) -> str:
      mass {mp.mass:.6f} kg, centre of mass {np.round(mp.p_BCm, 6).tolist()} m in B. -->
 <sdf version="1.9">
   <model name="trolley">
-    <link name="pivot"/>{gimbal.format(name="gimbal_x")}{gimbal.format(name="gimbal_y")}
+    <link name="pivot">{_MASSLESS}</link>{gimbal.format(name="gimbal_x")}{gimbal.format(name="gimbal_y")}
     <link name="{TROLLEY_BODY}">
       <inertial>
         <pose>{_pose(mp.p_BCm, np.eye(3))}</pose>

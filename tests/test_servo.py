@@ -1,0 +1,81 @@
+"""The servoJ model: delay and first-order lag at the command period."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from drake_swing.servo import UrServo
+
+T, DELAY, TAU = 0.008, 0.016, 0.02
+
+
+def _run(step: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    builder = DiagramBuilder()
+    dut = builder.AddNamedSystem("dut", UrServo(np.zeros(6), T, DELAY, TAU))
+    source = builder.AddSystem(ConstantVectorSource(step))
+    builder.Connect(source.get_output_port(), dut.get_input_port(0))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = dut.GetMyContextFromRoot(simulator.get_context())
+    q, v = [], []
+    for t in times:
+        simulator.AdvanceTo(t)
+        x = dut.GetOutputPort("x_reference").Eval(context)
+        q.append(x[:6].copy())
+        v.append(x[6:].copy())
+    return np.array(q), np.array(v)
+
+
+def test_step_response_has_the_stated_delay_and_time_constant():
+    step = np.array([0.1, -0.2, 0.3, 0.0, 0.05, 1.0])
+    # Sample just after each period event.
+    k = np.arange(0, 40)
+    q, _ = _run(step, k * T + 1e-9)
+    alpha = 1.0 - np.exp(-T / TAU)
+    n = int(round(DELAY / T))
+    # The command sampled at t=0 takes effect at tick n; the reference reaches the filter value
+    # of tick k one period later (the ramp), so q(kT) = step * (1 - (1 - alpha)^(k - n)).
+    # Sampling 1 ns into the ramp adds at most |v| * 1e-9.
+    expected = step[None, :] * (1.0 - (1.0 - alpha) ** np.maximum(k - n, 0))[:, None]
+    np.testing.assert_allclose(q, expected, atol=1e-6)
+    # Nothing moves before the delay has passed; after 38 time constants of T the step is done.
+    assert np.all(q[:n] == 0.0)
+    np.testing.assert_allclose(q[-1], step, atol=1e-6)
+
+
+def test_reference_ramps_continuously_between_samples():
+    step = np.ones(6)
+    times = np.linspace(0.0, 0.2, 401)
+    q, v = _run(step, times)
+    assert np.max(np.abs(np.diff(q[:, 0]))) < 0.5 * (1 - np.exp(-T / TAU))
+    # The velocity output is the slope of the position ramp.
+    dq = np.gradient(q[:, 0], times)
+    inside = (np.abs((times / T) - np.round(times / T)) > 0.1)
+    np.testing.assert_allclose(dq[inside][5:-5], v[inside, 0][5:-5], rtol=0.05, atol=1e-3)
+
+
+def test_set_initial_positions_starts_at_rest():
+    dut = UrServo(np.zeros(6), T, DELAY, TAU)
+    context = dut.CreateDefaultContext()
+    q0 = np.arange(6) * 0.1
+    dut.set_initial_positions(context, q0)
+    dut.get_input_port(0).FixValue(context, q0)
+    x = dut.GetOutputPort("x_reference").Eval(context)
+    np.testing.assert_array_equal(x[:6], q0)
+    np.testing.assert_array_equal(x[6:], 0.0)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.008])
+def test_no_or_short_delay(delay):
+    builder = DiagramBuilder()
+    dut = builder.AddNamedSystem("dut", UrServo(np.zeros(6), T, delay, TAU))
+    source = builder.AddSystem(ConstantVectorSource(np.ones(6)))
+    builder.Connect(source.get_output_port(), dut.get_input_port(0))
+    simulator = Simulator(builder.Build())
+    context = dut.GetMyContextFromRoot(simulator.get_context())
+    n = int(round(delay / T))
+    simulator.AdvanceTo((n + 1) * T + 1e-9)
+    q = dut.GetOutputPort("q_reference").Eval(context)
+    np.testing.assert_allclose(q, 1.0 - np.exp(-T / TAU), atol=1e-12)
