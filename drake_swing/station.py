@@ -41,6 +41,7 @@ from pydrake.multibody.plant import (
     MultibodyPlantConfig,
 )
 from pydrake.multibody.tree import (
+    JointActuatorIndex,
     ModelInstanceIndex,
     PdControllerGains,
     SpatialInertia,
@@ -174,9 +175,14 @@ def _add_robot(plant: MultibodyPlant, parser: Parser, scenario: Scenario) -> Mod
     # The UR controller compensates gravity; the drives below only track the servo reference.
     plant.set_gravity_enabled(robot, False)
     servo = scenario.robot.servo
-    for i, actuator_index in enumerate(plant.GetJointActuatorIndices(robot)):
-        plant.get_joint_actuator(actuator_index).set_controller_gains(
-            PdControllerGains(p=servo.kp[i], d=servo.kd[i]))
+    # (GetJointActuatorIndices(instance) is empty before Finalize, so filter all of them.)
+    actuators = [plant.get_mutable_joint_actuator(JointActuatorIndex(i))
+                 for i in range(plant.num_actuators())]
+    actuators = [a for a in actuators if a.model_instance() == robot]
+    if len(actuators) != 6:
+        raise ValueError(f"{UR5_URL} must have 6 actuated joints, found {len(actuators)}")
+    for a, kp, kd in zip(actuators, servo.kp, servo.kd, strict=True):
+        a.set_controller_gains(PdControllerGains(p=kp, d=kd))
     return robot
 
 

@@ -209,7 +209,8 @@ def to_sdf(geometry: TrolleyGeometry) -> str:
     joint = """
     <joint name="{name}" type="revolute">
       <parent>{parent}</parent><child>{child}</child>
-      <axis><xyz>{axis}</xyz><limit><lower>-1.5</lower><upper>1.5</upper></limit>
+      <axis><xyz>{axis}</xyz>
+        <limit><lower>-1.5</lower><upper>1.5</upper><effort>0</effort></limit>
         <dynamics><damping>0</damping></dynamics></axis>
     </joint>"""
     return f"""<?xml version="1.0"?>

@@ -26,8 +26,8 @@ robot:
     period_s: 0.008
     delay_s: 0.008
     time_constant_s: 0.02
-    kp: [20000.0, 20000.0, 10000.0, 2000.0, 2000.0, 1000.0]
-    kd: [400.0, 400.0, 200.0, 40.0, 40.0, 20.0]
+    kp: [20000.0, 20000.0, 10000.0, 500.0, 500.0, 200.0]
+    kd: [400.0, 400.0, 200.0, 10.0, 10.0, 4.0]
 
 # Two cameras ~2.2 m from the trolley centre (0, 0.55, 0.95), 55 deg either side of the trolley
 # plane's normal, so that swings about both x and y move the bars across the image.
