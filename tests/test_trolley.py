@@ -3,18 +3,18 @@
 import numpy as np
 import pytest
 from pydrake.geometry import Box, Role
+from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_swing.paths import add_package, resolve
 from drake_swing.trolley import (
-    G,
     TROLLEY_BODY,
     TROLLEY_JOINTS,
     TROLLEY_SDF_URL,
+    G,
     load_geometry,
     load_mass_properties,
     to_sdf,
