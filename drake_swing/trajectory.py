@@ -1,0 +1,115 @@
+"""End-effector reference in the trolley frame: logistic interpolation on SE(3) (eq. 33-36).
+
+Interpolation (eq. 33). Between two poses of the end effector E in the trolley frame B,
+T1 = (R1, t1) and T2 = (R2, t2),
+
+    E_d^B(T1, T2, s) = ( R1 exp( log(R1^T R2) beta(s) ),  (t2 - t1) beta(s) + t1 ),
+
+where exp/log are the SO(3) exponential and logarithm (Murray, Li and Sastry). The printed
+"R_beta^H R_2^B" in eq. 33 is read as R1^T R2, the rotation from T1 to T2; with it E_d(0) = T1
+and E_d(1) = T2.
+
+Timing (eq. 34). beta is a linear function of the logistic function chosen so that beta(0) = 0
+and beta(1) = 1. As printed, beta(s) = a / (1 + exp(-k s)) - b is the upper half of the logistic:
+it would leave s = 0 at its steepest slope, a velocity step. The intent ("excessive acceleration
+is avoided") needs the S-curve centred on s = 1/2, which is what is implemented:
+
+    beta(s) = a sigma(k (s - 1/2)) - b,   a = 1 / (sigma(k/2) - sigma(-k/2)),   b = a sigma(-k/2),
+
+with sigma the logistic. Its slope at the ends is a k sigma(k/2) sigma(-k/2) (0.067 at k = 10),
+so with the Cartesian filter downstream the robot starts and stops smoothly.
+
+World reference (eq. 35). E_d^W = T_B^W E_d^B, with T_B^W the predicted trolley pose.
+
+The Figure 6 program (eq. 36), with t = 0 when tracking starts (step 2):
+step 3, t in [0, t_approach): E moves from its pose in B at t = 0 to T1, s = t / t_approach;
+step 4: s = (t - t_approach) / t_move up to 1, holds for t_hold, then back to 0 over t_move
+(15, 5, 5, 5 s in the paper: load at 20 s, unload from 25 s, back at T1 at 30 s).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RigidTransform, RotationMatrix
+
+
+def logistic(z: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-z))
+
+
+def beta(s: np.ndarray, k: float = 10.0) -> np.ndarray:
+    """The logistic interpolation function of eq. 34 (module docstring): beta(0)=0, beta(1)=1."""
+    if not k > 0:
+        raise ValueError(f"beta: steepness k = {k} must be > 0")
+    s = np.asarray(s, dtype=float)
+    a = 1.0 / (logistic(k / 2) - logistic(-k / 2))
+    b = a * logistic(-k / 2)
+    return a * logistic(k * (s - 0.5)) - b
+
+
+def so3_exp(w: np.ndarray) -> RotationMatrix:
+    """exp: so(3) -> SO(3) of a rotation vector w (rad)."""
+    w = np.asarray(w, dtype=float)
+    angle = float(np.linalg.norm(w))
+    if angle == 0.0:
+        return RotationMatrix()
+    return RotationMatrix(AngleAxis(angle, w / angle))
+
+
+def so3_log(R: RotationMatrix) -> np.ndarray:
+    """log: SO(3) -> so(3) as a rotation vector (angle in [0, pi])."""
+    angle_axis = R.ToAngleAxis()
+    return angle_axis.angle() * angle_axis.axis()
+
+
+def interpolate(T1: RigidTransform, T2: RigidTransform, s: float, k: float = 10.0
+                ) -> RigidTransform:
+    """E_d^B(T1, T2, s) of eq. 33 with beta of eq. 34; s outside [0, 1] is an error."""
+    if not 0.0 <= s <= 1.0:
+        raise ValueError(f"interpolate: s = {s} must be in [0, 1]")
+    b = float(beta(s, k))
+    R1 = T1.rotation()
+    R = R1 @ so3_exp(so3_log(R1.inverse() @ T2.rotation()) * b)
+    return RigidTransform(R, (T2.translation() - T1.translation()) * b + T1.translation())
+
+
+@dataclass(frozen=True)
+class LoadingProgram:
+    """Times of the Figure 6 program after tracking starts (t = 0 at step 2), in seconds."""
+
+    t_approach: float = 15.0
+    t_move: float = 5.0
+    t_hold: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("t_approach", "t_move", "t_hold"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"LoadingProgram.{name} = {getattr(self, name)} must be > 0 s")
+
+    @property
+    def t_end(self) -> float:
+        return self.t_approach + 2 * self.t_move + self.t_hold
+
+    def s(self, t: float) -> float:
+        """s(t) of eq. 36 (step 4); 0 before step 4 and after it."""
+        t4 = t - self.t_approach
+        if t4 < 0.0 or t4 >= 2 * self.t_move + self.t_hold:
+            return 0.0
+        if t4 < self.t_move:
+            return t4 / self.t_move
+        if t4 < self.t_move + self.t_hold:
+            return 1.0
+        return (2 * self.t_move + self.t_hold - t4) / self.t_move
+
+    def in_step4(self, t: float) -> bool:
+        return self.t_approach <= t < self.t_end
+
+    def X_BE(self, t: float, X_BE_start: RigidTransform, T1: RigidTransform,
+             T2: RigidTransform, k: float = 10.0) -> RigidTransform:
+        """The reference of E in B at time t of the program (step 3 then step 4)."""
+        if t < 0.0:
+            return X_BE_start
+        if t < self.t_approach:
+            return interpolate(X_BE_start, T1, t / self.t_approach, k)
+        return interpolate(T1, T2, self.s(t), k)
