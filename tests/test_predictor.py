@@ -1,0 +1,90 @@
+"""The predictor: eq. 32 from the latest estimate, catch-up of the latency, look-ahead."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from drake_swing import pendulum
+from drake_swing.euler import rotation_xyz
+from drake_swing.predictor import Predictor
+
+THETA = np.array([0.02, -0.01, 0.8])
+X0 = np.array([0.05, -0.03, 0.01, 0.1, 0.05, 0.0])
+P_WP = np.array([0.0, 0.55, 1.65])
+
+
+def _exact(x, dt):
+    return pendulum.step(x, THETA, dt, substeps=max(1, int(np.ceil(dt / 1e-4))))
+
+
+def _simulator(lookahead):
+    dut = Predictor(P_WP, lookahead_s=lookahead, check_period_s=0.008)
+    context = dut.CreateDefaultContext()
+    dut.GetInputPort("x_hat").FixValue(context, X0)
+    dut.GetInputPort("theta").FixValue(context, THETA)
+    dut.GetInputPort("t_hat").FixValue(context, [np.nan])
+    simulator = Simulator(dut, context)
+    simulator.get_mutable_integrator().set_target_accuracy(1e-10)
+    simulator.Initialize()
+    return dut, simulator
+
+
+@pytest.mark.parametrize("lookahead", [0.0, 0.03])
+def test_prediction_follows_the_model_from_the_acquisition_time(lookahead):
+    dut, simulator = _simulator(lookahead)
+    context = simulator.get_mutable_context()
+    simulator.AdvanceTo(0.1)
+    assert dut.GetOutputPort("valid").Eval(context)[0] == 0.0
+    # An estimate of a frame acquired at 0.07 s arrives (30 ms of latency).
+    t_hat = 0.07
+    dut.GetInputPort("t_hat").FixValue(context, [t_hat])
+    for t in (0.1 + 1e-9, 0.2, 0.45):
+        simulator.AdvanceTo(t)
+        # The catch-up happens at the next 8 ms check.
+        expected = _exact(X0, t - t_hat + lookahead)
+        x = dut.GetOutputPort("x_predicted").Eval(context)
+        if t > 0.11:
+            np.testing.assert_allclose(x, expected, atol=1e-7)
+    assert dut.GetOutputPort("valid").Eval(context)[0] == 1.0
+    X_WB = dut.GetOutputPort("X_WB").Eval(context)
+    np.testing.assert_allclose(X_WB.rotation().matrix(), rotation_xyz(expected[:3]), atol=1e-7)
+    np.testing.assert_allclose(X_WB.translation(), P_WP)
+
+
+def test_newer_estimate_replaces_the_state_and_older_is_ignored():
+    dut, simulator = _simulator(0.0)
+    context = simulator.get_mutable_context()
+    dut.GetInputPort("t_hat").FixValue(context, [0.0])
+    simulator.AdvanceTo(0.2)
+    x_new = X0 + np.array([0.01, 0.0, 0.0, 0.0, -0.02, 0.0])
+    dut.GetInputPort("x_hat").FixValue(context, x_new)
+    dut.GetInputPort("t_hat").FixValue(context, [0.18])
+    simulator.AdvanceTo(0.3)
+    np.testing.assert_allclose(dut.GetOutputPort("x_predicted").Eval(context),
+                               _exact(x_new, 0.3 - 0.18), atol=1e-7)
+    # A stale estimate (older acquisition time) must not be taken.
+    dut.GetInputPort("x_hat").FixValue(context, X0 * 10)
+    dut.GetInputPort("t_hat").FixValue(context, [0.1])
+    simulator.AdvanceTo(0.35)
+    np.testing.assert_allclose(dut.GetOutputPort("x_predicted").Eval(context),
+                               _exact(x_new, 0.35 - 0.18), atol=1e-7)
+
+
+def test_prediction_beats_a_zero_order_hold():
+    # Against the truth of a swinging pendulum, the predicted state between two estimates 30 ms
+    # apart is far closer than holding the last estimate.
+    dut, simulator = _simulator(0.0)
+    context = simulator.get_mutable_context()
+    dut.GetInputPort("t_hat").FixValue(context, [0.0])
+    errors_pred, errors_hold = [], []
+    for t in np.arange(0.01, 0.03, 0.002):
+        simulator.AdvanceTo(t + 0.008)
+        truth = _exact(X0, t + 0.008)
+        errors_pred.append(abs(dut.GetOutputPort("x_predicted").Eval(context)[0] - truth[0]))
+        errors_hold.append(abs(X0[0] - truth[0]))
+    assert max(errors_pred) < 1e-6 < min(errors_hold)
+
+
+def test_negative_lookahead_rejected():
+    with pytest.raises(ValueError, match="lookahead_s"):
+        Predictor(P_WP, lookahead_s=-0.01, check_period_s=0.008)
