@@ -50,14 +50,19 @@ increments telescope exactly to S_k. The prior p(x_0) is taken theta-independent
 
 The mixture {w_{k-1}^j, x_{k-1}^j, alpha_{k-1}^j} in eq. 10 is by default the weighted set
 *before* resampling (``mixture="weighted"``), exactly as eq. 10 is written and as in Poyiadjis
-et al. (2011), where resampling only chooses which component proposes x_k^i. It is the
-resampling-averaged version of the alternative ``mixture="resampled"``, in which the ancestor set
-is the equally weighted resampled particles {1/N, x_{k-1}^{a_j}, alpha_{k-1}^{a_j}} (alphas
-carried along). Both are consistent; "weighted" adds no resampling noise to alpha and has no
-duplicated columns. Rows are evaluated in log space with a per-row log-sum-exp, because the
-transition density of a low-noise physical model is extremely peaked, and in row blocks so the
-(rows, N, p) gradient block stays under `FilterConfig.max_block_bytes` (N = 16000 does not
-allocate N*N*p doubles). Cost O(N^2) per step.
+et al. (2011), where resampling only chooses which component proposes x_k^i. Its numerator and
+denominator are the resampling averages of those of the alternative ``mixture="resampled"``, in
+which the ancestor set is the equally weighted resampled particles {1/N, x_{k-1}^{a_j},
+alpha_{k-1}^{a_j}} (alphas carried along; mixing resampled particles with the old weights would
+count the weights twice). Both are consistent; "weighted" adds no resampling noise to alpha and
+has no duplicated columns. Like any particle smoother (it equals forward filtering backward
+smoothing on the same particles) the estimate has an O(k/N) bias besides its variance.
+
+Rows are evaluated in log space with a per-row log-sum-exp, because the transition density of
+a low-noise physical model is extremely peaked, and in row blocks so the (rows, N, p) gradient
+block stays under `FilterConfig.max_block_bytes` (N = 16000 does not allocate N*N*p doubles).
+Cost O(N^2) per step; a model may provide the optional `ExpectedTransitionGradient` contraction
+to avoid forming the (rows, N, p) gradient at all.
 
 ``score="path"`` selects the O(N) path-space estimate alpha_k^i = alpha_{k-1}^{a_i}
 + grad log f(x_k^i | x_{k-1}^{a_i}) + grad log g(y_k | x_k^i), i.e. the score of the
@@ -73,7 +78,10 @@ modelling constraint (e.g. a positive pendulum length): a step that would leave 
 projected back and `StepInfo.theta_clipped` reports it, so nothing is clamped silently. As in
 recursive maximum likelihood (LeGland and Mevel 1997; Poyiadjis et al. 2011, Sec. 4), the
 particles and alphas are not recomputed for the new theta: step k uses theta_k, and the
-recursion stays valid because theta changes slowly.
+recursion stays valid because theta changes slowly. The gain must be small against the
+per-step Fisher information F; for correlated parameters a full Gamma, e.g. gamma * F^-1, is
+far better conditioned than a diagonal one (with a too large diagonal gain even the exact
+recursion drifts along the ridge of the likelihood).
 """
 
 from __future__ import annotations
@@ -85,6 +93,7 @@ import numpy as np
 
 __all__ = [
     "DifferentiableLikelihood",
+    "ExpectedTransitionGradient",
     "FilterConfig",
     "FilterState",
     "OnlineGradient",
@@ -129,7 +138,16 @@ class StateSpaceModel(Protocol):
 
 @runtime_checkable
 class DifferentiableLikelihood(Protocol):
-    """Optional: a theta-dependent observation density. Absent means eq. 30 (gradient zero)."""
+    """Optional: a theta-dependent observation density g_theta. Absent means eq. 30 (zero).
+
+    A model that has `grad_log_likelihood` is treated as parametric: the filter then calls
+    ``log_likelihood(x, observation, theta)`` with the step's theta, so g and its gradient are
+    evaluated at the same parameter.
+    """
+
+    def log_likelihood(self, x: np.ndarray, observation: Any, theta: np.ndarray) -> np.ndarray:
+        """log g_theta(y | x_i), (N, n) -> (N,)."""
+        ...
 
     def grad_log_likelihood(self, x: np.ndarray, observation: Any, theta: np.ndarray
                             ) -> np.ndarray | None:
@@ -144,6 +162,20 @@ class PairwiseTransitionGradient(Protocol):
     def grad_log_transition_pairwise(self, x: np.ndarray, x_prev: np.ndarray, theta: np.ndarray
                                      ) -> np.ndarray:
         """grad_theta log f_theta(x_i | x_prev_i) for x, x_prev (N, n) -> (N, p)."""
+        ...
+
+
+@runtime_checkable
+class ExpectedTransitionGradient(Protocol):
+    """Optional speed-up for the O(N^2) kernel: the j-contraction of grad log f without (B, M, p).
+
+    For a Gaussian transition (eq. 19) sum_j P_ij (x_i - F_j)^T Xi S_j is two matrix products,
+    x_i^T Xi (P S)_i - (P c)_i with c_j = F_j^T Xi S_j, much cheaper than the full gradient.
+    """
+
+    def expected_grad_log_transition(self, x: np.ndarray, x_prev: np.ndarray, theta: np.ndarray,
+                                     prob: np.ndarray) -> np.ndarray:
+        """sum_j prob_ij grad_theta log f_theta(x_i | x_prev_j); prob (B, M) -> (B, p)."""
         ...
 
 
@@ -225,6 +257,8 @@ class OnlineGradient:
                 object.__setattr__(self, name, value)
         if self.lower is not None and self.upper is not None and np.any(self.lower > self.upper):
             raise ValueError("OnlineGradient.lower must be <= OnlineGradient.upper")
+        if self.stop_after is not None and self.stop_after < 0:
+            raise ValueError(f"OnlineGradient.stop_after must be >= 0, got {self.stop_after}")
         if not np.isfinite(self.decay) or self.decay < 0:
             raise ValueError(f"OnlineGradient.decay must be finite and >= 0, got {self.decay}")
 
@@ -234,6 +268,7 @@ class StepInfo:
     """Diagnostics of one `filter_step` for observation k.
 
     ess: ESS of w_{k-1}, before the resampling decision; resampled: whether it resampled;
+    ancestors: (N,) indices a_i of the parents x_{k-1}^{a_i} (arange(N) without resampling);
     ess_updated: ESS of the new weights w_k; log_marginal_increment: log sum_i wt^i g(y_k|x_k^i),
     the estimate of log p(y_k | y_{1:k-1}) (up to g's constant); score_increment: eq. 9;
     score: S_k = sum_i w_k^i alpha_k^i ~ grad log p(y_{1:k}); mean: eqs. 6 / 31; covariance:
@@ -244,6 +279,7 @@ class StepInfo:
     k: int
     ess: float
     resampled: bool
+    ancestors: np.ndarray
     ess_updated: float
     log_marginal_increment: float
     score_increment: np.ndarray
@@ -363,7 +399,12 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
                          f"got shape {x.shape}")
 
     # 3. Weights, eq. 4.
-    loglik = np.asarray(model.log_likelihood(x, observation), dtype=np.float64)
+    parametric = isinstance(model, DifferentiableLikelihood)
+    if parametric:
+        loglik = model.log_likelihood(x, observation, theta)
+    else:
+        loglik = model.log_likelihood(x, observation)
+    loglik = np.asarray(loglik, dtype=np.float64)
     if loglik.shape != (n_part,):
         raise ValueError(f"model.log_likelihood must return shape ({n_part},), got {loglik.shape}")
     if np.any(np.isnan(loglik)) or np.any(loglik == np.inf):
@@ -373,10 +414,10 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
     if not np.isfinite(log_marginal):
         raise ValueError(f"model.log_likelihood is -inf for every particle with nonzero weight at "
                          f"step k={k}: the observation is incompatible with all particles")
-    logw = _normalise_log_weights(logw_un, "log_likelihood")
+    logw = logw_un - log_marginal
 
     grad_g = None
-    if isinstance(model, DifferentiableLikelihood):
+    if parametric:
         grad_g = model.grad_log_likelihood(x, observation, theta)
         if grad_g is not None:
             grad_g = np.asarray(grad_g, dtype=np.float64)
@@ -420,7 +461,7 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
         updated, clipped = True, bool(np.any(new_theta != proposed))
 
     new_state = FilterState(particles=x, log_weights=logw, alpha=alpha, theta=new_theta, k=k)
-    info = StepInfo(k=k, ess=ess, resampled=bool(resampled),
+    info = StepInfo(k=k, ess=ess, resampled=bool(resampled), ancestors=ancestors,
                     ess_updated=effective_sample_size(logw),
                     log_marginal_increment=log_marginal, score_increment=score_increment,
                     score=score, mean=mean, covariance=covariance, theta_used=theta,
@@ -435,13 +476,15 @@ def marginal_alpha(x: np.ndarray, x_prev: np.ndarray, log_w_prev: np.ndarray,
 
     alpha^i = sum_j P_ij (alpha_prev^j + grad log f(x^i | x_prev^j)), P_ij proportional to
     w_prev^j f(x^i | x_prev^j) normalised over j, evaluated in row blocks of at most
-    `max_block_bytes` per (rows, M, p) gradient block.
+    `max_block_bytes` per (rows, M, p) gradient block. Uses the model's
+    `expected_grad_log_transition` instead of `grad_log_transition` when it has one.
     """
     keep = np.isfinite(log_w_prev)
     if not np.all(keep):  # zero-weight ancestors contribute nothing: drop their columns
         x_prev, log_w_prev, alpha_prev = x_prev[keep], log_w_prev[keep], alpha_prev[keep]
     n_part, m = x.shape[0], x_prev.shape[0]
     p = alpha_prev.shape[1]
+    contracted = isinstance(model, ExpectedTransitionGradient)
     rows = int(max(1, min(n_part, max_block_bytes // (8 * m * max(p, 1)))))
     out = np.empty((n_part, p))
     for start in range(0, n_part, rows):
@@ -460,11 +503,19 @@ def marginal_alpha(x: np.ndarray, x_prev: np.ndarray, log_w_prev: np.ndarray,
         logits -= row_max
         prob = np.exp(logits, out=logits)
         prob /= prob.sum(axis=1, keepdims=True)
-        grad_f = np.asarray(model.grad_log_transition(xb, x_prev, theta), dtype=np.float64)
-        if grad_f.shape != (b, m, p):
-            raise ValueError(f"model.grad_log_transition must return shape {(b, m, p)}, got "
-                             f"{grad_f.shape}")
-        out[start:start + b] = prob @ alpha_prev + np.matmul(prob[:, None, :], grad_f)[:, 0, :]
+        if contracted:
+            expected = np.asarray(model.expected_grad_log_transition(xb, x_prev, theta, prob),
+                                  dtype=np.float64)
+            if expected.shape != (b, p):
+                raise ValueError(f"model.expected_grad_log_transition must return shape "
+                                 f"{(b, p)}, got {expected.shape}")
+        else:
+            grad_f = np.asarray(model.grad_log_transition(xb, x_prev, theta), dtype=np.float64)
+            if grad_f.shape != (b, m, p):
+                raise ValueError(f"model.grad_log_transition must return shape {(b, m, p)}, got "
+                                 f"{grad_f.shape}")
+            expected = np.matmul(prob[:, None, :], grad_f)[:, 0, :]
+        out[start:start + b] = prob @ alpha_prev + expected
     return out
 
 

@@ -27,11 +27,21 @@ speed and acceleration (capped by the limits); speedJ ramps to a joint velocity;
 speedStop and stopJ decelerate to rest. ``timestamp`` is the number of cycles since start times
 the cycle period; `target_q` is the commanded goal.
 
-Fault injection (thread-safe): `drop_connections` (abortive close of every client socket, optional
-closing of the listeners), `protective_stop` (safety mode PROTECTIVE_STOP, arm halts, program
-stops), `freeze_clock` (timestamp stops advancing while packages keep coming), and
-`set_controller_version` (the version reported by RTDE and the dashboard; the cycle rate and
-variable table follow the reported version only where a client could tell).
+Fault injection (thread-safe): `drop_connections` (abortive close, RST by default, of every
+client socket; optionally the listeners close too, until `resume_listening`), `protective_stop`
+(safety mode PROTECTIVE_STOP, arm halts at once, program stops), `freeze_clock` (timestamp stops
+advancing while packages keep coming) and `set_controller_version` (what RTDE 'v' and the
+dashboard report, and which variables exist; the cycle rate stays `control_period`).
+
+ur_rtde's bindings hold the GIL while waiting for the controller, so a client in the same
+interpreter as the emulator deadlocks: run one of them in another process (`UrEmulatorProcess`
+in `drake_swing.hardware.ur_emulator_process` runs the emulator in a child).
+
+ur_rtde 1.6.5 as seen against this emulator (a driver must design around it): after a dropped
+link RTDEReceiveInterface.isConnected() turns False at once and the getters return frozen
+values (reconnect() recovers); RTDEControlInterface reconnects on its own from two threads at
+once, each time stopping and re-uploading its script, and can crash the process; with the
+controller unreachable, servoJ/isProgramRunning may keep returning True or block ~4 s each.
 """
 
 import argparse
@@ -321,6 +331,7 @@ class _ControlProgram:
     start_countdown: int = 0
     executing: bool = False
     blocking: Callable[[], bool] | None = None  # a synchronous move/stop: done when it is true
+    async_motion: "_Motion | None" = None  # the async move whose end the progress register shows
     watchdog_period: float | None = None
     async_wr_count: int = 0
     async_op_id: int = 0
@@ -383,6 +394,7 @@ class UrEmulator:
         self._stop_event = threading.Event()
         self._threads: list[threading.Thread] = []
         self._listeners: dict[str, socket.socket] = {}
+        self._accept_threads: list[threading.Thread] = []
         self._bound_ports: dict[str, int] = {}
         self._connections: set[_Connection] = set()
         self._sessions: list[_RtdeSession] = []
@@ -411,12 +423,13 @@ class UrEmulator:
         self._out_regs: dict[str, object] = {}
         self._input_owner: dict[str, _RtdeSession] = {}
         self._input_written: dict[str, float] = {}
-        self._prev_tcp = ur_kinematics.tcp_pose(self._q)
-        self._tcp_speed = np.zeros(6)
-        self._async_watch: Callable[[], bool] | None = None
+        self._fk_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        self._prev_flange = (ur_kinematics.joint_frames(self._q)[-1], 0)
+        self.packages_sent = 0  # RTDE output packages queued to clients, all sessions
         self.programs_received: list[str] = []  # names of the programs sent to the script port
         self.last_program_text = ""  # full text of the last def/sec program received
-        self.command_counts: dict[int, int] = {}  # control-script command id -> times executed
+        # control-script command id -> times executed (realtime ones count once per cycle)
+        self.command_counts: dict[int, int] = {}
         self.dashboard_log: list[str] = []  # dashboard commands received
 
     # ------------------------------------------------------------------ lifecycle
@@ -444,9 +457,10 @@ class UrEmulator:
         self._stop_event.set()
         self._close_listeners()
         self._abort_all(reset=False)
-        for thread in list(self._threads):
+        with self._lock:
+            threads, self._threads = self._threads, []
+        for thread in threads:
             thread.join(timeout=3.0)
-        self._threads.clear()
 
     def __enter__(self) -> "UrEmulator":
         return self.start()
@@ -503,6 +517,19 @@ class UrEmulator:
     def controller_version(self) -> tuple[int, ...]:
         with self._lock:
             return self._version
+
+    def register(self, name: str) -> object:
+        """Current value of an RTDE register or input variable, e.g. "input_int_register_0"."""
+        with self._lock:
+            if name in self._out_regs:
+                return self._out_regs[name]
+            if name in self._in_regs:
+                return self._in_regs[name]
+        version = self._version[:2]
+        rtde_type = rtde.output_type(name, version) or rtde.input_type(name, version)
+        if rtde_type is None:
+            raise KeyError(name)
+        return rtde.zero_value(rtde_type)
 
     def set_q(self, q: Sequence[float]) -> None:
         """Teleports the arm to `q` at rest (a test set-up helper, not a controller feature)."""
@@ -564,8 +591,10 @@ class UrEmulator:
 
     def _spawn(self, target: Callable[..., None], name: str, *args: object) -> threading.Thread:
         thread = threading.Thread(target=target, args=args, name=name, daemon=True)
+        with self._lock:
+            self._threads = [t for t in self._threads if t.is_alive()]
+            self._threads.append(thread)
         thread.start()
-        self._threads.append(thread)
         return thread
 
     def _open_listeners(self) -> None:
@@ -587,17 +616,27 @@ class UrEmulator:
             sock.settimeout(_ACCEPT_TIMEOUT)
             self._listeners[service] = sock
             self._bound_ports[service] = sock.getsockname()[1]
-        for service, sock in self._listeners.items():
-            self._spawn(self._accept_loop, f"ur-emulator-accept-{service}", sock, service,
-                        handlers[service])
+        self._accept_threads = [
+            self._spawn(
+                self._accept_loop, f"ur-emulator-accept-{service}", sock, service, handlers[service]
+            )
+            for service, sock in self._listeners.items()
+        ]
 
     def _close_listeners(self) -> None:
         listeners, self._listeners = self._listeners, {}
         for sock in listeners.values():
             try:
-                sock.close()
+                # shutdown wakes the accept thread at once; without it the socket would live
+                # (and complete handshakes) until the thread's poll times out.
+                sock.shutdown(socket.SHUT_RDWR)
             except OSError:
                 pass
+            sock.close()
+        threads, self._accept_threads = self._accept_threads, []
+        for thread in threads:
+            if thread is not threading.current_thread():
+                thread.join(timeout=2.0)
 
     def _accept_loop(
         self, listener: socket.socket, kind: str, handler: Callable[[_Connection], None]
@@ -618,7 +657,6 @@ class UrEmulator:
             thread = self._spawn(self._run_connection, f"ur-emulator-{kind}", conn, handler)
             with self._lock:
                 self._conn_threads[conn] = thread
-            self._threads[:] = [t for t in self._threads if t.is_alive()]
 
     def _run_connection(self, conn: _Connection, handler: Callable[[_Connection], None]) -> None:
         try:
@@ -627,6 +665,7 @@ class UrEmulator:
             LOG.exception("%s connection handler failed", conn.kind)
         finally:
             conn.close()
+            LOG.debug("%s connection closed", conn.kind)
             with self._lock:
                 self._connections.discard(conn)
                 self._conn_threads.pop(conn, None)
@@ -677,7 +716,7 @@ class UrEmulator:
 
     def _handle_rtde(self, session: _RtdeSession, packet_type: int, payload: bytes) -> None:
         if packet_type != rtde.DATA_PACKAGE:
-            LOG.debug("RTDE %r %r", chr(packet_type), payload[:3000])
+            LOG.debug("RTDE %r %r", chr(packet_type), payload[:200])
         if packet_type == rtde.REQUEST_PROTOCOL_VERSION:
             (version,) = struct.unpack_from(">H", payload)
             accepted = version in (1, 2)
@@ -822,9 +861,9 @@ class UrEmulator:
             if lower == "isprogramsaved":
                 return f"true {program}" if program else "false"
             if lower == "stop":
-                if self._runtime_state == RuntimeState.STOPPED:
-                    return "Failed to execute: stop"
-                self._stop_program("dashboard stop", decelerate=True)
+                # "Stopped" also when nothing runs: ur_rtde's reconnect sends stop right after
+                # its stop-script command and treats any other reply as an error.
+                self._stop_program("dashboard stop")
                 return "Stopped"
             if lower == "pause":
                 if self._runtime_state != RuntimeState.PLAYING:
@@ -944,8 +983,12 @@ class UrEmulator:
             if kind == "sec":
                 return  # secondary programs run beside the primary one; nothing to emulate
             if not self._can_run():
-                LOG.warning("program %r not started: robot %s, safety %s", name,
-                            self._robot_mode.name, self._safety_mode.name)
+                LOG.warning(
+                    "program %r not started: robot %s, safety %s",
+                    name,
+                    self._robot_mode.name,
+                    self._safety_mode.name,
+                )
                 return
             self._stop_program("replaced by a new program")
             control = all(marker in text for marker in _CONTROL_SCRIPT_MARKERS)
@@ -972,8 +1015,7 @@ class UrEmulator:
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0.0:
-                if self._stop_event.wait(delay):
-                    return
+                time.sleep(delay)  # cheaper than Event.wait; stop is noticed within one cycle
             elif delay < -5 * period:
                 next_tick = time.monotonic()  # starved of CPU: skip cycles rather than burst
             try:
@@ -988,34 +1030,64 @@ class UrEmulator:
                 self._clock_ticks += 1
             self._step_program()
             self._step_motion(self.control_period)
+            due = [
+                s
+                for s in self._sessions
+                if s.started and s.output is not None and self._cycle % s.output_every == 0
+            ]
+            if not due:
+                return  # nobody streams this cycle: skip the kinematics and packing
             if self._repeat_state and self._frozen_snapshot is not None:
                 snapshot = self._frozen_snapshot
             else:
                 snapshot = self._snapshot()
                 if self._repeat_state:
                     self._frozen_snapshot = snapshot
-            sessions = [s for s in self._sessions if s.started and s.output is not None]
-            cycle = self._cycle
-        for session in sessions:
+        for session in due:
             recipe = session.output
-            if recipe is None or cycle % session.output_every:
+            if recipe is None:
                 continue
-            values = [snapshot.get(n, rtde.zero_value(t)) for n, t in zip(recipe.names,
-                                                                          recipe.types,
-                                                                          strict=True)]
+            values = [
+                snapshot.get(name, rtde.zero_value(rtde_type))
+                for name, rtde_type in zip(recipe.names, recipe.types, strict=True)
+            ]
             try:
                 body = recipe.packer.pack(*rtde.flatten(recipe.types, values))
             except struct.error:
                 LOG.exception("cannot pack output recipe %s", recipe.names)
                 continue
             session.queue(rtde.packet(rtde.DATA_PACKAGE, b"\x01" + body), droppable=True)
+            self.packages_sent += 1
+
+    def _kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(flange transform, elbow position) of `q`, cached: the arm often stands still."""
+        key = q.tobytes()
+        cached = self._fk_cache.get(key)
+        if cached is None:
+            frames = ur_kinematics.joint_frames(q)
+            cached = (frames[-1], frames[1][:3, 3].copy())
+            if len(self._fk_cache) > 8:
+                self._fk_cache.clear()
+            self._fk_cache[key] = cached
+        return cached
 
     def _snapshot(self) -> dict[str, object]:
-        q, qd = tuple(self._q), tuple(self._qd)
-        pose = ur_kinematics.tcp_pose(self._q)
+        """Every output variable the emulator models, by RTDE name."""
         dt = self.control_period
-        self._tcp_speed[:3] = (pose[:3] - self._prev_tcp[:3]) / dt
-        self._prev_tcp = pose
+        flange, elbow = self._kinematics(self._q)
+        pose = np.concatenate([flange[:3, 3], ur_kinematics.rotation_vector(flange[:3, :3])])
+        # TCP velocity by differencing against the pose of the previous snapshot.
+        prev_flange, prev_cycle = self._prev_flange
+        elapsed = max(1, self._cycle - prev_cycle) * dt
+        linear = (flange[:3, 3] - prev_flange[:3, 3]) / elapsed
+        angular = ur_kinematics.rotation_vector(flange[:3, :3] @ prev_flange[:3, :3].T) / elapsed
+        tcp_speed = tuple(np.concatenate([linear, angular]))
+        self._prev_flange = (flange, self._cycle)
+        goal = self._motion.goal if self._motion.mode in ("servo", "move") else self._q
+        goal_flange, _ = self._kinematics(goal)
+        goal_pose = np.concatenate(
+            [goal_flange[:3, 3], ur_kinematics.rotation_vector(goal_flange[:3, :3])]
+        )
         powered = self._robot_mode not in (RobotMode.POWER_OFF, RobotMode.NO_CONTROLLER)
         playing = self._runtime_state == RuntimeState.PLAYING
         status_bits = (ROBOT_STATUS_POWER_ON if powered else 0) | (
@@ -1024,24 +1096,24 @@ class UrEmulator:
         safety_bits = 1 << SAFETY_STATUS_BIT.get(self._safety_mode, 0)
         if self._safety_mode not in (SafetyMode.NORMAL, SafetyMode.REDUCED):
             safety_bits |= SAFETY_STATUS_STOPPED_DUE_TO_SAFETY
-        goal = self._motion.goal if self._motion.mode in ("servo", "move") else self._q
         joint_mode = JOINT_MODE_RUNNING if powered else JOINT_MODE_POWER_OFF
+        qd = tuple(self._qd)
         snapshot: dict[str, object] = dict(self._in_regs)
         snapshot.update(self._out_regs)
         snapshot.update(
             {
                 "timestamp": self._clock_ticks * dt,
-                "actual_q": q,
+                "actual_q": tuple(self._q),
                 "actual_qd": qd,
                 "actual_qdd": tuple(self._qdd),
                 "target_q": tuple(goal),
                 "target_qd": qd,
                 "target_qdd": tuple(self._qdd),
                 "actual_TCP_pose": tuple(pose),
-                "target_TCP_pose": tuple(ur_kinematics.tcp_pose(np.asarray(goal))),
-                "actual_TCP_speed": tuple(self._tcp_speed),
-                "target_TCP_speed": tuple(self._tcp_speed),
-                "elbow_position": tuple(ur_kinematics.elbow_position(self._q)),
+                "target_TCP_pose": tuple(goal_pose),
+                "actual_TCP_speed": tcp_speed,
+                "target_TCP_speed": tcp_speed,
+                "elbow_position": tuple(elbow),
                 "joint_temperatures": (30.0,) * 6,
                 "actual_execution_time": 0.4,
                 "robot_mode": int(self._robot_mode),
@@ -1096,15 +1168,13 @@ class UrEmulator:
             reg += min(value, 32767) + 32768
         self._out_int(program, 2, reg)
 
-    def _stop_program(self, reason: str, decelerate: bool = False) -> None:
+    def _stop_program(self, reason: str) -> None:
         if self._program is None and self._runtime_state == RuntimeState.STOPPED:
             return
         LOG.info("program stopped: %s", reason)
         self._program = None
         self._runtime_state = RuntimeState.STOPPED
-        if decelerate and self._motion.mode != "hold":
-            self._start_stop(self.acceleration_limit)
-        elif self._motion.mode != "hold":
+        if self._motion.mode != "hold":
             # A stopped program leaves no one commanding the arm: it brakes to rest.
             self._start_stop(self.acceleration_limit)
 
@@ -1130,6 +1200,10 @@ class UrEmulator:
                 self._halt()
                 self._stop_program("RTDE watchdog: input not updated in time")
                 return
+        if program.async_motion is not None and self._motion is not program.async_motion:
+            # The async move arrived (or was replaced): report it finished.
+            program.async_motion = None
+            self._async_progress(program, -1)
         if program.blocking is not None:
             if not program.blocking():
                 return
@@ -1165,7 +1239,9 @@ class UrEmulator:
             velocity = self._in_vector(program, 0)
             accel = self._in_double(program, 6)
             self._motion = _Motion(
-                mode="speed", goal=self._q.copy(), velocity=velocity,
+                mode="speed",
+                goal=self._q.copy(),
+                velocity=velocity,
                 accel=min(abs(accel) or self.acceleration_limit, self.acceleration_limit),
             )
         elif cmd == Command.GET_STEPTIME:
@@ -1179,17 +1255,18 @@ class UrEmulator:
             return False
         if cmd in (Command.MOVEJ, Command.MOVEL_FK):
             goal = self._in_vector(program, 0)
-            speed = self._in_double(program, 6)
-            accel = self._in_double(program, 7)
-            is_async = self._in_int(program, 1) == 1
+            # A zero speed or acceleration would never arrive; use URScript's movej defaults.
+            speed = abs(self._in_double(program, 6)) or 1.05
+            accel = abs(self._in_double(program, 7)) or 1.4
             self._motion = _Motion(
-                mode="move", goal=goal,
-                speed_limit=min(abs(speed), self.velocity_limit),
-                accel=min(abs(accel), self.acceleration_limit),
+                mode="move",
+                goal=goal,
+                speed_limit=min(speed, self.velocity_limit),
+                accel=min(accel, self.acceleration_limit),
             )
-            if is_async:
+            if self._in_int(program, 1) == 1:  # async: done now, progress register tracks it
                 self._async_progress(program, 0)
-                self._watch_async(program)
+                program.async_motion = self._motion
             else:
                 program.blocking = self._motion_done
         elif cmd in (Command.SERVO_STOP, Command.SPEED_STOP):
@@ -1214,19 +1291,6 @@ class UrEmulator:
             LOG.debug("control script command %d accepted without effect", cmd)
         return True
 
-    def _watch_async(self, program: _ControlProgram) -> None:
-        """Marks an async move finished in the progress register once the arm arrives."""
-        motion = self._motion
-
-        def finished() -> bool:
-            if self._motion is not motion or self._motion_done():
-                self._async_progress(program, -1)
-                return True
-            return False
-
-        program.blocking = None
-        self._async_watch = finished
-
     # ------------------------------------------------------------------ motion model
 
     def _halt(self) -> None:
@@ -1236,19 +1300,18 @@ class UrEmulator:
 
     def _start_stop(self, decel: float) -> None:
         decel = abs(decel) if decel and math.isfinite(decel) else self.acceleration_limit
-        self._motion = _Motion(mode="stop", goal=self._q.copy(),
-                               accel=min(decel, self.acceleration_limit))
+        self._motion = _Motion(
+            mode="stop", goal=self._q.copy(), accel=min(decel, self.acceleration_limit)
+        )
 
     def _motion_done(self) -> bool:
         return self._motion.mode == "hold"
 
     def _step_motion(self, dt: float) -> None:
-        watch = self._async_watch
-        if watch is not None and watch():
-            self._async_watch = None
         motion = self._motion
         if self._robot_mode != RobotMode.RUNNING or self._safety_mode not in (
-            SafetyMode.NORMAL, SafetyMode.REDUCED
+            SafetyMode.NORMAL,
+            SafetyMode.REDUCED,
         ):
             self._qd[:] = 0.0
             self._qdd[:] = 0.0
@@ -1297,15 +1360,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rtde-port", type=int, default=DEFAULT_RTDE_PORT)
     parser.add_argument("--dashboard-port", type=int, default=DEFAULT_DASHBOARD_PORT)
     parser.add_argument("--script-port", type=int, default=DEFAULT_SCRIPT_PORT)
+    parser.add_argument(
+        "--ports",
+        type=int,
+        nargs=3,
+        metavar=("RTDE", "DASHBOARD", "SCRIPT"),
+        help="all three ports at once (0 picks a free port)",
+    )
     parser.add_argument("--control-period", type=float, default=0.008, help="s (CB3: 0.008)")
-    parser.add_argument("--q-initial", type=float, nargs=6, default=list(DEFAULT_Q),
-                        metavar="Q", help="initial joint angles (rad)")
+    parser.add_argument(
+        "--q-initial",
+        type=float,
+        nargs=6,
+        default=list(DEFAULT_Q),
+        metavar="Q",
+        help="initial joint angles (rad)",
+    )
     parser.add_argument("--verbose", "-v", action="store_true")
     args = parser.parse_args(argv)
     try:
         host = check_loopback(args.host)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.ports:
+        args.rtde_port, args.dashboard_port, args.script_port = args.ports
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
