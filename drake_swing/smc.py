@@ -91,7 +91,10 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+from drake_swing.smc_kernels import marginal_alpha_gaussian, path_grad_gaussian
+
 __all__ = [
+    "AdditiveGaussianTransition",
     "DifferentiableLikelihood",
     "ExpectedTransitionGradient",
     "FilterConfig",
@@ -176,6 +179,26 @@ class ExpectedTransitionGradient(Protocol):
     def expected_grad_log_transition(self, x: np.ndarray, x_prev: np.ndarray, theta: np.ndarray,
                                      prob: np.ndarray) -> np.ndarray:
         """sum_j prob_ij grad_theta log f_theta(x_i | x_prev_j); prob (B, M) -> (B, p)."""
+        ...
+
+
+@runtime_checkable
+class AdditiveGaussianTransition(Protocol):
+    """Optional fast path: x_k = m_theta(x_{k-1}) + v_k, v_k ~ N(0, Q), Q = L L^T full rank.
+
+    With it `filter_step` computes the transition mean and its theta-Jacobian once per step for
+    every previous particle, propagates with them, and evaluates eq. 10 with the compiled
+    whitened kernel of drake_swing.smc_kernels instead of `log_transition`/`grad_log_transition`
+    (which the model must still provide; both paths give the same alpha to rounding).
+    """
+
+    def transition_mean(self, x_prev: np.ndarray, theta: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """m_theta(x_prev) (M, n) and dm_theta/dtheta (M, n, p) (eq. 20)."""
+        ...
+
+    def noise_cholesky(self) -> np.ndarray:
+        """Lower-triangular L (n, n) with Q = L L^T."""
         ...
 
 
@@ -393,7 +416,16 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
 
     # 2. Bootstrap proposal, eq. 3: x_k^i ~ f(. | x_{k-1}^{a_i}).
     x_anc = x_prev[ancestors]
-    x = np.asarray(model.propagate(x_anc, theta, rng), dtype=np.float64)
+    gaussian = isinstance(model, AdditiveGaussianTransition)
+    if gaussian:
+        mean_prev, dmean_prev = model.transition_mean(x_prev, theta)
+        chol = np.asarray(model.noise_cholesky(), dtype=np.float64)
+        if mean_prev.shape != (n_part, n) or dmean_prev.shape != (n_part, n, p):
+            raise ValueError(f"model.transition_mean must return shapes {(n_part, n)} and "
+                             f"{(n_part, n, p)}, got {mean_prev.shape}, {dmean_prev.shape}")
+        x = mean_prev[ancestors] + rng.standard_normal((n_part, n)) @ chol.T
+    else:
+        x = np.asarray(model.propagate(x_anc, theta, rng), dtype=np.float64)
     if x.shape != (n_part, n) or not np.all(np.isfinite(x)):
         raise ValueError(f"model.propagate must return finite values of shape {(n_part, n)}, "
                          f"got shape {x.shape}")
@@ -427,11 +459,17 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
 
     # 4. Score vectors, eq. 10 (O(N^2)) or the path-space recursion (O(N)).
     if cfg.score == "marginal":
-        if resampled and cfg.mixture == "resampled":
-            mix_x, mix_logw, mix_alpha = x_anc, logw_pre, alpha_prev[ancestors]
+        mix = ancestors if resampled and cfg.mixture == "resampled" else slice(None)
+        mix_logw = logw_pre if resampled and cfg.mixture == "resampled" else logw_prev
+        if gaussian:
+            alpha = marginal_alpha_gaussian(x, mean_prev[mix], dmean_prev[mix], chol, mix_logw,
+                                            alpha_prev[mix])
         else:
-            mix_x, mix_logw, mix_alpha = x_prev, logw_prev, alpha_prev
-        alpha = marginal_alpha(x, mix_x, mix_logw, mix_alpha, theta, model, cfg.max_block_bytes)
+            alpha = marginal_alpha(x, x_prev[mix], mix_logw, alpha_prev[mix], theta, model,
+                                   cfg.max_block_bytes)
+    elif gaussian:
+        alpha = alpha_prev[ancestors] + path_grad_gaussian(x, mean_prev[ancestors],
+                                                           dmean_prev[ancestors], chol)
     else:
         alpha = alpha_prev[ancestors] + _pairwise_grad(model, x, x_anc, theta,
                                                        cfg.max_block_bytes)
