@@ -49,8 +49,11 @@ def test_propagate_has_the_model_mean_and_covariance():
     x1 = model.propagate(x0, THETA, rng)
     standard_error = np.sqrt(np.diag(cwna_covariance(model.q, DT)) / len(x1))
     assert np.all(np.abs(x1.mean(0) - pendulum.step(x0[0], THETA, DT)) < 4 * standard_error)
-    np.testing.assert_allclose(np.cov(x1.T), cwna_covariance(model.q, DT), rtol=0.05,
-                               atol=1e-12)
+    Q, sample = cwna_covariance(model.q, DT), np.cov(x1.T)
+    np.testing.assert_allclose(np.diag(sample), np.diag(Q), rtol=0.05)
+    d, d_sample = np.sqrt(np.diag(Q)), np.sqrt(np.diag(sample))
+    np.testing.assert_allclose(sample / np.outer(d_sample, d_sample), Q / np.outer(d, d),
+                               atol=0.03)
 
 
 def test_grad_log_transition_matches_finite_differences():
