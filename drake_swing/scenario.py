@@ -94,6 +94,30 @@ class CameraTimingConfig:
 
 
 @dataclass
+class EstimatorConfig:
+    """The particle-filter state and parameter estimator (drake_swing.estimator)."""
+
+    num_particles: int = 0
+    score: str = ""  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
+    resample_threshold: float = NAN  # resample when ESS < threshold * N
+    rk4_substeps: int = 0  # per frame, for F_d and its sensitivity
+    rate_noise_deg_s: list[float] = field(default_factory=list)  # sigma_a over 1/35 s, eq. 16
+    prior_angles_std_deg: list[float] = field(default_factory=list)  # first-frame search
+    prior_rates_std_deg_s: list[float] = field(default_factory=list)
+    init_rounds: int = -1  # annealed search rounds on the first frame
+    theta_initial: list[float] = field(default_factory=list)  # theta1 deg, theta2 deg, theta3 m
+    gain: list[float] = field(default_factory=list)  # diag of Gamma (eq. 7, 8): rad^2, rad^2, m^2
+    theta_min: list[float] = field(default_factory=list)  # deg, deg, m
+    theta_max: list[float] = field(default_factory=list)
+    cutoff_s: float = NAN  # theta is frozen for frames acquired after this time (eq. 7)
+    lambda_px: float = NAN  # eq. 29
+    samples_per_segment: int = 0
+    sides: int = 0  # 1: eq. 29 as printed, 2: symmetric (drake_swing.observation)
+    temperature: float = NAN  # grey levels^2: log g = contrast score / temperature
+    contrast_cap_grey: float = NAN  # robust cap on each image difference
+
+
+@dataclass
 class Scenario:
     random_seed: int = 0
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
@@ -101,6 +125,7 @@ class Scenario:
     robot: RobotConfig = field(default_factory=RobotConfig)
     cameras: list[CameraConfig] = field(default_factory=list)
     camera_timing: CameraTimingConfig = field(default_factory=CameraTimingConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
 
 class ScenarioError(ValueError):
@@ -276,3 +301,36 @@ def validate(s: Scenario) -> None:
     _check(0 <= ct.drop_probability < 1, "camera_timing.drop_probability", ct.drop_probability,
            "must be in [0, 1)")
     _check(ct.noise_std >= 0, "camera_timing.noise_std", ct.noise_std, "must be >= 0 grey levels")
+    _validate_estimator(s.estimator)
+
+
+def _validate_estimator(e: EstimatorConfig) -> None:
+    k = "estimator."
+    _check(10 <= e.num_particles <= 100000, k + "num_particles", e.num_particles,
+           "must be in [10, 100000]")
+    _check(e.score in ("marginal", "path"), k + "score", e.score, "must be 'marginal' or 'path'")
+    _check(0 <= e.resample_threshold <= 1, k + "resample_threshold", e.resample_threshold,
+           "must be in [0, 1]")
+    _check(1 <= e.rk4_substeps <= 100, k + "rk4_substeps", e.rk4_substeps, "must be in [1, 100]")
+    for name in ("rate_noise_deg_s", "prior_angles_std_deg", "prior_rates_std_deg_s",
+                 "theta_initial", "gain", "theta_min", "theta_max"):
+        _vector(getattr(e, name), k + name, 3)
+    for name in ("rate_noise_deg_s", "prior_angles_std_deg", "prior_rates_std_deg_s"):
+        _check(all(v > 0 for v in getattr(e, name)), k + name, getattr(e, name),
+               "every value must be > 0")
+    _check(all(g >= 0 for g in e.gain), k + "gain", e.gain, "must be >= 0 (0 fixes a parameter)")
+    _check(all(lo < hi for lo, hi in zip(e.theta_min, e.theta_max, strict=True))
+           and e.theta_min[2] > 0, k + "theta_min/theta_max", [e.theta_min, e.theta_max],
+           "need theta_min < theta_max and a positive minimum length theta_min[2]")
+    _check(all(lo <= v <= hi for lo, v, hi in zip(e.theta_min, e.theta_initial, e.theta_max,
+                                                   strict=True)),
+           k + "theta_initial", e.theta_initial, "must lie within [theta_min, theta_max]")
+    _check(0 <= e.init_rounds <= 20, k + "init_rounds", e.init_rounds, "must be in [0, 20]")
+    _check(e.cutoff_s >= 0, k + "cutoff_s", e.cutoff_s, "must be >= 0 s")
+    _check(0 < e.lambda_px <= 50, k + "lambda_px", e.lambda_px, "must be in (0, 50] px")
+    _check(1 <= e.samples_per_segment <= 64, k + "samples_per_segment", e.samples_per_segment,
+           "must be in [1, 64]")
+    _check(e.sides in (1, 2), k + "sides", e.sides, "must be 1 or 2")
+    _check(e.temperature > 0, k + "temperature", e.temperature, "must be > 0 grey levels^2")
+    _check(0 < e.contrast_cap_grey <= 255, k + "contrast_cap_grey", e.contrast_cap_grey,
+           "must be in (0, 255] grey levels")

@@ -54,3 +54,24 @@ camera_timing:
   latency_std_s: 0.004
   drop_probability: 0.01
   noise_std: 2.0
+
+# The particle-filter estimator (drake_swing.estimator, paper sections 2-3).
+estimator:
+  num_particles: 1000
+  score: marginal                   # the O(N^2) score of eq. 10 ("path": O(N))
+  resample_threshold: 0.5
+  rk4_substeps: 4
+  rate_noise_deg_s: [1.0, 1.0, 0.3] # rate std per 1/35 s frame (white acceleration noise)
+  prior_angles_std_deg: [10.0, 10.0, 3.0]
+  prior_rates_std_deg_s: [10.0, 10.0, 3.0]
+  init_rounds: 6
+  theta_initial: [0.0, 0.0, 0.70]   # theta1 deg, theta2 deg, theta3 m
+  gain: [3.0e-5, 3.0e-5, 3.0e-3]    # diagonal of Gamma, eq. 7-8
+  theta_min: [-20.0, -20.0, 0.2]
+  theta_max: [20.0, 20.0, 3.0]
+  cutoff_s: 10.0
+  lambda_px: 5.0
+  samples_per_segment: 8
+  sides: 2
+  temperature: 10.0                 # grey levels^2 (measured: drake_swing.estimator)
+  contrast_cap_grey: 60.0
