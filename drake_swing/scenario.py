@@ -118,6 +118,33 @@ class EstimatorConfig:
 
 
 @dataclass
+class ControlConfig:
+    """The robot-rate blocks of Figure 3 (predictor, Cartesian filter, differential IK)."""
+
+    predictor_lookahead_s: float = NAN  # predict ahead by the robot's response delay
+    filter_max_velocity: list[float] = field(default_factory=list)  # m/s, rad/s
+    filter_max_acceleration: list[float] = field(default_factory=list)  # m/s^2, rad/s^2
+    filter_max_jerk: list[float] = field(default_factory=list)  # m/s^3, rad/s^3
+    filter_position_gain: float = NAN  # 1/s
+    ik_joint_velocity_limit_rad_s: float = NAN  # |q_dot| bound of differential IK
+    ik_joint_centering_gain: float = NAN  # pull towards the home posture in the null space
+
+
+@dataclass
+class ProgramConfig:
+    """The robot program of Figure 6 (drake_swing.trajectory_source)."""
+
+    start_s: float = NAN  # step 2: tracking starts (t = 0 of eq. 36)
+    hook: str = ""  # which loading hook of models/trolley/trolley.yaml
+    standoff_m: float = NAN  # T1: bore mouth this far in front of the hook tip
+    insertion_m: float = NAN  # T2: hook this deep in the bore
+    t_approach_s: float = NAN  # step 3 (paper: 15 s)
+    t_move_s: float = NAN  # eq. 36 (paper: 5 s)
+    t_hold_s: float = NAN  # eq. 36 (paper: 5 s)
+    steepness: float = NAN  # k of the logistic beta (eq. 34)
+
+
+@dataclass
 class Scenario:
     random_seed: int = 0
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
@@ -126,6 +153,8 @@ class Scenario:
     cameras: list[CameraConfig] = field(default_factory=list)
     camera_timing: CameraTimingConfig = field(default_factory=CameraTimingConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    program: ProgramConfig = field(default_factory=ProgramConfig)
 
 
 class ScenarioError(ValueError):
@@ -302,6 +331,35 @@ def validate(s: Scenario) -> None:
            "must be in [0, 1)")
     _check(ct.noise_std >= 0, "camera_timing.noise_std", ct.noise_std, "must be >= 0 grey levels")
     _validate_estimator(s.estimator)
+    _validate_control(s.control)
+    _validate_program(s.program)
+
+
+def _validate_control(c: ControlConfig) -> None:
+    k = "control."
+    _check(0 <= c.predictor_lookahead_s <= 0.5, k + "predictor_lookahead_s",
+           c.predictor_lookahead_s, "must be in [0, 0.5] s")
+    for name in ("filter_max_velocity", "filter_max_acceleration", "filter_max_jerk"):
+        values = getattr(c, name)
+        _check(len(values) == 2 and all(_finite(v) and v > 0 for v in values), k + name, values,
+               "needs two values > 0: [translation, rotation]")
+    _check(c.filter_position_gain > 0, k + "filter_position_gain", c.filter_position_gain,
+           "must be > 0 1/s")
+    _check(0 < c.ik_joint_velocity_limit_rad_s <= 3.15, k + "ik_joint_velocity_limit_rad_s",
+           c.ik_joint_velocity_limit_rad_s, "must be in (0, 3.15] rad/s (the UR5 limit)")
+    _check(c.ik_joint_centering_gain >= 0, k + "ik_joint_centering_gain",
+           c.ik_joint_centering_gain, "must be >= 0")
+
+
+def _validate_program(p: ProgramConfig) -> None:
+    k = "program."
+    _check(p.start_s >= 0, k + "start_s", p.start_s, "must be >= 0 s")
+    _check(bool(p.hook), k + "hook", p.hook, "must name a hook of models/trolley/trolley.yaml")
+    _check(p.standoff_m > 0, k + "standoff_m", p.standoff_m, "must be > 0 m")
+    _check(p.insertion_m >= 0, k + "insertion_m", p.insertion_m, "must be >= 0 m")
+    for name in ("t_approach_s", "t_move_s", "t_hold_s"):
+        _check(getattr(p, name) > 0, k + name, getattr(p, name), "must be > 0 s")
+    _check(p.steepness > 0, k + "steepness", p.steepness, "must be > 0")
 
 
 def _validate_estimator(e: EstimatorConfig) -> None:

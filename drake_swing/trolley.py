@@ -218,7 +218,8 @@ def to_sdf(geometry: TrolleyGeometry) -> str:
      mass {mp.mass:.6f} kg, centre of mass {np.round(mp.p_BCm, 6).tolist()} m in B. -->
 <sdf version="1.9">
   <model name="trolley">
-    <link name="pivot">{_MASSLESS}</link>{gimbal.format(name="gimbal_x")}{gimbal.format(name="gimbal_y")}
+    <link name="pivot">{_MASSLESS}</link>\
+{gimbal.format(name="gimbal_x")}{gimbal.format(name="gimbal_y")}
     <link name="{TROLLEY_BODY}">
       <inertial>
         <pose>{_pose(mp.p_BCm, np.eye(3))}</pose>

@@ -66,7 +66,7 @@ estimator:
   prior_rates_std_deg_s: [10.0, 10.0, 3.0]
   init_rounds: 6
   theta_initial: [0.0, 0.0, 0.70]   # theta1 deg, theta2 deg, theta3 m
-  gain: [3.0e-5, 3.0e-5, 3.0e-3]    # diagonal of Gamma, eq. 7-8
+  gain: [1.0e-4, 1.0e-4, 1.0e-3]    # diagonal of Gamma, eq. 7-8
   theta_min: [-20.0, -20.0, 0.2]
   theta_max: [20.0, 20.0, 3.0]
   cutoff_s: 10.0
@@ -75,3 +75,25 @@ estimator:
   sides: 2
   temperature: 10.0                 # grey levels^2 (measured: drake_swing.estimator)
   contrast_cap_grey: 60.0
+
+# The robot-rate blocks of Figure 3.
+control:
+  # servo delay 8 ms + lag 20 ms + one period each for the filter and the IK integrator.
+  predictor_lookahead_s: 0.044
+  filter_max_velocity: [0.5, 1.0]          # m/s, rad/s
+  filter_max_acceleration: [5.0, 10.0]     # m/s^2, rad/s^2
+  filter_max_jerk: [400.0, 800.0]          # m/s^3, rad/s^3
+  filter_position_gain: 5.0                # 1/s
+  ik_joint_velocity_limit_rad_s: 2.0
+  ik_joint_centering_gain: 0.0
+
+# The robot program of Figure 6 (times after program.start_s follow eq. 36).
+program:
+  start_s: 10.0
+  hook: hook_ur
+  standoff_m: 0.06
+  insertion_m: 0.04
+  t_approach_s: 15.0
+  t_move_s: 5.0
+  t_hold_s: 5.0
+  steepness: 10.0

@@ -1,0 +1,130 @@
+"""The control diagram of Figure 3 around a robot world, simulated or real.
+
+    world.camera_frame -> estimator -> predictor -> trajectory source -> Cartesian filter
+        -> differential IK -> world.q_desired
+
+The estimator runs at the camera rate (one step per frame), the predictor in continuous time,
+the trajectory source, filter and IK at the robot rate (125 Hz). `build_loading_station` takes
+any world that exports `q_desired` (in), `q_measured` and `camera_frame` (out): the simulated
+one of drake_swing.station, or the hardware one (drake_swing.hardware), with no other change.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.inverse_kinematics import (
+    DifferentialInverseKinematicsIntegrator,
+    DifferentialInverseKinematicsParameters,
+)
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+
+from drake_swing.camera import PinholeCamera
+from drake_swing.cartesian_filter import CartesianFilter, MotionLimits
+from drake_swing.estimator import EstimatorSetup, ParticleFilterEstimator
+from drake_swing.paths import add_package
+from drake_swing.predictor import Predictor
+from drake_swing.scenario import Scenario
+from drake_swing.station import TOOL_FRAME, UR5_BASE, UR5_URL, robot_base_pose
+from drake_swing.trajectory import LoadingProgram
+from drake_swing.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
+from drake_swing.trolley import TrolleyGeometry
+
+
+def make_control_plant(scenario: Scenario) -> MultibodyPlant:
+    """The UR5 alone, base where the scenario puts it: the model the controller uses."""
+    plant = MultibodyPlant(0.0)
+    parser = Parser(plant)
+    add_package(parser.package_map())
+    robot = parser.AddModels(url=UR5_URL)[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(UR5_BASE, robot),
+                     robot_base_pose(scenario))
+    plant.Finalize()
+    return plant
+
+
+def tool_pose(plant: MultibodyPlant, q: np.ndarray) -> RigidTransform:
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    return plant.GetFrameByName(TOOL_FRAME).CalcPoseInWorld(context)
+
+
+@dataclass
+class LoadingStation:
+    """The whole diagram and handles to its blocks (handles only; state lives in the Context)."""
+
+    diagram: Diagram
+    world: Diagram
+    estimator: ParticleFilterEstimator
+    predictor: Predictor
+    trajectory: TrajectorySource
+    cartesian_filter: CartesianFilter
+    ik: DifferentialInverseKinematicsIntegrator
+    control_plant: MultibodyPlant
+    program: ProgramSetup
+
+    def set_initial_conditions(self, root_context: Context, scenario: Scenario) -> None:
+        q_home = np.radians(scenario.robot.home_q_deg)
+        self.ik.SetPositions(self.ik.GetMyMutableContextFromRoot(root_context), q_home)
+
+
+def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[PinholeCamera],
+                          geometry: TrolleyGeometry) -> LoadingStation:
+    """Wires Figure 3 around `world` (module docstring). `cameras` is the calibration."""
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("world", world)
+    period = scenario.robot.servo.period_s
+    c = scenario.control
+
+    setup = EstimatorSetup.create(scenario.estimator, geometry.segments_B, scenario.trolley.p_WP,
+                                  cameras, scenario.random_seed)
+    estimator = builder.AddNamedSystem("estimator", ParticleFilterEstimator(
+        setup, scenario.simulation.time_step_s))
+    builder.Connect(world.GetOutputPort("camera_frame"), estimator.get_input_port(0))
+
+    predictor = builder.AddNamedSystem("predictor", Predictor(
+        scenario.trolley.p_WP, c.predictor_lookahead_s, period))
+    for name in ("x_hat", "theta", "t_hat"):
+        builder.Connect(estimator.GetOutputPort(name), predictor.GetInputPort(name))
+
+    plant = make_control_plant(scenario)
+    q_home = np.radians(scenario.robot.home_q_deg)
+    X_WE_home = tool_pose(plant, q_home)
+    p = scenario.program
+    T1, T2 = hook_poses(geometry.hook(p.hook), p.standoff_m, p.insertion_m)
+    program = ProgramSetup(LoadingProgram(p.t_approach_s, p.t_move_s, p.t_hold_s), p.start_s,
+                           T1, T2, p.steepness, X_WE_home, np.asarray(scenario.trolley.p_WP))
+    trajectory = builder.AddNamedSystem("trajectory_source", TrajectorySource(
+        program, period, c.predictor_lookahead_s))
+    builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))
+    builder.Connect(estimator.GetOutputPort("theta"), trajectory.GetInputPort("theta"))
+
+    limits = MotionLimits(tuple(c.filter_max_velocity), tuple(c.filter_max_acceleration),
+                          tuple(c.filter_max_jerk))
+    cartesian = builder.AddNamedSystem("cartesian_filter", CartesianFilter(
+        period, limits, c.filter_position_gain, X_WE_home))
+    for name in ("X_WE_desired", "V_WE_desired", "A_WE_desired"):
+        builder.Connect(trajectory.GetOutputPort(name), cartesian.GetInputPort(name))
+
+    params = DifferentialInverseKinematicsParameters(6, 6)
+    params.set_joint_position_limits((plant.GetPositionLowerLimits(),
+                                      plant.GetPositionUpperLimits()))
+    v_max = np.full(6, c.ik_joint_velocity_limit_rad_s)
+    params.set_joint_velocity_limits((-v_max, v_max))
+    params.set_nominal_joint_position(q_home)
+    params.set_joint_centering_gain(c.ik_joint_centering_gain * np.eye(6))
+    ik = builder.AddNamedSystem("differential_ik", DifferentialInverseKinematicsIntegrator(
+        plant, plant.world_frame(), plant.GetFrameByName(TOOL_FRAME), period, params))
+    builder.Connect(cartesian.GetOutputPort("X_WE_filtered"), ik.GetInputPort("X_AE_desired"))
+    # Open-loop integration of the IK (the servo tracks it); the measured state is not fed back.
+    no_feedback = builder.AddSystem(ConstantValueSource(AbstractValue.Make(False)))
+    builder.Connect(no_feedback.get_output_port(), ik.GetInputPort("use_robot_state"))
+    builder.Connect(ik.GetOutputPort("joint_positions"), world.GetInputPort("q_desired"))
+    diagram = builder.Build()
+    diagram.set_name("loading_station")
+    return LoadingStation(diagram, world, estimator, predictor, trajectory, cartesian, ik, plant,
+                          program)
