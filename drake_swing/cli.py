@@ -15,6 +15,20 @@ def _add_scenario_args(parser: argparse.ArgumentParser) -> None:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    from drake_swing.experiment import EXPERIMENTS, run, summary_table
+
+    names = list(EXPERIMENTS) if args.experiment == "both" else [args.experiment]
+    for name in names:  # validate every overlay before the first long run
+        files = [EXPERIMENTS[name]] + ([args.scenario] if args.scenario else [])
+        load_scenario(files, args.scenario_text)
+    document = run(names, args.scenario, args.scenario_text, args.output,
+                   progress=not args.no_progress, record_meshcat=not args.no_meshcat)
+    print(summary_table(document))
+    print(f"results in {args.output}/")
+    return 0 if all(m["loading_ok"] for m in document["experiments"].values()) else 1
+
+
+def _world(args: argparse.Namespace) -> int:
     from drake_swing.simulate import run
 
     scenario = load_scenario(args.scenario, args.scenario_text)
@@ -50,14 +64,23 @@ def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="drake-swing", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("simulate", help="run the simulated loading station")
+    p = sub.add_parser("simulate", help="the part-loading experiments of paper 5.3")
+    _add_scenario_args(p)
+    p.add_argument("--experiment", choices=["stationary", "moving", "both"], default="both")
+    p.add_argument("--output", type=Path, default=Path("results"),
+                   help="directory for metrics, logs, plots (default: results/)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-meshcat", action="store_true", help="skip the Meshcat recording")
+    p.set_defaults(func=_simulate)
+
+    p = sub.add_parser("world", help="the simulated world alone: robot at home, trolley swinging")
     _add_scenario_args(p)
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds (overrides simulation.duration_s)")
     p.add_argument("--output", type=Path, default=Path("results"),
-                   help="directory for the run's outputs (default: results/)")
+                   help="directory for world_summary.json (default: results/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_simulate)
+    p.set_defaults(func=_world)
 
     p = sub.add_parser("diagram", help="write the Graphviz graph of each diagram")
     _add_scenario_args(p)

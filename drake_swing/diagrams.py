@@ -42,11 +42,17 @@ def stable_graphviz(diagram: Diagram, max_depth: int = 1) -> str:
 
 
 def project_diagrams(scenario: Scenario) -> list[Diagram]:
-    """Every diagram the project builds, outermost first."""
+    """Every diagram the project builds: the Figure 3 loop, its world, the open-loop world."""
+    from drake_swing.loading_station import build_loading_station
     from drake_swing.simulate import build_open_loop
+    from drake_swing.station import build_world
 
-    diagram, world = build_open_loop(scenario)
-    return [diagram, world.diagram]
+    world = build_world(scenario)
+    station = build_loading_station(scenario, world.diagram,
+                                    [world.cameras[c.name] for c in scenario.cameras],
+                                    world.geometry)
+    open_loop, _ = build_open_loop(scenario)
+    return [station.diagram, world.diagram, open_loop]
 
 
 def write_diagrams(scenario: Scenario, output: Path) -> list[Path]:

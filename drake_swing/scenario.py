@@ -209,14 +209,16 @@ def _load_layer(label: str, text: str, defaults: Scenario | None) -> Scenario:
 
 
 def load_scenario(
-    scenario_file: str | Path | None = None,
+    scenario_file: str | Path | list[str | Path] | None = None,
     scenario_text: str | None = None,
     base: str | Path = BASE_SCENARIO,
 ) -> Scenario:
-    """Loads `base`, overlays `scenario_file` then `scenario_text`, validates, and returns it."""
+    """Loads `base`, overlays the file(s) then `scenario_text`, validates, and returns it."""
     scenario = _load_layer(f"base scenario {Path(base).name}", Path(base).read_text(), None)
-    if scenario_file is not None:
-        path = Path(scenario_file)
+    files = [] if scenario_file is None else (
+        list(scenario_file) if isinstance(scenario_file, list) else [scenario_file])
+    for file in files:
+        path = Path(file)
         if not path.is_file():
             raise ScenarioError(f"--scenario {path}: no such file")
         scenario = _load_layer(f"--scenario {path}", path.read_text(), scenario)

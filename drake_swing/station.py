@@ -28,6 +28,9 @@ from pydrake.geometry import (
     DepthRange,
     DepthRenderCamera,
     MakeRenderEngineVtk,
+    Meshcat,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
     RenderCameraCore,
     RenderEngineVtkParams,
     Sphere,
@@ -199,8 +202,11 @@ def _add_camera(builder: DiagramBuilder, scene_graph, config: CameraConfig) -> R
     return sensor
 
 
-def build_world(scenario: Scenario) -> World:
-    """Builds the simulated world diagram of `scenario` (module docstring)."""
+def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
+    """Builds the simulated world diagram of `scenario` (module docstring).
+
+    With `meshcat`, the scene is also drawn there at 30 Hz (e.g. for a recording).
+    """
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=scenario.simulation.time_step_s,
@@ -212,6 +218,9 @@ def build_world(scenario: Scenario) -> World:
     robot = _add_robot(plant, parser, scenario)
     plant.Finalize()
 
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
+                                       MeshcatVisualizerParams(publish_period=1 / 30))
     params = RenderEngineVtkParams()
     params.default_clear_color = list(BACKGROUND_RGB)
     scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(params))

@@ -106,21 +106,22 @@ class TrajectorySource(LeafSystem):
         phi = x[:3] + tau * x[3:] + 0.5 * tau * tau * phi_ddot
         return RigidTransform(RotationMatrix(rotation_xyz(phi)), self._setup.p_WP)
 
-    def _X_BE_start(self, context: Context) -> RigidTransform | None:
+    def X_BE_start(self, context: Context) -> RigidTransform | None:
+        """The end effector's pose in B recorded when tracking started (None before)."""
         v = context.get_discrete_state(self._start).value()
         if np.isnan(v[0]):
             return None
         return RigidTransform(RotationMatrix(v[:9].reshape(3, 3)), v[9:])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        if self._X_BE_start(context) is None and context.get_time() >= self._setup.start_s:
+        if self.X_BE_start(context) is None and context.get_time() >= self._setup.start_s:
             X_BE = self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
             discrete_state.set_value(np.r_[X_BE.rotation().matrix().ravel(), X_BE.translation()])
 
     def _poses(self, context: Context) -> list[RigidTransform]:
         """X_WE_desired at t - h, t, t + h."""
         s = self._setup
-        start = self._X_BE_start(context)
+        start = self.X_BE_start(context)
         # The predicted trolley state is for t + lookahead; so is the program's reference.
         t = context.get_time() + self._lookahead - s.start_s
         if start is None:

@@ -10,7 +10,7 @@ SMALL = ("{cameras: [{name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.
 
 
 def test_simulate_counts_frames_and_writes_a_summary(tmp_path, capsys):
-    assert main(["simulate", "--duration", "0.5", "--output", str(tmp_path), "--no-progress",
+    assert main(["world", "--duration", "0.5", "--output", str(tmp_path), "--no-progress",
                  "--scenario_text", SMALL]) == 0
     summary = json.loads((tmp_path / "world_summary.json").read_text())
     # 35 Hz over 0.5 s: 18 triggers (t = 0 included); 25 ms latency delivers all but the last.
@@ -29,7 +29,7 @@ def test_bad_scenario_exits_2_naming_the_key(capsys):
 
 
 def test_bad_duration_is_rejected(capsys):
-    assert main(["simulate", "--duration", "-1", "--no-progress"]) == 2
+    assert main(["world", "--duration", "-1", "--no-progress"]) == 2
     assert "--duration" in capsys.readouterr().err
 
 

@@ -1,5 +1,7 @@
 """Tests of the spherical-pendulum model (drake_swing.pendulum) against Drake and itself."""
 
+import math
+
 import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
@@ -178,10 +180,11 @@ def test_vectorised_over_particles_and_parameters():
         ]
         for b, s in zip(batched, single, strict=True):
             np.testing.assert_allclose(b[i], s, rtol=1e-14, atol=1e-14)
-    # Shared parameters (3,) broadcast against (N, 6); a (2, 7, 6) stack keeps its shape.
-    np.testing.assert_array_equal(
-        pendulum.step(xs, THETA, FRAME_DT), pendulum.step(xs, np.tile(THETA, (7, 1)), FRAME_DT)
-    )
+    # Shared parameters (3,) broadcast against (N, 6) (bitwise in numpy; `step` runs the compiled
+    # kernel for this case, see section 6); a (2, 7, 6) stack keeps its shape.
+    tiled = pendulum.step(xs, np.tile(THETA, (7, 1)), FRAME_DT)
+    np.testing.assert_array_equal(pendulum._step_numpy(xs, THETA, FRAME_DT), tiled)
+    np.testing.assert_allclose(pendulum.step(xs, THETA, FRAME_DT), tiled, rtol=1e-14, atol=1e-14)
     assert pendulum.step(np.stack([xs, xs]), THETA, FRAME_DT).shape == (2, 7, 6)
     assert pendulum.step(xs[0], thetas, FRAME_DT).shape == (7, 6)
 
@@ -297,3 +300,178 @@ def test_bad_step_arguments_are_rejected():
         pendulum.step(x, THETA, FRAME_DT, substeps=0)
     with pytest.raises(ValueError, match="h must be"):
         pendulum.step_euler(x, THETA, FRAME_DT, h=-1e-4)
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. Compiled kernels (numba) vs the numpy path
+# ---------------------------------------------------------------------------------------------
+
+KERNELS = (
+    "_step_kernel",
+    "_step_kernel_parallel",
+    "_sensitivity_kernel",
+    "_sensitivity_kernel_parallel",
+)
+
+
+@pytest.fixture
+def kernel_calls(monkeypatch):
+    """Names of the kernels the public functions call during the test."""
+    calls = []
+
+    def spy(name):
+        kernel = getattr(pendulum, name)
+
+        def call(*args):
+            calls.append(name)
+            return kernel(*args)
+
+        return call
+
+    for name in KERNELS:
+        monkeypatch.setattr(pendulum, name, spy(name))
+    return calls
+
+
+def _shared_theta_inputs(rng: np.random.Generator, n: int):
+    xs, _ = _random_states(rng, n)
+    S = rng.normal(0.0, 0.5, (n, 6, 3))
+    theta = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.3, 1.2)])
+    return xs, S, theta
+
+
+@pytest.mark.parametrize("n", [1, 7, 1000])
+def test_kernels_match_numpy(n, kernel_calls):
+    rng = np.random.default_rng(100 + n)
+    xs, S, theta = _shared_theta_inputs(rng, n)
+    for substeps, S0 in [(4, np.zeros((n, 6, 3))), (4, S), (1, S), (7, S)]:
+        x_nb, S_nb = pendulum.step_with_sensitivity(xs, S0, theta, FRAME_DT, substeps)
+        x_np, S_np = pendulum._step_with_sensitivity_numpy(xs, S0, theta, FRAME_DT, substeps)
+        np.testing.assert_allclose(x_nb, x_np, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(S_nb, S_np, rtol=1e-12, atol=1e-12)
+        x_state = pendulum.step(xs, theta, FRAME_DT, substeps)
+        np.testing.assert_allclose(
+            x_state, pendulum._step_numpy(xs, theta, FRAME_DT, substeps), rtol=1e-12, atol=1e-12
+        )
+        # As in numpy, the state-only kernel gives exactly the states of the sensitivity one.
+        np.testing.assert_array_equal(x_state, x_nb)
+    assert kernel_calls == ["_sensitivity_kernel", "_step_kernel"] * 4
+
+
+def test_dispatch_falls_back_to_numpy(kernel_calls):
+    rng = np.random.default_rng(5)
+    xs, thetas = _random_states(rng, 7)
+    S = rng.normal(0.0, 0.5, (7, 6, 3))
+    cases = [
+        (xs[0], S[0], THETA),  # one particle, 1-D x
+        (xs, S, thetas),  # per-particle theta
+        (np.stack([xs, xs]), np.stack([S, S]), THETA),  # (2, 7, 6) stack
+    ]
+    for x, S0, theta in cases:
+        np.testing.assert_array_equal(
+            pendulum.step(x, theta, FRAME_DT), pendulum._step_numpy(x, theta, FRAME_DT)
+        )
+        for a, b in zip(
+            pendulum.step_with_sensitivity(x, S0, theta, FRAME_DT),
+            pendulum._step_with_sensitivity_numpy(x, S0, theta, FRAME_DT),
+            strict=True,
+        ):
+            np.testing.assert_array_equal(a, b)
+    assert kernel_calls == []
+    # (N, 6) with shared theta takes the kernels, also with one S (6, 3) broadcast to all.
+    x_next = pendulum.step(xs, THETA, FRAME_DT)
+    np.testing.assert_array_equal(
+        pendulum.step_with_sensitivity(xs, S[0], THETA, FRAME_DT)[0], x_next
+    )
+    np.testing.assert_allclose(
+        pendulum.step_with_sensitivity(xs, S[0], THETA, FRAME_DT)[1],
+        pendulum._step_with_sensitivity_numpy(xs, S[0], THETA, FRAME_DT)[1],
+        rtol=1e-12,
+        atol=1e-12,
+    )
+    assert kernel_calls == ["_step_kernel"] + ["_sensitivity_kernel"] * 2
+    with pytest.raises(ValueError, match="do not broadcast"):
+        pendulum.step_with_sensitivity(xs, S[:3], THETA, FRAME_DT)
+
+
+def test_kernel_inputs_are_normalised_to_one_signature():
+    rng = np.random.default_rng(6)
+    xs, S, theta = _shared_theta_inputs(rng, 20)
+    x_ref, S_ref = pendulum.step_with_sensitivity(xs, S, theta, FRAME_DT)
+    read_only = xs.copy()
+    read_only.flags.writeable = False
+    odd_inputs = [
+        (np.asfortranarray(xs), np.asfortranarray(S), theta),
+        (read_only, S, theta),
+        (xs, S, np.repeat(theta, 2)[::2]),  # strided theta view
+        (xs.tolist(), S.tolist(), theta.tolist()),
+    ]
+    for x, S0, th in odd_inputs:
+        x_next, S_next = pendulum.step_with_sensitivity(x, S0, th, FRAME_DT)
+        np.testing.assert_array_equal(x_next, x_ref)
+        np.testing.assert_array_equal(S_next, S_ref)
+        np.testing.assert_array_equal(pendulum.step(x, th, FRAME_DT), x_ref)
+    assert len(pendulum._sensitivity_kernel.signatures) == 1
+    assert len(pendulum._step_kernel.signatures) == 1
+    assert pendulum.step(np.zeros((0, 6)), THETA, FRAME_DT).shape == (0, 6)
+
+
+def test_out_of_range_and_non_finite_particles_are_redone_by_numpy(kernel_calls):
+    rng = np.random.default_rng(7)
+    xs, S, theta = _shared_theta_inputs(rng, 40)
+    xs[3, 0] = 2e5  # beyond the kernel's sin/cos range
+    xs[11, 4] = np.nan
+    xs[12, 0] = np.inf
+    xs[20, 1] = np.pi / 2 - theta[1]  # cos Phi_y = 0 (to rounding): the model's singularity
+    redone = [3, 11, 12, 20]
+    with np.errstate(all="ignore"):
+        x_nb, S_nb = pendulum.step_with_sensitivity(xs, S, theta, FRAME_DT)
+        x_np, S_np = pendulum._step_with_sensitivity_numpy(xs, S, theta, FRAME_DT)
+        x_state = pendulum.step(xs, theta, FRAME_DT)
+    np.testing.assert_array_equal(x_nb[redone], x_np[redone])
+    np.testing.assert_array_equal(S_nb[redone], S_np[redone])
+    np.testing.assert_array_equal(x_state, x_nb)
+    assert not np.isfinite(x_nb[[11, 12, 20]]).all(axis=1).any()
+    np.testing.assert_allclose(x_nb, x_np, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(S_nb, S_np, rtol=1e-12, atol=1e-12)
+    assert kernel_calls == ["_sensitivity_kernel", "_step_kernel"]
+
+
+def test_parallel_kernels_equal_serial(monkeypatch, kernel_calls):
+    rng = np.random.default_rng(8)
+    xs, S, theta = _shared_theta_inputs(rng, 1000)
+
+    def run():
+        return *pendulum.step_with_sensitivity(xs, S, theta, FRAME_DT), pendulum.step(
+            xs, theta, FRAME_DT
+        )
+
+    serial = run()
+    monkeypatch.setattr(pendulum, "PARALLEL_MIN_PARTICLES", 100)
+    for a, b in zip(serial, run(), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert kernel_calls[2:] == ["_sensitivity_kernel_parallel", "_step_kernel_parallel"]
+
+
+def test_kernel_sincos_is_within_2_ulp_of_libm():
+    rng = np.random.default_rng(9)
+    k = np.arange(-40.0, 41.0)
+    args = np.concatenate(
+        [
+            rng.uniform(-np.pi / 4, np.pi / 4, 500),
+            rng.uniform(-10.0, 10.0, 1000),
+            rng.uniform(-1e5, 1e5, 500),  # up to the kernel's range limit
+            k * (np.pi / 2),  # quadrant boundaries, where the argument reduction cancels
+            k * (np.pi / 2) + 1e-9,
+            [0.0, 1e-300, np.pi / 4, -np.pi / 4],
+        ]
+    )
+    ours = np.array([pendulum._nb_sincos(a) for a in args])
+    libm = np.array([(math.sin(a), math.cos(a)) for a in args])
+    np.testing.assert_array_less(np.abs(ours - libm), 2.01 * np.spacing(np.abs(libm)))
+
+
+def test_warm_up_compiles_all_kernels():
+    pendulum.warm_up()
+    for name in KERNELS:
+        assert getattr(pendulum, name).signatures, name

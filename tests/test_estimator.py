@@ -1,0 +1,134 @@
+"""The particle-filter estimator on frames rendered by the simulated world (issue: estimator).
+
+The convergence tests run the world (robot at home, trolley at rest with a load / swinging) with
+the estimator as the system under test, on the full 1024 x 768 cameras.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from drake_swing.camera_source import CameraFrame
+from drake_swing.estimator import (
+    EstimatorSetup,
+    EstimatorState,
+    ParticleFilterEstimator,
+    estimator_step,
+)
+from drake_swing.experiment import EXPERIMENTS, theta_true
+from drake_swing.scenario import load_scenario
+from drake_swing.station import build_world
+
+
+def _setup(scenario, world):
+    return EstimatorSetup.create(scenario.estimator, world.geometry.segments_B,
+                                 scenario.trolley.p_WP,
+                                 [world.cameras[c.name] for c in scenario.cameras],
+                                 scenario.random_seed)
+
+
+def _run(experiment: str, duration: float) -> dict:
+    scenario = load_scenario(EXPERIMENTS[experiment],
+                             f"estimator: {{cutoff_s: {duration}}}")
+    world = build_world(scenario)
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("world", world.diagram)
+    hold = builder.AddSystem(ConstantVectorSource(np.radians(scenario.robot.home_q_deg)))
+    builder.Connect(hold.get_output_port(), world.diagram.GetInputPort("q_desired"))
+    dut = builder.AddNamedSystem("dut", ParticleFilterEstimator(
+        _setup(scenario, world), scenario.simulation.time_step_s))
+    builder.Connect(world.diagram.GetOutputPort("camera_frame"), dut.get_input_port(0))
+    log = LogVectorOutput(world.diagram.GetOutputPort("trolley_state"), builder, 0.001)
+    simulator = Simulator(builder.Build())
+    world.set_initial_conditions(simulator.get_mutable_context(), scenario)
+    context = dut.GetMyContextFromRoot(simulator.get_context())
+    rows, last = [], -1
+    for t in np.arange(0.01, duration + 1e-9, 0.01):
+        simulator.AdvanceTo(t)
+        s = dut.estimator_state(context)
+        if s.last_seq != last:
+            last = s.last_seq
+            rows.append(np.r_[s.t_frame, s.x_hat, s.filter.theta, s.compute_ms])
+    rows = np.array(rows)
+    truth_log = log.FindLog(simulator.get_context())
+    truth = np.stack([np.interp(rows[:, 0], truth_log.sample_times(), truth_log.data()[i])
+                      for i in range(6)], 1)
+    return {"t": rows[:, 0], "x_hat": rows[:, 1:7], "theta": rows[:, 7:10], "truth": truth,
+            "theta_true": theta_true(world, scenario), "ms": rows[:, 10]}
+
+
+@pytest.fixture(scope="module")
+def stationary():
+    return _run("stationary", 10.0)
+
+
+@pytest.fixture(scope="module")
+def moving():
+    return _run("moving", 20.0)
+
+
+def _rmse_deg(run, after):
+    m = run["t"] > after
+    return np.degrees(np.sqrt(np.mean((run["x_hat"][m, :3] - run["truth"][m, :3]) ** 2, 0)))
+
+
+def test_stationary_offsets_within_0p1_deg_in_10_s(stationary):
+    theta, truth = stationary["theta"][-1], stationary["theta_true"]
+    error_deg = np.degrees(np.abs(theta[:2] - truth[:2]))
+    print(f"theta1, theta2 error {error_deg.round(4)} deg; angle RMSE after 5 s "
+          f"{_rmse_deg(stationary, 5.0).round(4)} deg")
+    assert np.all(error_deg < 0.1)
+    assert np.all(_rmse_deg(stationary, 5.0)[:2] < 0.1)
+
+
+def test_moving_length_within_2_percent_in_20_s(moving):
+    theta3, L_eq = moving["theta"][-1, 2], moving["theta_true"][2]
+    print(f"theta3 {theta3:.4f} m vs L_eq {L_eq:.4f} m ({100 * (theta3 / L_eq - 1):+.2f} %); "
+          f"angle RMSE after 10 s {_rmse_deg(moving, 10.0).round(4)} deg")
+    assert abs(theta3 / L_eq - 1.0) < 0.02
+    assert np.all(_rmse_deg(moving, 10.0)[:2] < 0.2)
+
+
+def test_every_frame_is_processed_once(moving):
+    assert np.all(np.diff(moving["t"]) > 0)
+    assert 20.0 * 35 * 0.95 < len(moving["t"]) <= 20.0 * 35 + 2
+
+
+def _synthetic():
+    scenario = load_scenario(scenario_text="estimator: {num_particles: 200, init_rounds: 0}")
+    world = build_world(scenario)
+    return scenario, _setup(scenario, world)
+
+
+def test_a_frame_without_images_only_propagates():
+    scenario, setup = _synthetic()
+    empty = CameraFrame(0, 0.0, 0.01, ("camera_left", "camera_right"), (None, None))
+    state = estimator_step(setup, EstimatorState(), empty)
+    spread0 = state.spread.copy()
+    state = estimator_step(setup, state, dataclasses.replace(empty, seq=1, t_acquired=0.0286))
+    # No information: the weights stay uniform and the cloud only spreads.
+    assert state.ess == pytest.approx(200.0)
+    assert np.all(state.spread[:3] >= spread0[:3] * 0.95)
+
+
+def test_frames_out_of_order_and_gaps():
+    scenario, setup = _synthetic()
+    empty = CameraFrame(0, 0.0, 0.01, ("camera_left", "camera_right"), (None, None))
+    state = estimator_step(setup, EstimatorState(), empty)
+    state = estimator_step(setup, state, dataclasses.replace(empty, seq=3, t_acquired=0.1))
+    assert state.skipped == 2 and state.processed == 2
+    with pytest.raises(ValueError, match="not after the previous one"):
+        estimator_step(setup, state, dataclasses.replace(empty, seq=4, t_acquired=0.1))
+
+
+def test_outputs_before_the_first_frame():
+    scenario, setup = _synthetic()
+    dut = ParticleFilterEstimator(setup, 0.001)
+    context = dut.CreateDefaultContext()
+    dut.get_input_port(0).FixValue(context, None)
+    assert np.isnan(dut.GetOutputPort("t_hat").Eval(context)[0])
+    np.testing.assert_allclose(dut.GetOutputPort("theta").Eval(context), setup.theta_initial)

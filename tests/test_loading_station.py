@@ -1,0 +1,73 @@
+"""The closed loop of Figure 3 around the simulated world: a few seconds on small images."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from drake_swing.experiment import EXPERIMENTS
+from drake_swing.loading_station import build_loading_station, make_control_plant, tool_pose
+from drake_swing.scenario import load_scenario
+from drake_swing.station import TOOL_FRAME, build_world
+
+SMALL = """
+cameras:
+  - {name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 256,
+     height: 192, focal_px: [275.0, 275.0], principal_point_px: [127.5, 95.5]}
+  - {name: camera_right, p_WC: [1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 256,
+     height: 192, focal_px: [275.0, 275.0], principal_point_px: [127.5, 95.5]}
+estimator: {cutoff_s: 3.0, num_particles: 500}
+program: {start_s: 3.0, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}
+"""
+
+
+@pytest.fixture(scope="module")
+def swinging_run():
+    scenario = load_scenario(EXPERIMENTS["moving"], SMALL)
+    world = build_world(scenario)
+    station = build_loading_station(scenario, world.diagram,
+                                    [world.cameras[c.name] for c in scenario.cameras],
+                                    world.geometry)
+    simulator = Simulator(station.diagram)
+    context = simulator.get_mutable_context()
+    world.set_initial_conditions(context, scenario)
+    station.set_initial_conditions(context, scenario)
+    wc = station.world.GetMyContextFromRoot(context)
+    tc = station.trajectory.GetMyContextFromRoot(context)
+    plant_context = world.plant.GetMyContextFromRoot(context)
+    tool = world.plant.GetFrameByName(TOOL_FRAME)
+    program = station.program
+    rows = []
+    for t in np.arange(0.008, 8.0, 0.008):
+        simulator.AdvanceTo(t)
+        X_WB = station.world.GetOutputPort("X_WB").Eval(wc)
+        p_BE = X_WB.inverse() @ tool.CalcPoseInWorld(plant_context).translation()
+        start = station.trajectory.X_BE_start(tc)
+        reference = (program.program.X_BE(t - program.start_s, start, program.T1, program.T2)
+                     .translation() if start is not None else p_BE)
+        rows.append(np.r_[t, p_BE, reference, station.world.GetOutputPort("trolley_state")
+                          .Eval(wc)[:3]])
+    return np.array(rows), station, scenario
+
+
+def test_tool_follows_the_swinging_trolley(swinging_run):
+    rows, _, _ = swinging_run
+    t = rows[:, 0]
+    tracking = (t > 5.0) & (t < 7.5)  # end of the approach and the start of step 4
+    error = np.linalg.norm(rows[tracking, 1:4] - rows[tracking, 4:7], axis=1) * 1e3
+    swing = np.degrees(np.ptp(rows[tracking, 8]))
+    print(f"tool error in B: rms {np.sqrt(np.mean(error**2)):.2f} mm, max {error.max():.2f} mm; "
+          f"trolley swing {swing:.2f} deg peak to peak")
+    assert swing > 3.0, "the trolley must be swinging for this test to mean anything"
+    # A tool standing still would be off by centimetres in B: 8 deg at the hook is ~7 cm.
+    assert error.max() < 6.0  # the paper's loading tolerance, on 256 x 192 images
+
+
+def test_control_plant_matches_the_world_robot():
+    scenario = load_scenario()
+    world = build_world(scenario)
+    q = np.radians(scenario.robot.home_q_deg)
+    context = world.plant.CreateDefaultContext()
+    world.plant.SetPositions(context, world.robot, q)
+    X_world = world.plant.GetFrameByName(TOOL_FRAME).CalcPoseInWorld(context)
+    X_control = tool_pose(make_control_plant(scenario), q)
+    np.testing.assert_allclose(X_control.GetAsMatrix4(), X_world.GetAsMatrix4(), atol=1e-12)
