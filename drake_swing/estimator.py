@@ -54,7 +54,7 @@ class EstimatorSetup:
         obs = ObservationConfig(lambda_px=config.lambda_px,
                                 samples_per_segment=config.samples_per_segment,
                                 sides=config.sides, contrast_cap=config.contrast_cap_grey**2,
-                                temperature=config.temperature)
+                                temperature=config.temperature, blur_px=config.blur_px)
         return EstimatorSetup(config, ObservationModel(segments_B, p_WP, cameras, obs),
                               random_seed)
 
@@ -129,8 +129,9 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
     start = time.perf_counter()
     skipped = state.skipped + max(0, frame.seq - state.last_seq - 1) if state.last_seq >= 0 \
         else state.skipped
+    images = setup.observation.prepare(frame.images)
     if state.filter is None:
-        filt = initialise(setup, frame.images)
+        filt = initialise(setup, images)
         info_mean, info_cov, ess = (np.mean(filt.particles, 0), np.cov(filt.particles.T),
                                     float(filt.particles.shape[0]))
     else:
@@ -141,7 +142,7 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
         ascent = setup.ascent() if frame.t_acquired <= setup.config.cutoff_s else None
         cfg = smc.FilterConfig(resample_threshold=setup.config.resample_threshold,
                                score=setup.config.score)
-        filt, info = smc.filter_step(state.filter, frame.images, setup.model(dt),
+        filt, info = smc.filter_step(state.filter, images, setup.model(dt),
                                      setup.rng(frame.seq + 1), cfg, ascent)
         info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
     return replace(state, filter=filt, last_seq=frame.seq, t_frame=frame.t_acquired,

@@ -139,6 +139,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numba import float64, int64, njit, prange, uint64
 
@@ -158,6 +159,10 @@ class ObservationConfig:
     contrast_cap: float = 150.0**2  # robust cap on each squared difference, grey levels^2
     temperature: float = DEFAULT_TEMPERATURE  # log g = score / T, grey levels^2
     min_visible_fraction: float = 0.25  # below this share of the best particle's samples, shrink
+    # Box blur (pixels, odd; 0 or 1 = none) applied once per frame by `ObservationModel.prepare`:
+    # a rendered 8 mm bar is a flat-bottomed ~4 px dip, whose centre sample does not change for
+    # +-1.5 px; the blur makes the profile peaked, so the score has sub-pixel resolution.
+    blur_px: int = 0
     # prange over particle blocks on numba's thread pool. Off by default: on 2 cores shared with
     # the simulator it does not pay (benchmarks/bench_observation.py).
     parallel: bool = False
@@ -175,6 +180,10 @@ class ObservationConfig:
             raise ValueError(f"contrast_cap must be > 0 (inf: no cap), got {self.contrast_cap!r}")
         if not (np.isfinite(self.temperature) and self.temperature > 0):
             raise ValueError(f"temperature must be a positive number, got {self.temperature!r}")
+        if int(self.blur_px) != self.blur_px or self.blur_px < 0 or (
+                self.blur_px > 1 and self.blur_px % 2 == 0):
+            raise ValueError(f"blur_px must be 0, 1 or an odd number of pixels, got "
+                             f"{self.blur_px!r}")
         if not 0.0 <= self.min_visible_fraction <= 1.0:
             raise ValueError(f"min_visible_fraction must be in [0, 1], "
                              f"got {self.min_visible_fraction!r}")
@@ -544,6 +553,13 @@ class ObservationModel:
         present, views = _check_images(self.cameras, images)
         return _run(_array(phi, "phi", (None, 3)), self.points_B, self.segments_B,
                     self._M[present], self._b[present], views, self.config)
+
+    def prepare(self, images: Sequence[np.ndarray | None]) -> tuple[np.ndarray | None, ...]:
+        """The frame's images as the model scores them (blurred by `blur_px`); once per frame."""
+        k = self.config.blur_px
+        if k <= 1:
+            return tuple(images)
+        return tuple(None if image is None else cv2.blur(image, (k, k)) for image in images)
 
     def log_likelihood(self, phi: np.ndarray, images: Sequence[np.ndarray | None]
                        ) -> np.ndarray:

@@ -66,15 +66,18 @@ estimator:
   prior_rates_std_deg_s: [10.0, 10.0, 3.0]
   init_rounds: 6
   theta_initial: [0.0, 0.0, 0.70]   # theta1 deg, theta2 deg, theta3 m
-  gain: [1.0e-4, 1.0e-4, 1.0e-3]    # diagonal of Gamma, eq. 7-8
-  theta_min: [-20.0, -20.0, 0.2]
-  theta_max: [20.0, 20.0, 3.0]
+  gain: [1.0e-4, 1.0e-4, 1.0e-2]    # diagonal of Gamma, eq. 7-8
+  # theta3 is bounded by the trolley's size (pivot to bottom bar: 1.2 m); at rest it is not
+  # identifiable and would drift (paper 5.3), slowing theta1, theta2.
+  theta_min: [-20.0, -20.0, 0.3]
+  theta_max: [20.0, 20.0, 1.3]
   cutoff_s: 10.0
   lambda_px: 5.0
   samples_per_segment: 8
   sides: 2
-  temperature: 10.0                 # grey levels^2 (measured: drake_swing.estimator)
-  contrast_cap_grey: 60.0
+  temperature: 100.0                # grey levels^2, chosen on replayed rendered frames
+  contrast_cap_grey: 150.0
+  blur_px: 3
 
 # The robot-rate blocks of Figure 3.
 control:
