@@ -17,12 +17,15 @@ def _add_scenario_args(parser: argparse.ArgumentParser) -> None:
 def _simulate(args: argparse.Namespace) -> int:
     from drake_swing.experiment import EXPERIMENTS, run, summary_table
 
+    if args.jobs < 1:
+        raise ScenarioError(f"--jobs {args.jobs}: must be >= 1")
     names = list(EXPERIMENTS) if args.experiment == "both" else [args.experiment]
     for name in names:  # validate every overlay before the first long run
         files = [EXPERIMENTS[name]] + ([args.scenario] if args.scenario else [])
         load_scenario(files, args.scenario_text)
     document = run(names, args.scenario, args.scenario_text, args.output,
-                   progress=not args.no_progress, record_meshcat=not args.no_meshcat)
+                   progress=not args.no_progress, record_meshcat=not args.no_meshcat,
+                   jobs=args.jobs)
     print(summary_table(document))
     print(f"results in {args.output}/")
     return 0 if all(m["loading_ok"] for m in document["experiments"].values()) else 1
@@ -71,6 +74,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="directory for metrics, logs, plots (default: results/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-meshcat", action="store_true", help="skip the Meshcat recording")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="experiments run in parallel processes (default 2: one per core)")
     p.set_defaults(func=_simulate)
 
     p = sub.add_parser("world", help="the simulated world alone: robot at home, trolley swinging")

@@ -240,16 +240,35 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
     )
 
 
+def _run_one(name: str, scenario_file: Path | None, scenario_text: str | None, output: Path,
+             progress: bool, record_meshcat: bool) -> dict:
+    # The user's overlays apply on top of the experiment's built-in scenario.
+    files = [EXPERIMENTS[name]] + ([scenario_file] if scenario_file is not None else [])
+    metrics, _ = run_experiment(name, load_scenario(files, scenario_text), output, progress,
+                                record_meshcat)
+    return asdict(metrics)
+
+
 def run(experiments: list[str], scenario_file: Path | None, scenario_text: str | None,
-        output: Path, progress: bool = True, record_meshcat: bool = True) -> dict:
-    """Runs the named experiments; writes output/metrics.json and returns its content."""
-    results = {}
-    for name in experiments:
-        # The user's overlays apply on top of the experiment's built-in scenario.
-        files = [EXPERIMENTS[name]] + ([scenario_file] if scenario_file is not None else [])
-        scenario = load_scenario(files, scenario_text)
-        metrics, _ = run_experiment(name, scenario, output, progress, record_meshcat)
-        results[name] = asdict(metrics)
+        output: Path, progress: bool = True, record_meshcat: bool = True, jobs: int = 1
+        ) -> dict:
+    """Runs the named experiments (in `jobs` processes); writes output/metrics.json.
+
+    The experiments are independent simulations, so on a 2-core machine two run side by side
+    in about the time of one. Each process has its own numba and VTK state.
+    """
+    args = [(name, scenario_file, scenario_text, output, progress, record_meshcat)
+            for name in experiments]
+    if jobs > 1 and len(experiments) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(jobs, len(args)), mp_context=context) as pool:
+            results = dict(zip(experiments, pool.map(_run_one, *zip(*args, strict=True)),
+                               strict=True))
+    else:
+        results = {name: _run_one(*a) for name, a in zip(experiments, args, strict=True)}
     document = {"experiments": results}
     output.mkdir(parents=True, exist_ok=True)
     (output / "metrics.json").write_text(json.dumps(document, indent=2))

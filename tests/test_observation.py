@@ -316,3 +316,28 @@ def test_bad_configuration_and_log_likelihood_input_are_rejected():
         log_likelihood(np.zeros((3, 1)), np.zeros((3, 1), int))
     with pytest.raises(ValueError, match="samples_per_segment"):
         sample_points(np.zeros((2, 2, 3)), 2.5)
+
+
+def test_blur_makes_the_bar_profile_peaked_and_is_validated():
+    from drake_swing.observation import ObservationConfig, ObservationModel
+    from drake_swing.scenario import load_scenario
+    from drake_swing.station import camera_model
+    from drake_swing.trolley import load_geometry
+
+    with pytest.raises(ValueError, match="blur_px"):
+        ObservationConfig(blur_px=4)
+    scenario = load_scenario()
+    cameras = [camera_model(c) for c in scenario.cameras]
+    model = ObservationModel(load_geometry().segments_B, scenario.trolley.p_WP, cameras,
+                             ObservationConfig(blur_px=5))
+    image = np.full((768, 1024), 200, np.uint8)
+    image[:, 500:504] = 40  # a 4 px bar: flat-bottomed
+    blurred, missing = model.prepare([image, None])
+    assert missing is None
+    row = blurred[300].astype(int)
+    # The blurred dip has a single minimum between the bar's two centre columns.
+    assert row[501] == row[502] == row.min()
+    assert row[500] > row[501] and row[503] > row[502] and row[499] > row[500]
+    assert model.prepare([image, None])[0] is not image
+    unblurred = ObservationModel(load_geometry().segments_B, scenario.trolley.p_WP, cameras)
+    assert unblurred.prepare([image, None])[0] is image
