@@ -87,8 +87,6 @@ class CartesianFilter(LeafSystem):
             raise ValueError(f"CartesianFilter: position_gain = {position_gain} must be > 0 1/s")
         self._period = period_s
         self._gain = position_gain
-        # Used through calculate(), which keeps nothing between calls: state stays in the Context.
-        self._ruckig = ruckig.Ruckig(6)
         self._v_max, self._a_max, self._j_max = limits.vectors()
         self.DeclareAbstractInputPort("X_WE_desired", AbstractValue.Make(RigidTransform()))
         self.DeclareVectorInputPort("V_WE_desired", 6)
@@ -134,7 +132,9 @@ class CartesianFilter(LeafSystem):
         inp.max_acceleration, inp.max_jerk = self._a_max.tolist(), self._j_max.tolist()
         inp.synchronization = ruckig.Synchronization.No
         trajectory = ruckig.Trajectory(6)
-        result = self._ruckig.calculate(inp, trajectory)
+        # A fresh calculator per period: ruckig then holds nothing between calls (the state is
+        # in the Context), and no binding object outlives the diagram.
+        result = ruckig.Ruckig(6).calculate(inp, trajectory)
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             raise RuntimeError(f"CartesianFilter: ruckig failed ({result}) at t = "
                                f"{context.get_time():.3f} s for target {c_desired}")
