@@ -26,9 +26,9 @@ from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import Simulator
 from tqdm import tqdm
 
-from drake_swing.loading_station import LoadingStation, build_loading_station
+from drake_swing.loading_station import LoadingStation, simulated_station
 from drake_swing.scenario import EXAMPLES_DIR, Scenario, load_scenario
-from drake_swing.station import TOOL_FRAME, World, build_world
+from drake_swing.station import TOOL_FRAME, World
 
 EXPERIMENTS = {"stationary": EXAMPLES_DIR / "stationary.yaml",
                "moving": EXAMPLES_DIR / "moving.yaml"}
@@ -106,15 +106,7 @@ class _Contacts:
 def run_experiment(name: str, scenario: Scenario, output: Path | None, progress: bool = True,
                    record_meshcat: bool = True) -> tuple[Metrics, dict]:
     meshcat = Meshcat(MeshcatParams(host="localhost")) if record_meshcat else None
-    world = build_world(scenario, meshcat)
-    station = build_loading_station(scenario, world.diagram,
-                                    [world.cameras[c.name] for c in scenario.cameras],
-                                    world.geometry)
-    simulator = Simulator(station.diagram)
-    context = simulator.get_mutable_context()
-    world.set_initial_conditions(context, scenario)
-    station.set_initial_conditions(context, scenario)
-    simulator.set_target_realtime_rate(scenario.simulation.realtime_rate)
+    world, station, simulator = simulated_station(scenario, meshcat)
     simulator.Initialize()
     if meshcat is not None:
         meshcat.StartRecording(frames_per_second=30.0, set_visualizations_while_recording=False)

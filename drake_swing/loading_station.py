@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
 from pydrake.multibody.inverse_kinematics import (
     DifferentialInverseKinematicsIntegrator,
@@ -20,6 +21,7 @@ from pydrake.multibody.inverse_kinematics import (
 )
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 
@@ -29,7 +31,7 @@ from drake_swing.estimator import EstimatorSetup, ParticleFilterEstimator
 from drake_swing.paths import add_package
 from drake_swing.predictor import Predictor
 from drake_swing.scenario import Scenario
-from drake_swing.station import TOOL_FRAME, UR5_BASE, UR5_URL, robot_base_pose
+from drake_swing.station import TOOL_FRAME, UR5_BASE, UR5_URL, World, robot_base_pose
 from drake_swing.trajectory import LoadingProgram
 from drake_swing.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
 from drake_swing.trolley import TrolleyGeometry
@@ -128,3 +130,20 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     diagram.set_name("loading_station")
     return LoadingStation(diagram, world, estimator, predictor, trajectory, cartesian, ik, plant,
                           program)
+
+
+def simulated_station(scenario: Scenario, meshcat: Meshcat | None = None
+                      ) -> tuple[World, LoadingStation, Simulator]:
+    """The loading station around the simulated world, in a Simulator at its initial state."""
+    from drake_swing.station import build_world
+
+    world = build_world(scenario, meshcat)
+    station = build_loading_station(scenario, world.diagram,
+                                    [world.cameras[c.name] for c in scenario.cameras],
+                                    world.geometry)
+    simulator = Simulator(station.diagram)
+    context = simulator.get_mutable_context()
+    world.set_initial_conditions(context, scenario)
+    station.set_initial_conditions(context, scenario)
+    simulator.set_target_realtime_rate(scenario.simulation.realtime_rate)
+    return world, station, simulator

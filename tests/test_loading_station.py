@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
 
 from drake_swing.experiment import EXPERIMENTS
-from drake_swing.loading_station import build_loading_station, make_control_plant, tool_pose
+from drake_swing.loading_station import make_control_plant, simulated_station, tool_pose
 from drake_swing.scenario import load_scenario
 from drake_swing.station import TOOL_FRAME, build_world
 
@@ -23,14 +22,8 @@ program: {start_s: 3.0, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}
 @pytest.fixture(scope="module")
 def swinging_run():
     scenario = load_scenario(EXPERIMENTS["moving"], SMALL)
-    world = build_world(scenario)
-    station = build_loading_station(scenario, world.diagram,
-                                    [world.cameras[c.name] for c in scenario.cameras],
-                                    world.geometry)
-    simulator = Simulator(station.diagram)
+    world, station, simulator = simulated_station(scenario)
     context = simulator.get_mutable_context()
-    world.set_initial_conditions(context, scenario)
-    station.set_initial_conditions(context, scenario)
     wc = station.world.GetMyContextFromRoot(context)
     tc = station.trajectory.GetMyContextFromRoot(context)
     plant_context = world.plant.GetMyContextFromRoot(context)
