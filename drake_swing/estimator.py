@@ -83,7 +83,8 @@ class EstimatorSetup:
 
     def ascent(self) -> smc.OnlineGradient:
         lower, upper = self.theta_bounds
-        return smc.OnlineGradient(np.diag(self.config.gain), lower=lower, upper=upper)
+        return smc.OnlineGradient(np.diag(self.config.gain), lower=lower, upper=upper,
+                                  decay=self.config.gain_decay)
 
 
 @dataclass(frozen=True)

@@ -107,6 +107,7 @@ class EstimatorConfig:
     init_rounds: int = -1  # annealed search rounds on the first frame
     theta_initial: list[float] = field(default_factory=list)  # theta1 deg, theta2 deg, theta3 m
     gain: list[float] = field(default_factory=list)  # diag of Gamma (eq. 7, 8): rad^2, rad^2, m^2
+    gain_decay: float = NAN  # Gamma_k = Gamma k^-decay (0: the paper's constant gain)
     theta_min: list[float] = field(default_factory=list)  # deg, deg, m
     theta_max: list[float] = field(default_factory=list)
     cutoff_s: float = NAN  # theta is frozen for frames acquired after this time (eq. 7)
@@ -380,6 +381,8 @@ def _validate_estimator(e: EstimatorConfig) -> None:
         _check(all(v > 0 for v in getattr(e, name)), k + name, getattr(e, name),
                "every value must be > 0")
     _check(all(g >= 0 for g in e.gain), k + "gain", e.gain, "must be >= 0 (0 fixes a parameter)")
+    _check(0 <= e.gain_decay <= 1, k + "gain_decay", e.gain_decay,
+           "must be in [0, 1] (0: constant gain, eq. 7)")
     _check(all(lo < hi for lo, hi in zip(e.theta_min, e.theta_max, strict=True))
            and e.theta_min[2] > 0, k + "theta_min/theta_max", [e.theta_min, e.theta_max],
            "need theta_min < theta_max and a positive minimum length theta_min[2]")

@@ -67,6 +67,7 @@ estimator:
   init_rounds: 6
   theta_initial: [0.0, 0.0, 0.70]   # theta1 deg, theta2 deg, theta3 m
   gain: [1.0e-4, 1.0e-4, 1.0e-2]    # diagonal of Gamma, eq. 7-8
+  gain_decay: 0.0                   # Gamma_k = Gamma k^-decay; 0 is the paper's constant gain
   # theta3 is bounded by the trolley's size (pivot to bottom bar: 1.2 m); at rest it is not
   # identifiable and would drift (paper 5.3), slowing theta1, theta2.
   theta_min: [-20.0, -20.0, 0.3]

@@ -65,6 +65,11 @@ def test_load_null_removes_a_load():
     ("cameras: []", r"cameras .* at least one camera"),
     ("simulation: {time_step_s: 0.01}", r"simulation\.time_step_s"),
     (": :", r"--scenario_text: not valid YAML"),
+    ("estimator: {gain_decay: 2.0}", r"estimator\.gain_decay"),
+    ("estimator: {score: fast}", r"estimator\.score"),
+    ("estimator: {theta_initial: [0.0, 0.0, 2.0]}", r"estimator\.theta_initial"),
+    ("control: {filter_max_jerk: [400.0]}", r"control\.filter_max_jerk"),
+    ("program: {hook: \"\"}", r"program\.hook"),
 ])
 def test_bad_values_name_the_key(text, message):
     with pytest.raises(ScenarioError, match=message):
