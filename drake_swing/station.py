@@ -77,6 +77,7 @@ RENDERER = "vtk"
 LOAD_BODY = "load"
 BACKGROUND_RGB = (0.82, 0.84, 0.86)
 PEDESTAL_RADIUS = 0.08
+RENDER_PIXEL_OFFSET = 0.5  # OpenCV principal point + this = Drake CameraInfo's (see _add_camera)
 
 
 def camera_model(config: CameraConfig) -> PinholeCamera:
@@ -191,7 +192,11 @@ def _add_robot(plant: MultibodyPlant, parser: Parser, scenario: Scenario) -> Mod
 
 def _add_camera(builder: DiagramBuilder, scene_graph, config: CameraConfig) -> RgbdSensor:
     fx, fy = config.focal_px
-    cx, cy = config.principal_point_px
+    # The scenario's principal point is in OpenCV's pixel convention (integers at pixel
+    # centres, drake_swing.camera). Drake 1.51's VTK renderer puts integers at pixel corners:
+    # an image rendered with CameraInfo cx shows the optical axis at cx - 0.5 in OpenCV
+    # coordinates (measured: tests/test_station.py and the chessboard calibration).
+    cx, cy = (c + RENDER_PIXEL_OFFSET for c in config.principal_point_px)
     core = RenderCameraCore(RENDERER, CameraInfo(config.width, config.height, fx, fy, cx, cy),
                             ClippingRange(0.05, 20.0), RigidTransform())
     X_WC = RigidTransform(RotationMatrix(look_at(config.p_WC, config.p_WT)), config.p_WC)

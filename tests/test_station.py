@@ -110,6 +110,8 @@ def test_rendered_bars_lie_where_the_segment_model_projects_them():
     for name, offsets in _render_offsets(phi, phi).items():
         assert offsets.size >= 40, f"{name}: too few bar samples ({offsets.size})"
         assert np.max(np.abs(offsets)) <= 1.0, f"{name}: {np.abs(offsets).max():.2f} px"
+        # No systematic offset either: the renderer's pixel convention is accounted for.
+        assert abs(np.mean(offsets)) < 0.1, f"{name}: mean offset {np.mean(offsets):+.3f} px"
         print(f"{name}: {offsets.size} samples, max |offset| {np.abs(offsets).max():.3f} px, "
               f"mean {offsets.mean():+.3f} px")
 
