@@ -30,7 +30,7 @@ from drake_swing.cartesian_filter import CartesianFilter, MotionLimits
 from drake_swing.estimator import EstimatorSetup, ParticleFilterEstimator
 from drake_swing.paths import add_package
 from drake_swing.predictor import Predictor
-from drake_swing.scenario import Scenario
+from drake_swing.scenario import Scenario, ScenarioError
 from drake_swing.station import TOOL_FRAME, UR5_BASE, UR5_URL, World, robot_base_pose
 from drake_swing.trajectory import LoadingProgram
 from drake_swing.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
@@ -132,6 +132,20 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
                           program)
 
 
+def estimator_cameras(scenario: Scenario, ideal: dict[str, PinholeCamera]
+                      ) -> list[PinholeCamera]:
+    """The estimator's camera models: the calibration file if the scenario names one, else the
+    ideal models of the scenario cameras (`ideal`, by name)."""
+    if not scenario.estimator.camera_file:
+        return [ideal[c.name] for c in scenario.cameras]
+    from drake_swing.calibration import cameras_from_file
+
+    try:
+        return cameras_from_file(scenario.estimator.camera_file, scenario)
+    except ValueError as e:
+        raise ScenarioError(f"scenario key estimator.camera_file: {e}") from e
+
+
 def simulated_station(scenario: Scenario, meshcat: Meshcat | None = None
                       ) -> tuple[World, LoadingStation, Simulator]:
     """The loading station around the simulated world, in a Simulator at its initial state."""
@@ -139,8 +153,7 @@ def simulated_station(scenario: Scenario, meshcat: Meshcat | None = None
 
     world = build_world(scenario, meshcat)
     station = build_loading_station(scenario, world.diagram,
-                                    [world.cameras[c.name] for c in scenario.cameras],
-                                    world.geometry)
+                                    estimator_cameras(scenario, world.cameras), world.geometry)
     simulator = Simulator(station.diagram)
     context = simulator.get_mutable_context()
     world.set_initial_conditions(context, scenario)

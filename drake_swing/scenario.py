@@ -117,6 +117,7 @@ class EstimatorConfig:
     temperature: float = NAN  # grey levels^2: log g = contrast score / temperature
     contrast_cap_grey: float = NAN  # robust cap on each image difference
     blur_px: int = -1  # box blur of each image before scoring (0: none; odd pixels)
+    camera_file: str = "-"  # calibration from `drake-swing calibrate` ("": the ideal cameras)
 
 
 @dataclass
@@ -398,5 +399,7 @@ def _validate_estimator(e: EstimatorConfig) -> None:
     _check(e.temperature > 0, k + "temperature", e.temperature, "must be > 0 grey levels^2")
     _check(0 < e.contrast_cap_grey <= 255, k + "contrast_cap_grey", e.contrast_cap_grey,
            "must be in (0, 255] grey levels")
+    _check(e.camera_file == "" or Path(e.camera_file).is_file(), k + "camera_file",
+           e.camera_file, "must be \"\" (ideal cameras) or the file `drake-swing calibrate` wrote")
     _check(e.blur_px in (0, 1) or (1 < e.blur_px <= 15 and e.blur_px % 2 == 1), k + "blur_px",
            e.blur_px, "must be 0 (none) or an odd number of pixels up to 15")

@@ -79,6 +79,7 @@ estimator:
   temperature: 100.0                # grey levels^2, chosen on replayed rendered frames
   contrast_cap_grey: 150.0
   blur_px: 3
+  camera_file: ""                   # the calibration; "" uses the ideal scenario cameras
 
 # The robot-rate blocks of Figure 3.
 control:

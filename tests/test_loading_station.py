@@ -64,3 +64,31 @@ def test_control_plant_matches_the_world_robot():
     X_world = world.plant.GetFrameByName(TOOL_FRAME).CalcPoseInWorld(context)
     X_control = tool_pose(make_control_plant(scenario), q)
     np.testing.assert_allclose(X_control.GetAsMatrix4(), X_world.GetAsMatrix4(), atol=1e-12)
+
+
+def test_estimator_cameras_come_from_the_calibration_file(tmp_path):
+    import yaml
+
+    from drake_swing.loading_station import estimator_cameras
+    from drake_swing.scenario import ScenarioError
+    from drake_swing.station import camera_model
+
+    scenario = load_scenario()
+    ideal = {c.name: camera_model(c) for c in scenario.cameras}
+    assert estimator_cameras(scenario, ideal) == [ideal[c.name] for c in scenario.cameras]
+    entries = []
+    for c in scenario.cameras:
+        R_WC, p_WC = ideal[c.name].X_WC
+        entries.append({"name": c.name, "width": c.width, "height": c.height,
+                        "focal_px": [1105.0, 1104.0], "principal_point_px": [512.0, 384.0],
+                        "distortion": [0.0] * 5, "p_WC": p_WC.tolist(),
+                        "R_WC": R_WC.tolist()})
+    path = tmp_path / "cameras.yaml"
+    path.write_text(yaml.safe_dump({"cameras": entries}))
+    scenario.estimator.camera_file = str(path)
+    cameras = estimator_cameras(scenario, ideal)
+    np.testing.assert_allclose(cameras[0].K[0, 0], 1105.0)
+    np.testing.assert_allclose(cameras[1].R_CW, ideal["camera_right"].R_CW, atol=1e-12)
+    path.write_text("cameras: [{name: camera_left}]\n")
+    with pytest.raises(ScenarioError, match="estimator.camera_file"):
+        estimator_cameras(scenario, ideal)
