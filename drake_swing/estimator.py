@@ -178,10 +178,9 @@ class ParticleFilterEstimator(LeafSystem):
     def __init__(self, setup: EstimatorSetup, poll_period_s: float) -> None:
         super().__init__()
         self._setup = setup
+        # Compile (or load from numba's cache) every kernel now, not on the first live frame.
         setup.observation.warm_up()
-        pendulum_warm = getattr(pendulum, "warm_up", None)
-        if pendulum_warm is not None:
-            pendulum_warm()
+        pendulum.warm_up()
         self.DeclareAbstractInputPort("camera_frame", AbstractValue.Make(None))
         self._state = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)
