@@ -6,7 +6,9 @@
 The estimator runs at the camera rate (one step per frame), the predictor in continuous time,
 the trajectory source, filter and IK at the robot rate (125 Hz). `build_loading_station` takes
 any world that exports `q_desired` (in), `q_measured` and `camera_frame` (out): the simulated
-one of drake_swing.station, or the hardware one (drake_swing.hardware), with no other change.
+one of drake_swing.station, or the hardware one (drake_swing.hardware), with no other change;
+a world that also takes `t_hat` and `spread` (the hardware driver's watchdog) gets them from the
+estimator.
 """
 
 from dataclasses import dataclass
@@ -126,6 +128,10 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     no_feedback = builder.AddSystem(ConstantValueSource(AbstractValue.Make(False)))
     builder.Connect(no_feedback.get_output_port(), ik.GetInputPort("use_robot_state"))
     builder.Connect(ik.GetOutputPort("joint_positions"), world.GetInputPort("q_desired"))
+    # A hardware world watches the estimate (drake_swing.hardware.ur_driver's watchdog).
+    for name in ("t_hat", "spread"):
+        if world.HasInputPort(name):
+            builder.Connect(estimator.GetOutputPort(name), world.GetInputPort(name))
     diagram = builder.Build()
     diagram.set_name("loading_station")
     return LoadingStation(diagram, world, estimator, predictor, trajectory, cartesian, ik, plant,

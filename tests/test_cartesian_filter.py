@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from drake_swing.cartesian_filter import CartesianFilter, MotionLimits
 from drake_swing.trajectory import so3_log
@@ -30,10 +30,13 @@ class _Target(LeafSystem):
         self.DeclareVectorOutputPort("A", 6, lambda c, o: o.SetFromVector(fn_a(c.get_time())))
 
 
+def _zero(t):
+    return np.zeros(6)
+
+
 def _run(fn, duration, fn_v=None, fn_a=None):
     builder = DiagramBuilder()
-    zero = (lambda t: np.zeros(6))
-    source = builder.AddSystem(_Target(fn, fn_v or zero, fn_a or zero))
+    source = builder.AddSystem(_Target(fn, fn_v or _zero, fn_a or _zero))
     dut = builder.AddNamedSystem("dut", CartesianFilter(T, LIMITS, GAIN, X0))
     for i in range(3):
         builder.Connect(source.get_output_port(i), dut.get_input_port(i))

@@ -67,6 +67,8 @@ class ControllerInfo:
     host: str
     version: tuple[int, int, int, int]
     model: str | None  # None when the dashboard does not answer "get robot model"
+    robot_mode: str | None = None  # dashboard "robotmode", e.g. RUNNING
+    safety_mode: str | None = None  # dashboard "safetymode", e.g. NORMAL
 
 
 @dataclass(frozen=True)
@@ -133,19 +135,23 @@ def probe_controller(host: str, timeout_s: float = 1.0) -> ControllerInfo:
         raise UrConnectionError(
             f"UR controller at {where} is unreachable ({e or type(e).__name__}): check the "
             f"robot IP, that the controller is on and that RTDE is enabled") from e
-    model = None
+    answers: dict[str, str | None] = {}
     try:
         with socket.create_connection((host, DASHBOARD_PORT), timeout=timeout_s) as sock:
             lines = sock.makefile("r", encoding="utf-8", errors="replace")
             lines.readline()  # "Connected: Universal Robots Dashboard Server"
-            sock.sendall(b"get robot model\n")
-            reply = lines.readline().strip()
-            model = None if not reply or "could not understand" in reply else reply
+            for command in ("get robot model", "robotmode", "safetymode"):
+                sock.sendall(command.encode() + b"\n")
+                reply = lines.readline().strip()
+                # "Robotmode: RUNNING" -> "RUNNING"; unknown commands -> None
+                answers[command] = (None if not reply or "could not understand" in reply
+                                    else reply.split(": ", 1)[-1])
     except OSError as e:
         raise UrConnectionError(
             f"UR dashboard server at {host}:{DASHBOARD_PORT} does not answer ({e}); ur_rtde "
             f"needs it (is the robot in remote control?)") from e
-    return ControllerInfo(host, tuple(int(v) for v in version), model)
+    return ControllerInfo(host, tuple(int(v) for v in version), answers["get robot model"],
+                          answers["robotmode"], answers["safetymode"])
 
 
 # ---------------------------------------------------------------------------- the child
@@ -197,8 +203,23 @@ class _Server:
     def servo_stop(self, deceleration: float) -> bool:
         return bool(self.control.servoStop(deceleration))
 
-    def move_j(self, q: list[float], speed: float, acceleration: float) -> bool:
-        return bool(self.control.moveJ(q, speed, acceleration, False))
+    def move_j(self, q: list[float], speed: float, acceleration: float, timeout_s: float
+               ) -> bool:
+        """moveJ, asynchronous so that the RTDE watchdog can be kicked while the arm moves."""
+        if not self.control.moveJ(q, speed, acceleration, True):
+            return False
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.control.kickWatchdog()
+            state = self.read()
+            if not (state.receive_connected and state.program_running):
+                return False
+            error = max(abs(a - b) for a, b in zip(state.q, q, strict=True))
+            if error < 1e-4 and max(abs(v) for v in state.qd) < 1e-3:
+                return True
+            time.sleep(0.02)
+        self.control.stopJ(2.0)
+        raise TimeoutError(f"moveJ did not arrive within {timeout_s:.1f} s")
 
     def close(self) -> None:
         if self.control is not None:
@@ -265,6 +286,10 @@ class UrClient:
     @property
     def alive(self) -> bool:
         return self._process is not None and self._process.poll() is None
+
+    @property
+    def pid(self) -> int | None:
+        return self._process.pid if self._process is not None else None
 
     def start(self) -> None:
         if self._process is not None:

@@ -1,0 +1,178 @@
+"""`drake-swing run` end to end against the loopback UR emulator on 127.0.0.1.
+
+The emulator (its own process, ur_rtde's default ports) is started once for the module and
+starts at the scenario's home pose, as an operator would leave the robot. The loading station
+runs at realtime rate 1 on small images (128 x 96, focal length scaled with the size) and 200
+particles so that it stays near real time on a small machine.
+"""
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drake_swing.cli import main
+from drake_swing.hardware.ur_driver import UrDriverConfig
+from drake_swing.hardware.ur_emulator import DEFAULT_VERSION, Command
+from drake_swing.hardware.ur_emulator_process import UrEmulatorProcess
+from drake_swing.run import RunFailed, run
+from drake_swing.scenario import load_scenario
+
+HOST = "127.0.0.1"
+SMALL = ("{cameras: [{name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95],"
+         " width: 128, height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]},"
+         " {name: camera_right, p_WC: [1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95],"
+         " width: 128, height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]}],"
+         " estimator: {num_particles: 200}}")
+HOME = np.radians(load_scenario().robot.home_q_deg)
+
+
+@contextmanager
+def hard_timeout(seconds: float) -> Iterator[None]:
+    """TimeoutError after `seconds`, so an in-process run that hangs fails instead."""
+    def on_alarm(signum: int, frame: object) -> None:
+        raise TimeoutError(f"run() gave no result within {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def cli(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
+    """`drake-swing ARGS` in a fresh interpreter, as a user runs it."""
+    return subprocess.run([sys.executable, "-m", "drake_swing.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def emulator() -> Iterator[UrEmulatorProcess]:
+    with UrEmulatorProcess(host=HOST, q_initial=tuple(HOME)) as emu:
+        yield emu
+
+
+@pytest.fixture
+def emu(emulator: UrEmulatorProcess) -> Iterator[UrEmulatorProcess]:
+    emulator.resume_listening()
+    emulator.clear_protective_stop()
+    emulator.set_controller_version(*DEFAULT_VERSION)
+    emulator.call("set_q", tuple(HOME))
+    yield emulator
+
+
+@pytest.fixture(scope="module")
+def sim_run(emulator: UrEmulatorProcess, tmp_path_factory) -> dict:
+    """`drake-swing run --camera sim --duration 2 --record` and what the emulator saw."""
+    output = tmp_path_factory.mktemp("run")
+    before = emulator.call("command_counts")
+    programs = len(emulator.call("programs_received"))
+    start = time.monotonic()
+    result = cli("run", "--robot-ip", HOST, "--camera", "sim", "--duration", "2",
+                 "--scenario_text", SMALL, "--output", str(output), "--record")
+    return {"result": result, "wall": time.monotonic() - start, "output": output,
+            "before": before, "after": emulator.call("command_counts"),
+            "programs": emulator.call("programs_received")[programs:],
+            "running": emulator.call("program_running"), "q": emulator.q}
+
+
+def test_cli_run_with_simulated_cameras_drives_the_emulator(sim_run) -> None:
+    result = sim_run["result"]
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((sim_run["output"] / "run_summary.json").read_text())
+    timing = summary["driver_timing"]
+    print(f"\n`drake-swing run --camera sim --duration 2`: exit 0 in {sim_run['wall']:.1f} s "
+          f"(process); realtime factor {summary['realtime_factor']:.2f}; {summary['commands_sent']}"
+          f" commands, update interval {timing['interval_mean_ms']:.2f} +- "
+          f"{timing['interval_std_ms']:.2f} ms, max {timing['interval_max_ms']:.1f} ms, "
+          f"{timing['late_cycles']} late, controller stall max "
+          f"{timing['controller_stall_max_ms']:.0f} ms; {summary['frames_delivered']} frames, "
+          f"{summary['estimates']} estimates")
+    assert "connected to UR controller 3.15.7.106331 (UR5) at 127.0.0.1" in result.stdout
+    assert "done: 2.00 s" in result.stdout
+    assert not summary["stopped"], summary["stop_cause"]
+    assert summary["sim_time_s"] == pytest.approx(2.0)
+    assert summary["commands_sent"] == 250  # every 8 ms of simulated time
+    assert summary["frames_delivered"] >= 60  # 35 Hz
+    assert summary["estimates"] >= 0.9 * summary["frames_delivered"]
+    # What reached the controller: one control script, servoing, then a clean stop.
+    before, after = sim_run["before"], sim_run["after"]
+    assert sim_run["programs"] == ["rtde_control"]
+    assert after[Command.SERVOJ] - before.get(Command.SERVOJ, 0) >= 200
+    assert after[Command.SERVO_STOP] - before.get(Command.SERVO_STOP, 0) == 1
+    assert after[Command.STOP_SCRIPT] - before.get(Command.STOP_SCRIPT, 0) == 1
+    assert not sim_run["running"]
+    np.testing.assert_allclose(sim_run["q"], HOME, atol=1e-3)  # the program holds home to 10 s
+
+
+def test_recorded_run_replays_through_run(sim_run, emu, tmp_path) -> None:
+    recording = sim_run["output"] / "recording"
+    manifest = json.loads((recording / "manifest.json").read_text())
+    assert len(manifest["frames"]) >= 60
+    scenario = load_scenario(None, SMALL)
+    lines: list[str] = []
+    with hard_timeout(30.0):
+        summary = run(scenario, HOST, f"replay:{recording}", 1.5, tmp_path, log=lines.append)
+    recorded = sum(f["t_delivered"] <= 1.5 for f in manifest["frames"])
+    print(f"\nreplay run: realtime factor {summary.realtime_factor:.2f}, update interval "
+          f"{summary.driver_timing['interval_mean_ms']:.2f} +- "
+          f"{summary.driver_timing['interval_std_ms']:.2f} ms, max "
+          f"{summary.driver_timing['interval_max_ms']:.1f} ms")
+    assert not summary.stopped
+    assert abs(summary.frames_delivered - recorded) <= 1
+    assert summary.estimates >= recorded - 2
+    assert summary.commands_sent == 188  # updates at 0, 8, ..., 1496 ms
+    assert lines[-1].startswith("done: 1.50 s")
+
+
+def test_estimates_that_stop_coming_stop_the_run(sim_run, emu, tmp_path) -> None:
+    # The recording ends at 2 s; the estimate then ages past stale_after_s (0.25 s). The
+    # watchdog is armed from 1 s; the spread limit is wide for the 128 x 96 images.
+    recording = sim_run["output"] / "recording"
+    scenario = load_scenario(None, SMALL)
+    config = UrDriverConfig.from_scenario(scenario, estimate_grace_s=1.0,
+                                          max_angle_std_rad=math.radians(30.0))
+    stops = emu.call("command_counts").get(Command.SERVO_STOP, 0)
+    with hard_timeout(30.0), pytest.raises(RunFailed, match="stale estimate") as failure:
+        run(scenario, HOST, f"replay:{recording}", 4.0, tmp_path, driver_config=config,
+            log=lambda line: None)
+    summary = json.loads((tmp_path / "run_summary.json").read_text())
+    print(f"\n{failure.value}")
+    assert summary["stopped"] and summary["stop_kind"] == "watchdog"
+    assert 2.0 < summary["sim_time_s"] < 2.6
+    assert emu.call("command_counts")[Command.SERVO_STOP] >= stops + 1
+    assert not emu.call("program_running")
+
+
+def test_cli_run_against_no_robot_fails_quickly_naming_it(emu) -> None:
+    emu.drop_connections(keep_listening=False)
+    result = cli("run", "--robot-ip", HOST, "--camera", "sim", "--duration", "1",
+                 "--scenario_text", SMALL)
+    assert result.returncode == 1
+    assert "drake-swing run:" in result.stderr
+    assert "127.0.0.1:30004 is unreachable" in result.stderr
+
+
+def test_cli_run_rejects_a_bad_camera_spec(capsys) -> None:
+    assert main(["run", "--robot-ip", HOST, "--camera", "usb:0", "--duration", "1"]) == 1
+    assert "camera spec 'usb:0': expected sim, replay:DIR or opencv:SPEC" in capsys.readouterr().err
+
+
+def test_cli_run_rejects_a_bad_duration(capsys) -> None:
+    assert main(["run", "--robot-ip", HOST, "--camera", "sim", "--duration", "0"]) == 2
+    assert "--duration" in capsys.readouterr().err
+
+
+def test_missing_recording_is_a_clear_failure(tmp_path: Path) -> None:
+    with pytest.raises(RunFailed, match="has no manifest.json"):
+        run(load_scenario(None, SMALL), HOST, f"replay:{tmp_path}", 1.0)
