@@ -109,12 +109,7 @@ import numpy as np
 import yaml
 from pydrake.geometry import (
     Box,
-    ClippingRange,
-    ColorRenderCamera,
-    DepthRange,
-    DepthRenderCamera,
     MakeRenderEngineVtk,
-    RenderCameraCore,
     RenderEngineVtkParams,
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
@@ -124,7 +119,6 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import Frame
 from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from drake_swing.camera import PinholeCamera, intrinsics
 from drake_swing.paths import add_package
@@ -134,6 +128,7 @@ from drake_swing.station import (
     RENDERER,
     UR5_BASE,
     UR5_URL,
+    add_camera,
     camera_model,
     robot_base_pose,
 )
@@ -1016,15 +1011,7 @@ def render_calibration_set(scenario: Scenario, directory: str | Path, views_per_
     scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(params))
     sensors = {}
     for config in scenario.cameras:
-        R_WC, p_WC = camera_model(config).X_WC
-        core = RenderCameraCore(RENDERER, CameraInfo(config.width, config.height,
-                                                     *config.focal_px, *config.principal_point_px),
-                                ClippingRange(0.05, 20.0), RigidTransform())
-        sensors[config.name] = builder.AddNamedSystem(config.name, RgbdSensor(
-            scene_graph.world_frame_id(), _transform(R_WC, p_WC), ColorRenderCamera(core, False),
-            DepthRenderCamera(core, DepthRange(0.06, 19.0))))
-        builder.Connect(scene_graph.get_query_output_port(),
-                        sensors[config.name].query_object_input_port())
+        sensors[config.name] = add_camera(builder, scene_graph, config)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)

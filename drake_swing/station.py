@@ -77,7 +77,7 @@ RENDERER = "vtk"
 LOAD_BODY = "load"
 BACKGROUND_RGB = (0.82, 0.84, 0.86)
 PEDESTAL_RADIUS = 0.08
-RENDER_PIXEL_OFFSET = 0.5  # OpenCV principal point + this = Drake CameraInfo's (see _add_camera)
+RENDER_PIXEL_OFFSET = 0.5  # OpenCV principal point + this = Drake CameraInfo's (see add_camera)
 
 
 def camera_model(config: CameraConfig) -> PinholeCamera:
@@ -190,7 +190,8 @@ def _add_robot(plant: MultibodyPlant, parser: Parser, scenario: Scenario) -> Mod
     return robot
 
 
-def _add_camera(builder: DiagramBuilder, scene_graph, config: CameraConfig) -> RgbdSensor:
+def add_camera(builder: DiagramBuilder, scene_graph, config: CameraConfig) -> RgbdSensor:
+    """A scenario camera as an RgbdSensor rendering with the station's VTK renderer."""
     fx, fy = config.focal_px
     # The scenario's principal point is in OpenCV's pixel convention (integers at pixel
     # centres, drake_swing.camera). Drake 1.51's VTK renderer puts integers at pixel corners:
@@ -240,7 +241,7 @@ def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
         [c.name for c in scenario.cameras], scenario.camera_timing,
         scenario.simulation.time_step_s, scenario.random_seed))
     for config in scenario.cameras:
-        sensor = _add_camera(builder, scene_graph, config)
+        sensor = add_camera(builder, scene_graph, config)
         builder.Connect(sensor.color_image_output_port(),
                         source.GetInputPort(f"{config.name}_rgba"))
 

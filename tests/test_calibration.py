@@ -101,8 +101,11 @@ def test_rendered_set_calibrates_to_the_true_cameras(rendered, scenario, tmp_pat
         assert park_mm < 15.0 and park_deg < 0.5  # the initial estimate is already close
         assert mount_mm < 1.0
         assert d["images_used"] == 26 and d["images_skipped"] == []
-    # The estimator's calibration: the same cameras, in the scenario's order.
-    for a, b in zip(cameras_from_file(output, scenario), cameras, strict=True):
+    # The estimator's calibration: the same cameras, in the scenario's order. The fitted k1, k2
+    # (the rendered lens has none) extrapolate to ~1.7 px at the image corners, which no board
+    # view reaches; this check is about the order, so it allows 2 px.
+    for a, b in zip(cameras_from_file(output, scenario, max_distortion_px=2.0), cameras,
+                    strict=True):
         np.testing.assert_array_equal(a.K, b.K)
         np.testing.assert_array_equal(a.R_CW, b.R_CW)
 
