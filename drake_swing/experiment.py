@@ -146,6 +146,7 @@ def _record(name: str, scenario: Scenario, world: World, station: LoadingStation
     start = time.perf_counter()
     steps = np.arange(period, duration + 1e-9, period)
     with tqdm(total=len(steps), disable=not progress, unit="step", desc=name,
+              position=list(EXPERIMENTS).index(name) if name in EXPERIMENTS else 0,
               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
                          "[{elapsed}<{remaining}]") as bar:
         for t in steps:
@@ -233,7 +234,12 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
 
 
 def _run_one(name: str, scenario_file: Path | None, scenario_text: str | None, output: Path,
-             progress: bool, record_meshcat: bool) -> dict:
+             progress: bool, record_meshcat: bool, threads: int = 0) -> dict:
+    if threads:
+        # One process per core: numba's own threads would only oversubscribe the cores.
+        import numba
+
+        numba.set_num_threads(threads)
     # The user's overlays apply on top of the experiment's built-in scenario.
     files = [EXPERIMENTS[name]] + ([scenario_file] if scenario_file is not None else [])
     metrics, _ = run_experiment(name, load_scenario(files, scenario_text), output, progress,
@@ -249,9 +255,10 @@ def run(experiments: list[str], scenario_file: Path | None, scenario_text: str |
     The experiments are independent simulations, so on a 2-core machine two run side by side
     in about the time of one. Each process has its own numba and VTK state.
     """
-    args = [(name, scenario_file, scenario_text, output, progress, record_meshcat)
-            for name in experiments]
-    if jobs > 1 and len(experiments) > 1:
+    parallel = jobs > 1 and len(experiments) > 1
+    args = [(name, scenario_file, scenario_text, output, progress, record_meshcat,
+             1 if parallel else 0) for name in experiments]
+    if parallel:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
