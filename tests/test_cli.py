@@ -3,10 +3,11 @@
 import json
 from pathlib import Path
 
+from support import small_cameras
+
 from drake_swing.cli import main
 
-SMALL = ("{cameras: [{name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95],"
-         " width: 128, height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]}]}")
+SMALL = small_cameras(128, 96, count=1)
 
 
 def test_simulate_counts_frames_and_writes_a_summary(tmp_path, capsys):

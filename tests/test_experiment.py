@@ -4,16 +4,12 @@ import json
 
 import numpy as np
 import pytest
+from support import small_cameras
 
 from drake_swing.cli import main
 from drake_swing.experiment import settle_time
 
-TINY = """
-cameras:
-  - {name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 256,
-     height: 192, focal_px: [275.0, 275.0], principal_point_px: [127.5, 95.5]}
-  - {name: camera_right, p_WC: [1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 256,
-     height: 192, focal_px: [275.0, 275.0], principal_point_px: [127.5, 95.5]}
+TINY = small_cameras(256, 192) + """
 estimator: {cutoff_s: 2.0, num_particles: 300}
 program: {start_s: 2.0, t_approach_s: 2.0, t_move_s: 1.5, t_hold_s: 0.5}
 """

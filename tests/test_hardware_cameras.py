@@ -10,6 +10,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
+from support import small_cameras
 
 from drake_swing.hardware.cameras import (
     CameraSpecError,
@@ -23,14 +24,7 @@ from drake_swing.hardware.world import build_hardware_world, parse_camera_spec
 from drake_swing.scenario import load_scenario
 from drake_swing.station import build_world
 
-SMALL = """
-cameras:
-  - {name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 128,
-     height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]}
-  - {name: camera_right, p_WC: [1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 128,
-     height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]}
-camera_timing: {drop_probability: 0.1}
-"""
+SMALL = small_cameras(128, 96) + "camera_timing: {drop_probability: 0.1}\n"
 NAMES = ["camera_left", "camera_right"]
 SIZES = [(128, 96), (128, 96)]
 TICK = 0.001

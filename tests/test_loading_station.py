@@ -2,18 +2,14 @@
 
 import numpy as np
 import pytest
+from support import small_cameras
 
 from drake_swing.experiment import EXPERIMENTS
 from drake_swing.loading_station import make_control_plant, simulated_station, tool_pose
 from drake_swing.scenario import load_scenario
 from drake_swing.station import TOOL_FRAME, build_world
 
-SMALL = """
-cameras:
-  - {name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 256,
-     height: 192, focal_px: [275.0, 275.0], principal_point_px: [127.5, 95.5]}
-  - {name: camera_right, p_WC: [1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 256,
-     height: 192, focal_px: [275.0, 275.0], principal_point_px: [127.5, 95.5]}
+SMALL = small_cameras(256, 192) + """
 estimator: {cutoff_s: 3.0, num_particles: 500}
 program: {start_s: 3.0, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}
 """

@@ -8,67 +8,29 @@ particles so that it stays near real time on a small machine.
 
 import json
 import math
-import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import HOME, HOST, hard_timeout, small_cameras
 
 from drake_swing.cli import main
 from drake_swing.hardware.ur_driver import UrDriverConfig
-from drake_swing.hardware.ur_emulator import DEFAULT_VERSION, Command
+from drake_swing.hardware.ur_emulator import Command
 from drake_swing.hardware.ur_emulator_process import UrEmulatorProcess
 from drake_swing.run import RunFailed, run
 from drake_swing.scenario import load_scenario
 
-HOST = "127.0.0.1"
-SMALL = ("{cameras: [{name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95],"
-         " width: 128, height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]},"
-         " {name: camera_right, p_WC: [1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95],"
-         " width: 128, height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]}],"
-         " estimator: {num_particles: 200}}")
-HOME = np.radians(load_scenario().robot.home_q_deg)
-
-
-@contextmanager
-def hard_timeout(seconds: float) -> Iterator[None]:
-    """TimeoutError after `seconds`, so an in-process run that hangs fails instead."""
-    def on_alarm(signum: int, frame: object) -> None:
-        raise TimeoutError(f"run() gave no result within {seconds} s")
-
-    previous = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
+SMALL = small_cameras(128, 96) + "estimator: {num_particles: 200}\n"
 
 
 def cli(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
     """`drake-swing ARGS` in a fresh interpreter, as a user runs it."""
     return subprocess.run([sys.executable, "-m", "drake_swing.cli", *args], capture_output=True,
                           text=True, timeout=timeout)
-
-
-@pytest.fixture(scope="module")
-def emulator() -> Iterator[UrEmulatorProcess]:
-    with UrEmulatorProcess(host=HOST, q_initial=tuple(HOME)) as emu:
-        yield emu
-
-
-@pytest.fixture
-def emu(emulator: UrEmulatorProcess) -> Iterator[UrEmulatorProcess]:
-    emulator.resume_listening()
-    emulator.clear_protective_stop()
-    emulator.set_controller_version(*DEFAULT_VERSION)
-    emulator.call("set_q", tuple(HOME))
-    yield emulator
 
 
 @pytest.fixture(scope="module")

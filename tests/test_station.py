@@ -8,6 +8,7 @@ from pydrake.solvers import Solve
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine
+from support import small_cameras
 
 from drake_swing.camera import line_normals, segments_in_world
 from drake_swing.camera_source import to_grey
@@ -16,12 +17,7 @@ from drake_swing.scenario import load_scenario
 from drake_swing.station import TOOL_FRAME, build_world
 
 # Small cameras keep the closed-loop tests fast; the rendering test uses the real ones.
-SMALL_CAMERAS = """
-cameras:
-  - {name: camera_left, p_WC: [-1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 128,
-     height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]}
-camera_timing: {noise_std: 0.0}
-"""
+SMALL_CAMERAS = small_cameras(128, 96, count=1) + "camera_timing: {noise_std: 0.0}\n"
 
 
 def _simulate(scenario, q_command, duration):

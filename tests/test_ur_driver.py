@@ -5,14 +5,12 @@ for this module; tests reset its faults. Tests that run the Simulator do it at r
 under a hard timeout, so a hanging driver fails the test instead of blocking the suite.
 """
 
-import faulthandler
 import math
 import os
 import re
 import signal
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -20,6 +18,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import VectorLogSink
+from support import HOME, HOST, hard_timeout
 
 from drake_swing.hardware.ur_client_process import ControllerInfo, UrConnectionError
 from drake_swing.hardware.ur_driver import (
@@ -31,30 +30,10 @@ from drake_swing.hardware.ur_driver import (
     check_estimate,
     check_version,
 )
-from drake_swing.hardware.ur_emulator import DEFAULT_VERSION, Command
+from drake_swing.hardware.ur_emulator import Command
 from drake_swing.hardware.ur_emulator_process import UrEmulatorProcess
-from drake_swing.scenario import load_scenario
 
-HOST = "127.0.0.1"
-HOME = np.radians(load_scenario().robot.home_q_deg)
 PERIOD = 0.008
-
-
-@contextmanager
-def hard_timeout(seconds: float) -> Iterator[None]:
-    """TimeoutError after `seconds`; if even that cannot interrupt, kill pytest with a trace."""
-    def on_alarm(signum: int, frame: object) -> None:
-        raise TimeoutError(f"no result within {seconds} s: the driver hangs")
-
-    previous = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    faulthandler.dump_traceback_later(seconds + 20.0, exit=True)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
-        faulthandler.cancel_dump_traceback_later()
 
 
 class Program(LeafSystem):
@@ -99,22 +78,6 @@ class Rig:
         q = self.q_log.GetLog(self.q_log.GetMyContextFromRoot(root))
         cmd = self.cmd_log.GetLog(self.cmd_log.GetMyContextFromRoot(root))
         return q.sample_times(), q.data().T, cmd.data().T
-
-
-@pytest.fixture(scope="module")
-def emulator() -> Iterator[UrEmulatorProcess]:
-    with UrEmulatorProcess(host=HOST, q_initial=tuple(HOME)) as emu:
-        yield emu
-
-
-@pytest.fixture
-def emu(emulator: UrEmulatorProcess) -> Iterator[UrEmulatorProcess]:
-    emulator.resume_listening()
-    emulator.clear_protective_stop()
-    emulator.freeze_clock(False)
-    emulator.set_controller_version(*DEFAULT_VERSION)
-    emulator.call("set_q", tuple(HOME))
-    yield emulator
 
 
 @pytest.fixture

@@ -1,0 +1,48 @@
+"""Helpers shared by the tests: small cameras, the emulator's address, a hard timeout."""
+
+import faulthandler
+import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import yaml
+
+from drake_swing.scenario import load_scenario
+
+
+def small_cameras(width: int, height: int, count: int = 2) -> str:
+    """YAML setting the first `count` scenario cameras to width x height, same field of view.
+
+    Focal lengths scale with the width and the principal point stays on the optical axis, so
+    the small cameras see exactly what the full-size ones see, with fewer pixels.
+    """
+    cameras = []
+    for c in load_scenario().cameras[:count]:
+        scale = width / c.width
+        cameras.append({"name": c.name, "p_WC": c.p_WC, "p_WT": c.p_WT, "width": width,
+                        "height": height, "focal_px": [f * scale for f in c.focal_px],
+                        "principal_point_px": [(width - 1) / 2, (height - 1) / 2]})
+    # Block style at the top, so other YAML can be appended to the text.
+    return yaml.safe_dump({"cameras": cameras}, default_flow_style=None, width=10**6)
+
+
+HOST = "127.0.0.1"
+HOME = np.radians(load_scenario().robot.home_q_deg)
+
+
+@contextmanager
+def hard_timeout(seconds: float) -> Iterator[None]:
+    """TimeoutError after `seconds`; if even that cannot interrupt, kill pytest with a trace."""
+    def on_alarm(signum: int, frame: object) -> None:
+        raise TimeoutError(f"no result within {seconds} s: the driver or run hangs")
+
+    previous = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    faulthandler.dump_traceback_later(seconds + 20.0, exit=True)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+        faulthandler.cancel_dump_traceback_later()
