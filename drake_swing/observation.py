@@ -126,20 +126,22 @@ segment, sample) at a time, branch-free loops over the block project the point, 
 normal offsets, bounds and bilinear cells (LLVM vectorises these), load the 2 x 2 cells (scalar
 byte loads, packed into one uint32 each) and interpolate. Images are passed without copying, as a
 tuple of flat read-only views: numba types read-only arrays separately, and the views make every
-tuple homogeneous. `parallel=True` runs the blocks with prange on numba's thread pool. That
-halves the time only when a core is free. On 2 cores shared with other work it gains nothing, and
-with numba's default OpenMP layer, whose threads spin while they wait, it is several times slower
-(benchmarks/bench_observation.py). So it is off by default. If you enable it, set
-NUMBA_THREADING_LAYER=workqueue or OMP_WAIT_POLICY=passive. `contrast_reference` is a plain numpy
+tuple homogeneous. `parallel=True` runs the blocks with prange on numba's thread pool, which
+halves the time when the second core is free (benchmarks/bench_observation.py: 0.73 vs 1.31 ms at
+N = 1000). The default, `parallel=None`, takes the prange kernel whenever numba has more than one
+thread (`numba.set_num_threads`), like the prange score kernel of drake_swing.smc_kernels; the
+main job runs its two experiments in two processes with one numba thread each, so there both are
+serial and the cores are not oversubscribed. `contrast_reference` is a plain numpy
 implementation of the same maths, for the tests.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
+import numba
 import numpy as np
 from numba import float64, int64, njit, prange, uint64
 
@@ -163,9 +165,8 @@ class ObservationConfig:
     # a rendered 8 mm bar is a flat-bottomed ~4 px dip, whose centre sample does not change for
     # +-1.5 px; the blur makes the profile peaked, so the score has sub-pixel resolution.
     blur_px: int = 0
-    # prange over particle blocks on numba's thread pool. Off by default: on 2 cores shared with
-    # the simulator it does not pay (benchmarks/bench_observation.py).
-    parallel: bool = False
+    # prange over particle blocks on numba's thread pool; None: when numba has > 1 thread.
+    parallel: bool | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lambda_px) and self.lambda_px > 0):
@@ -448,7 +449,8 @@ def _run(phi: np.ndarray, points_B: np.ndarray, segments_B: np.ndarray, M: np.nd
         view = np.ascontiguousarray(image).reshape(-1)
         view.flags.writeable = False
         views.append(view)
-    kernel = _contrast_parallel if config.parallel else _contrast_serial
+    parallel = numba.get_num_threads() > 1 if config.parallel is None else config.parallel
+    kernel = _contrast_parallel if parallel else _contrast_serial
     kernel(phi, points_B, segments_B, M, b, tuple(views), sizes, float(config.lambda_px),
            int(config.sides), float(config.contrast_cap), score, visible)
     return score, visible
@@ -573,7 +575,11 @@ class ObservationModel:
         the first frame with a dropped image does not pay the compilation (seconds).
         """
         phi = np.zeros((2, 3))
+        variants = (False, True) if self.config.parallel is None else (self.config.parallel,)
         for k in range(1, len(self.cameras) + 1):
             images = [np.zeros((c.height, c.width), np.uint8) if i < k else None
                       for i, c in enumerate(self.cameras)]
-            self.contrast(phi, images)
+            present, views = _check_images(self.cameras, images)
+            for parallel in variants:  # either may run later: see ObservationConfig.parallel
+                _run(phi, self.points_B, self.segments_B, self._M[present], self._b[present],
+                     views, replace(self.config, parallel=parallel))

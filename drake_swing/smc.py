@@ -462,8 +462,10 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
         mix = ancestors if resampled and cfg.mixture == "resampled" else slice(None)
         mix_logw = logw_pre if resampled and cfg.mixture == "resampled" else logw_prev
         if gaussian:
+            # Row i's own ancestor, as an index into the mixture: a large term of its row.
+            hint = np.arange(n_part) if isinstance(mix, np.ndarray) else ancestors
             alpha = marginal_alpha_gaussian(x, mean_prev[mix], dmean_prev[mix], chol, mix_logw,
-                                            alpha_prev[mix])
+                                            alpha_prev[mix], hint=hint)
         else:
             alpha = marginal_alpha(x, x_prev[mix], mix_logw, alpha_prev[mix], theta, model,
                                    cfg.max_block_bytes)
