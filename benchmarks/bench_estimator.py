@@ -4,13 +4,17 @@ Renders a few seconds of the moving experiment once (two 1024 x 768 cameras), th
 estimator over the same frames for each N, with the O(N^2) score of eq. 10 ("marginal") and
 with the O(N) path-space score ("path"). Reports the median and 90th percentile wall-clock time
 of a filter step (the first, the initial search, excluded) and whether 35 Hz is held (median
-below 1/35 s). Run: `.venv/bin/python benchmarks/bench_estimator.py [--frames 60]`.
+below 1/35 s). The load average and numba's thread count are printed first: both kernels of a
+step (eq. 10 and eq. 29) run on numba's thread pool. Run:
+`.venv/bin/python benchmarks/bench_estimator.py [--frames 120] [--n 1000 6000]`.
 """
 
 import argparse
 import dataclasses
+import os
 import time
 
+import numba
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -59,14 +63,16 @@ def time_estimator(scenario, world, frames, n: int, score: str) -> np.ndarray:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--n", type=int, nargs="*",
-                        default=[250, 500, 1000, 2000, 4000, 6000, 8000, 16000])
+                        default=[250, 500, 1000, 2000, 4000, 6000, 8000, 12000, 16000])
     args = parser.parse_args()
     scenario, world, frames = render_frames(args.frames)
     # Compile every kernel before timing.
     time_estimator(scenario, world, frames[:3], 64, "marginal")
     time_estimator(scenario, world, frames[:3], 64, "path")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores, "
+          f"{numba.get_num_threads()} numba threads")
     print(f"{'N':>6} | {'O(N^2) median':>13} {'p90':>7} {'35 Hz':>5} | "
           f"{'O(N) median':>11} {'p90':>7} {'35 Hz':>5}   (ms per frame, {len(frames) - 1} frames)")
     for n in args.n:

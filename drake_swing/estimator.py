@@ -22,6 +22,7 @@ Randomness: step k draws from a generator seeded with (random_seed, stream, k), 
 holds no random-number state and a run is reproducible.
 """
 
+import functools
 import time
 from dataclasses import dataclass, field, replace
 
@@ -29,7 +30,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from drake_swing import pendulum, smc
+from drake_swing import pendulum, smc, smc_kernels
 from drake_swing.camera import PinholeCamera
 from drake_swing.camera_source import CameraFrame
 from drake_swing.observation import ObservationConfig, ObservationModel
@@ -81,6 +82,7 @@ class EstimatorSetup:
         return TrolleyModel(PendulumTransition(dt, self.q, self.config.rk4_substeps),
                             lambda x, images: self.observation.log_likelihood(x[:, :3], images))
 
+    @functools.cached_property
     def ascent(self) -> smc.OnlineGradient:
         lower, upper = self.theta_bounds
         return smc.OnlineGradient(np.diag(self.config.gain), lower=lower, upper=upper,
@@ -140,7 +142,7 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
         if not dt > 0:
             raise ValueError(f"estimator: frame {frame.seq} acquired at {frame.t_acquired} s is "
                              f"not after the previous one ({state.t_frame} s)")
-        ascent = setup.ascent() if frame.t_acquired <= setup.config.cutoff_s else None
+        ascent = setup.ascent if frame.t_acquired <= setup.config.cutoff_s else None
         cfg = smc.FilterConfig(resample_threshold=setup.config.resample_threshold,
                                score=setup.config.score)
         filt, info = smc.filter_step(state.filter, images, setup.model(dt),
@@ -181,6 +183,7 @@ class ParticleFilterEstimator(LeafSystem):
         # Compile (or load from numba's cache) every kernel now, not on the first live frame.
         setup.observation.warm_up()
         pendulum.warm_up()
+        smc_kernels.warm_up()
         self.DeclareAbstractInputPort("camera_frame", AbstractValue.Make(None))
         self._state = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)

@@ -87,6 +87,7 @@ recursion drifts along the ridge of the likelihood).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -327,9 +328,21 @@ def logsumexp(a: np.ndarray, axis: int | None = None, keepdims: bool = False) ->
 def effective_sample_size(log_weights: np.ndarray) -> float:
     """ESS = (sum w)^2 / sum w^2 from (possibly unnormalised) log-weights; N for uniform."""
     lw = np.asarray(log_weights, dtype=np.float64)
-    if lw.ndim != 1 or lw.size == 0 or np.any(np.isnan(lw)) or not np.any(np.isfinite(lw)):
+    top = np.max(lw) if lw.ndim == 1 and lw.size else np.nan
+    if not (np.isfinite(top) and not np.any(np.isnan(lw))):
         raise ValueError("log_weights must be a non-empty 1-D array, no NaN, not all -inf")
-    return float(np.exp(2.0 * logsumexp(lw) - logsumexp(2.0 * lw)))
+    w = np.exp(lw - top)  # the largest is 1: no overflow, and sum w >= 1
+    return float(np.sum(w) ** 2 / np.dot(w, w))
+
+
+@functools.cache
+def _implements_type(cls: type, protocol: type) -> bool:
+    return issubclass(cls, protocol)
+
+
+def _implements(model: object, protocol: type) -> bool:
+    """isinstance(model, protocol), once per model class (a Protocol check costs ~30 us)."""
+    return _implements_type(type(model), protocol)
 
 
 def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -416,7 +429,7 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
 
     # 2. Bootstrap proposal, eq. 3: x_k^i ~ f(. | x_{k-1}^{a_i}).
     x_anc = x_prev[ancestors]
-    gaussian = isinstance(model, AdditiveGaussianTransition)
+    gaussian = _implements(model, AdditiveGaussianTransition)
     if gaussian:
         mean_prev, dmean_prev = model.transition_mean(x_prev, theta)
         chol = np.asarray(model.noise_cholesky(), dtype=np.float64)
@@ -431,7 +444,7 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
                          f"got shape {x.shape}")
 
     # 3. Weights, eq. 4.
-    parametric = isinstance(model, DifferentiableLikelihood)
+    parametric = _implements(model, DifferentiableLikelihood)
     if parametric:
         loglik = model.log_likelihood(x, observation, theta)
     else:
@@ -524,7 +537,7 @@ def marginal_alpha(x: np.ndarray, x_prev: np.ndarray, log_w_prev: np.ndarray,
         x_prev, log_w_prev, alpha_prev = x_prev[keep], log_w_prev[keep], alpha_prev[keep]
     n_part, m = x.shape[0], x_prev.shape[0]
     p = alpha_prev.shape[1]
-    contracted = isinstance(model, ExpectedTransitionGradient)
+    contracted = _implements(model, ExpectedTransitionGradient)
     rows = int(max(1, min(n_part, max_block_bytes // (8 * m * max(p, 1)))))
     out = np.empty((n_part, p))
     for start in range(0, n_part, rows):
@@ -563,7 +576,7 @@ def _pairwise_grad(model: StateSpaceModel, x: np.ndarray, x_anc: np.ndarray, the
                    max_block_bytes: int) -> np.ndarray:
     """grad log f(x^i | x_anc^i), (N, p), via the model's pairwise method or diagonal blocks."""
     n_part, p = x.shape[0], theta.size
-    if isinstance(model, PairwiseTransitionGradient):
+    if _implements(model, PairwiseTransitionGradient):
         grad = np.asarray(model.grad_log_transition_pairwise(x, x_anc, theta), dtype=np.float64)
         if grad.shape != (n_part, p):
             raise ValueError(f"model.grad_log_transition_pairwise must return shape "

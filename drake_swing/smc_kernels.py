@@ -206,11 +206,29 @@ def _windowed_alpha(u: np.ndarray, t: np.ndarray, row_order: np.ndarray, hint: n
     return out, window
 
 
-def _principal_axis(points: np.ndarray) -> np.ndarray:
-    """Unit eigenvector of the largest eigenvalue of the scatter of points (M, d)."""
-    centred = points - points.mean(axis=0)
-    _, vectors = np.linalg.eigh(centred.T @ centred)
-    return vectors[:, -1]
+@njit(cache=True)
+def _scatter(w: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Scatter matrix (n + 1, n + 1) of the points (w_j, z_j) about their mean."""
+    m, n = w.shape
+    mean = np.zeros(n + 1)
+    for j in range(m):
+        for k in range(n):
+            mean[k] += w[j, k]
+        mean[n] += z[j]
+    mean /= m
+    out = np.zeros((n + 1, n + 1))
+    d = np.empty(n + 1)
+    for j in range(m):
+        for k in range(n):
+            d[k] = w[j, k] - mean[k]
+        d[n] = z[j] - mean[n]
+        for a in range(n + 1):
+            for b in range(a + 1):
+                out[a, b] += d[a] * d[b]
+    for a in range(n + 1):
+        for b in range(a):
+            out[b, a] = out[a, b]
+    return out
 
 
 def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np.ndarray,
@@ -242,7 +260,7 @@ def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np
     w = np.ascontiguousarray(mean_prev @ L_inv.T)
     lw_max = float(np.max(log_w_prev))
     z = np.sqrt(2.0 * (lw_max - log_w_prev))
-    axis = _principal_axis(np.column_stack([w, z]))
+    axis = np.linalg.eigh(_scatter(w, z))[1][:, -1]  # the principal axis of {w'_j}
     s = w @ axis[:-1] + z * axis[-1]
     t = u @ axis[:-1]
     order = np.argsort(s, kind="stable")
@@ -255,6 +273,17 @@ def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np
     alpha, window = _windowed_alpha(u, t, np.argsort(t), hint_pos, wS, lwS,
                                     np.ascontiguousarray(s[order]), GB, lw_max, float(cutoff))
     return (alpha, window) if return_window else alpha
+
+
+def warm_up() -> None:
+    """Compile the kernels, or load them from numba's on-disk cache, on a tiny problem.
+
+    Call at estimator construction so that the first filter step does not stall (compiling
+    takes seconds in a fresh checkout; loading the cache well under a second).
+    """
+    x = np.arange(24.0).reshape(4, 6)
+    marginal_alpha_gaussian(x, x, np.ones((4, 6, 3)), np.eye(6), np.full(4, -np.log(4.0)),
+                            np.zeros((4, 3)), hint=np.arange(4))
 
 
 def path_grad_gaussian(x: np.ndarray, mean_anc: np.ndarray, dmean_anc: np.ndarray,

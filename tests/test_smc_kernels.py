@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from drake_swing import smc_kernels
 from drake_swing.smc_kernels import marginal_alpha_gaussian, path_grad_gaussian
 
 
@@ -83,3 +84,10 @@ def test_path_gradient_is_eq19_at_the_ancestor():
     Q_inv = np.linalg.inv(L @ L.T)
     expected = np.stack([(x[i] - mean[i]) @ Q_inv @ dmean[i] for i in range(40)])
     np.testing.assert_allclose(path_grad_gaussian(x, mean, dmean, L), expected, rtol=1e-10)
+
+
+def test_warm_up_compiles_every_kernel():
+    smc_kernels.warm_up()
+    for kernel in (smc_kernels._windowed_alpha, smc_kernels._sorted_inputs,
+                   smc_kernels._scatter):
+        assert kernel.signatures, kernel.__name__
