@@ -111,6 +111,7 @@ produced ``x_next`` (to rounding), not just an approximation of the continuous s
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -598,15 +599,18 @@ def _sensitivity_kernel_parallel(x, S, theta, h, n, g, x_out, S_out, flagged):
     return count
 
 
-# Parallel kernels (prange over blocks) are used from this many particles on; None: never. On
-# the 2-core target they are up to ~2x faster on an idle machine, but when another process keeps
-# a core busy a parallel call waits for its descheduled worker thread and can take several times
-# longer than the serial one (benchmarks/bench_pendulum.py --busy-core): off by default.
-PARALLEL_MIN_PARTICLES: int | None = None
+# Parallel kernels (prange over blocks) are used from this many particles on (None: never) when
+# numba has more than one thread, the rule of all the estimator's kernels. On the 2-core target
+# they are up to ~2x faster on an idle machine, but when another process keeps a core busy a
+# parallel call waits for its descheduled worker thread and can take several times longer than
+# the serial one (benchmarks/bench_pendulum.py --busy-core): such runs should use one numba
+# thread, as the main job does for its two experiments in parallel processes.
+PARALLEL_MIN_PARTICLES: int | None = 512
 
 
 def _use_parallel(n_particles: int) -> bool:
-    return PARALLEL_MIN_PARTICLES is not None and n_particles >= PARALLEL_MIN_PARTICLES
+    return (PARALLEL_MIN_PARTICLES is not None and n_particles >= PARALLEL_MIN_PARTICLES
+            and numba.get_num_threads() > 1)
 
 
 def _kernel_array(a: np.ndarray) -> np.ndarray:

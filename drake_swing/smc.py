@@ -62,7 +62,11 @@ Rows are evaluated in log space with a per-row log-sum-exp, because the transiti
 a low-noise physical model is extremely peaked, and in row blocks so the (rows, N, p) gradient
 block stays under `FilterConfig.max_block_bytes` (N = 16000 does not allocate N*N*p doubles).
 Cost O(N^2) per step; a model may provide the optional `ExpectedTransitionGradient` contraction
-to avoid forming the (rows, N, p) gradient at all.
+to avoid forming the (rows, N, p) gradient at all. A model with an additive-Gaussian transition
+(`AdditiveGaussianTransition`) takes the compiled kernel of drake_swing.smc_kernels instead: it
+evaluates the same sum, but finds each row's non-negligible terms in a sorted window, exactly,
+so its cost grows far slower than N^2 for a peaked transition (the filter passes each row's
+ancestor to it as the starting bound).
 
 ``score="path"`` selects the O(N) path-space estimate alpha_k^i = alpha_{k-1}^{a_i}
 + grad log f(x_k^i | x_{k-1}^{a_i}) + grad log g(y_k | x_k^i), i.e. the score of the

@@ -51,6 +51,7 @@ from numba import njit, prange
 DEFAULT_CUTOFF = 40.0
 _ROW_BLOCK = 64  # rows per parallel task; the rows are processed in the order of t
 _NEIGHBOURS = 8  # without a hint, the bound is the best of 2 x 8 neighbours in s
+_AXIS_SAMPLES = 512  # the principal axis is estimated from about this many ancestors
 
 
 @njit(cache=True, inline="always")
@@ -109,7 +110,7 @@ def _window_max(buf: np.ndarray, length: int, start: float) -> float:
     return top
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def _sorted_inputs(order: np.ndarray, w: np.ndarray, dmean: np.ndarray, L_inv: np.ndarray,
                    alpha: np.ndarray, log_w: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -119,7 +120,7 @@ def _sorted_inputs(order: np.ndarray, w: np.ndarray, dmean: np.ndarray, L_inv: n
     wS = np.empty((n, m))
     lwS = np.empty(m)
     GB = np.empty((m, p + n * p))
-    for r in range(m):
+    for r in prange(m):
         j = order[r]
         lwS[r] = log_w[j]
         for k in range(n):
@@ -260,10 +261,13 @@ def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np
     w = np.ascontiguousarray(mean_prev @ L_inv.T)
     lw_max = float(np.max(log_w_prev))
     z = np.sqrt(2.0 * (lw_max - log_w_prev))
-    axis = np.linalg.eigh(_scatter(w, z))[1][:, -1]  # the principal axis of {w'_j}
+    # The principal axis of {w'_j}; any axis keeps the result exact, so a subsample will do.
+    every = max(1, w.shape[0] // _AXIS_SAMPLES)
+    axis = np.linalg.eigh(_scatter(np.ascontiguousarray(w[::every]),
+                                   np.ascontiguousarray(z[::every])))[1][:, -1]
     s = w @ axis[:-1] + z * axis[-1]
     t = u @ axis[:-1]
-    order = np.argsort(s, kind="stable")
+    order = np.argsort(s)
     position = np.empty_like(order)
     position[order] = np.arange(order.size)
     hint_pos = np.where(hint_j >= 0, position[np.maximum(hint_j, 0)], -1)

@@ -355,7 +355,8 @@ def test_kernels_match_numpy(n, kernel_calls):
         )
         # As in numpy, the state-only kernel gives exactly the states of the sensitivity one.
         np.testing.assert_array_equal(x_state, x_nb)
-    assert kernel_calls == ["_sensitivity_kernel", "_step_kernel"] * 4
+    suffix = "_parallel" if pendulum._use_parallel(n) else ""
+    assert kernel_calls == [f"_sensitivity_kernel{suffix}", f"_step_kernel{suffix}"] * 4
 
 
 def test_dispatch_falls_back_to_numpy(kernel_calls):
@@ -446,11 +447,18 @@ def test_parallel_kernels_equal_serial(monkeypatch, kernel_calls):
             xs, theta, FRAME_DT
         )
 
+    monkeypatch.setattr(pendulum, "PARALLEL_MIN_PARTICLES", None)
     serial = run()
     monkeypatch.setattr(pendulum, "PARALLEL_MIN_PARTICLES", 100)
+    monkeypatch.setattr(pendulum.numba, "get_num_threads", lambda: 2)
     for a, b in zip(serial, run(), strict=True):
         np.testing.assert_array_equal(a, b)
-    assert kernel_calls[2:] == ["_sensitivity_kernel_parallel", "_step_kernel_parallel"]
+    assert kernel_calls == ["_sensitivity_kernel", "_step_kernel",
+                            "_sensitivity_kernel_parallel", "_step_kernel_parallel"]
+    # With one numba thread the serial kernels run whatever the size.
+    monkeypatch.setattr(pendulum.numba, "get_num_threads", lambda: 1)
+    run()
+    assert kernel_calls[4:] == ["_sensitivity_kernel", "_step_kernel"]
 
 
 def test_kernel_sincos_is_within_2_ulp_of_libm():

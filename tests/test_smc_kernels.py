@@ -86,8 +86,17 @@ def test_path_gradient_is_eq19_at_the_ancestor():
     np.testing.assert_allclose(path_grad_gaussian(x, mean, dmean, L), expected, rtol=1e-10)
 
 
-def test_warm_up_compiles_every_kernel():
+def test_warm_up_compiles_every_kernel_a_filter_step_needs():
+    """After warm_up, calls of other sizes, with and without hint or zero weights, compile
+    nothing new (a new specialisation would stall a live frame for seconds)."""
     smc_kernels.warm_up()
-    for kernel in (smc_kernels._windowed_alpha, smc_kernels._sorted_inputs,
-                   smc_kernels._scatter):
-        assert kernel.signatures, kernel.__name__
+    kernels = (smc_kernels._windowed_alpha, smc_kernels._sorted_inputs, smc_kernels._scatter)
+    compiled = [len(kernel.signatures) for kernel in kernels]
+    assert all(compiled)
+    rng = np.random.default_rng(11)
+    for N in (50, 3000):  # 3000 also subsamples the cloud for the principal axis
+        x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, N)
+        log_w[0] = -np.inf
+        for hint in (ancestors, None):
+            marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=hint)
+    assert [len(kernel.signatures) for kernel in kernels] == compiled
