@@ -4,12 +4,16 @@ Renders a few seconds of the moving experiment once (two 1024 x 768 cameras), th
 estimator over the same frames for each N, with the O(N^2) score of eq. 10 ("marginal") and
 with the O(N) path-space score ("path"). Reports the median and 90th percentile wall-clock time
 of a filter step (the first, the initial search, excluded) and whether 35 Hz is held (median
-below 1/35 s). The load average and numba's thread count are printed first: both kernels of a
-step (eq. 10 and eq. 29) run on numba's thread pool. Run:
-`.venv/bin/python benchmarks/bench_estimator.py [--frames 120] [--n 1000 6000]`.
+below 1/35 s). The load average and numba's thread count are printed first: the kernels of a
+step (eq. 10, eq. 29, RK4) run on numba's thread pool. `--parts` adds, per N, the median time of
+each part of a full-score step (timers around the calls) and the mean eq. 10 window (the share
+of the ancestors each row evaluates, drake_swing.smc_kernels). Run:
+`.venv/bin/python benchmarks/bench_estimator.py [--frames 120] [--n 1000 6000] [--parts]`.
 """
 
 import argparse
+import collections
+import contextlib
 import dataclasses
 import os
 import time
@@ -20,8 +24,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from drake_swing import smc, smc_kernels, tracking_model
 from drake_swing.estimator import EstimatorSetup, EstimatorState, estimator_step
 from drake_swing.experiment import EXPERIMENTS
+from drake_swing.observation import ObservationModel
 from drake_swing.scenario import load_scenario
 from drake_swing.station import build_world
 
@@ -61,11 +67,46 @@ def time_estimator(scenario, world, frames, n: int, score: str) -> np.ndarray:
     return 1e3 * np.array(times[1:])
 
 
+@contextlib.contextmanager
+def part_timers():
+    """Times (s) of each call of the parts of a step, and the eq. 10 windows (share of N)."""
+    parts, windows = collections.defaultdict(list), []
+
+    def eq10(*args, **kwargs):
+        alpha, window = smc_kernels.marginal_alpha_gaussian(*args, **kwargs, return_window=True)
+        windows.append(window.mean() / args[1].shape[0])
+        return alpha
+
+    def timed(label, fn):
+        def call(*args, **kwargs):
+            start = time.perf_counter()
+            out = fn(*args, **kwargs)
+            parts[label].append(time.perf_counter() - start)
+            return out
+        return call
+
+    targets = [(ObservationModel, "prepare", "blur", None),
+               (ObservationModel, "log_likelihood", "eq29", None),
+               (tracking_model.PendulumTransition, "transition_mean", "rk4", None),
+               (smc, "marginal_alpha_gaussian", "eq10", eq10),
+               (smc, "filter_step", "filter_step", None)]
+    originals = [(owner, name, getattr(owner, name)) for owner, name, _, _ in targets]
+    try:
+        for (owner, name, label, fn), (_, _, original) in zip(targets, originals, strict=True):
+            setattr(owner, name, timed(label, fn or original))
+        yield parts, windows
+    finally:
+        for owner, name, original in originals:
+            setattr(owner, name, original)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--n", type=int, nargs="*",
                         default=[250, 500, 1000, 2000, 4000, 6000, 8000, 12000, 16000])
+    parser.add_argument("--parts", action="store_true",
+                        help="also time the parts of a full-score step")
     args = parser.parse_args()
     scenario, world, frames = render_frames(args.frames)
     # Compile every kernel before timing.
@@ -75,6 +116,7 @@ def main() -> None:
           f"{numba.get_num_threads()} numba threads")
     print(f"{'N':>6} | {'O(N^2) median':>13} {'p90':>7} {'35 Hz':>5} | "
           f"{'O(N) median':>11} {'p90':>7} {'35 Hz':>5}   (ms per frame, {len(frames) - 1} frames)")
+    breakdown = []
     for n in args.n:
         full = time_estimator(scenario, world, frames, n, "marginal")
         path = time_estimator(scenario, world, frames, n, "path")
@@ -82,6 +124,19 @@ def main() -> None:
         print(f"{n:>6} | {np.median(full):>13.2f} {np.percentile(full, 90):>7.2f} "
               f"{ok(full):>5} | {np.median(path):>11.2f} {np.percentile(path, 90):>7.2f} "
               f"{ok(path):>5}", flush=True)
+        if args.parts:
+            with part_timers() as (parts, windows):
+                time_estimator(scenario, world, frames, n, "marginal")
+            ms = {k: 1e3 * np.median(v[1:]) for k, v in parts.items()}  # [0]: first search
+            rest = ms["filter_step"] - ms["eq29"] - ms["rk4"] - ms["eq10"]
+            breakdown.append(f"{n:>6} | {ms['blur']:>5.2f} {ms['eq29']:>5.2f} {ms['rk4']:>5.2f} "
+                             f"{ms['eq10']:>5.2f} {rest:>5.2f} | {100 * np.mean(windows):>4.1f} "
+                             f"({100 * np.min(windows):.1f}-{100 * np.max(windows):.1f})")
+    if breakdown:
+        print("\nmedian ms of the parts of a full-score step (rest: resampling, noise, weights, "
+              "moments)\n     N |  blur  eq29   rk4  eq10  rest | eq. 10 window, % of N "
+              "(min-max)")
+        print("\n".join(breakdown))
 
 
 if __name__ == "__main__":
