@@ -36,10 +36,11 @@ hence only if
 With the ancestors sorted by s that is one contiguous window, found by two binary searches. The
 kernel evaluates every logit in the window, takes its maximum (which is top_i, because the
 window contains every j that could reach it) and sums the terms within the cutoff: the same
-terms as the full O(N^2) sum. e is the principal axis of {w'_j}, along which the window is
-narrowest relative to N: on the benchmark frames about 9 % of the ancestors at N = 6000, 10-20 %
-at N = 1000. The bound holds for any e, so a poor axis only costs time. A small margin on the
-window radius covers the rounding of s, t and z.
+terms as the full O(N^2) sum. e is the principal axis of {w'_j} (estimated from a subsample),
+along which the window is narrowest relative to N: on the benchmark frames it holds 8-10 % of
+the ancestors on average from N = 1000 on (`benchmarks/bench_estimator.py --parts`). The bound
+holds for any e, so a poor axis only costs time. A small margin on the window radius covers the
+rounding of s, t and z.
 
 The window loop is written for n = 6 (the pendulum state) in one fused pass and for any other n
 in one pass per coordinate; both index views starting at zero, which lets LLVM vectorise them.
