@@ -53,6 +53,7 @@ DEFAULT_CUTOFF = 40.0
 _ROW_BLOCK = 64  # rows per parallel task; the rows are processed in the order of t
 _NEIGHBOURS = 8  # without a hint, the bound is the best of 2 x 8 neighbours in s
 _AXIS_SAMPLES = 512  # the principal axis is estimated from about this many ancestors
+_MAX_LOG_SPREAD = 1e300  # z_j = sqrt(2 (c - log w_j)) must not overflow
 
 
 @njit(cache=True, inline="always")
@@ -188,7 +189,9 @@ def _windowed_alpha(u: np.ndarray, t: np.ndarray, row_order: np.ndarray, hint: n
                     for j in range(length):
                         d = uk - wk[j]
                         buf[j] -= 0.5 * d * d
-            top = _window_max(buf, length, bound)
+            # Not seeded with `bound`: its sum runs in another order, and one ulp above the
+            # window's copy of the same term would leave no term for cutoff = 0.
+            top = _window_max(buf, length, -np.inf)
             threshold = top - cutoff
             acc[:] = 0.0
             total = 0.0
@@ -233,6 +236,12 @@ def _scatter(w: np.ndarray, z: np.ndarray) -> np.ndarray:
     return out
 
 
+def _kernel_array(a: np.ndarray) -> np.ndarray:
+    # One numba signature per kernel: C-contiguous, aligned, writeable float64 (copies otherwise;
+    # a read-only or float32 input would compile, and cache, another specialisation).
+    return np.require(a, np.float64, "CAW")
+
+
 def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np.ndarray,
                             L: np.ndarray, log_w_prev: np.ndarray, alpha_prev: np.ndarray,
                             cutoff: float = DEFAULT_CUTOFF, hint: np.ndarray | None = None,
@@ -241,42 +250,50 @@ def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np
 
     x (N, n) new particles, mean_prev (M, n) = m_theta(x_{k-1}^j), dmean_prev (M, n, p), L (n, n)
     lower Cholesky factor of Q, log_w_prev (M,) (-inf = not in the mixture), alpha_prev (M, p).
-    hint (N,) optional: for each row a mixture index whose term is likely large (the row's
-    ancestor); it only affects speed. Returns alpha (N, p), and with return_window also the
-    number of logits evaluated per row (N,).
+    hint (N,) optional: for each row a mixture index (or -1) whose term is likely large (the
+    row's ancestor); it only affects speed. Returns alpha (N, p), and with return_window also the
+    number of logits evaluated per row (N,). Raises ValueError naming the argument for a negative
+    cutoff, an out-of-range hint, an empty mixture or log-weights spanning more than 1e300.
     """
-    L = np.asarray(L, dtype=np.float64)
-    L_inv = np.linalg.inv(L)
+    if not (np.isfinite(cutoff) and cutoff >= 0):
+        raise ValueError(f"cutoff must be a finite number >= 0, got {cutoff!r}")
+    L_inv = np.linalg.inv(np.asarray(L, dtype=np.float64))
+    log_w_prev = np.asarray(log_w_prev, dtype=np.float64)
     keep = np.isfinite(log_w_prev)
-    n_rows = x.shape[0]
+    if not np.any(keep):
+        raise ValueError("log_w_prev has no finite entry: the mixture is empty")
+    if np.max(log_w_prev[keep]) - np.min(log_w_prev[keep]) > _MAX_LOG_SPREAD:
+        raise ValueError(f"log_w_prev spans more than {_MAX_LOG_SPREAD:g}: give zero weights as "
+                         f"-inf, not as a huge negative number")
+    n_rows, m_all = x.shape[0], log_w_prev.shape[0]
     hint_j = (np.full(n_rows, -1, np.int64) if hint is None
               else np.asarray(hint, dtype=np.int64))
     if hint_j.shape != (n_rows,):
         raise ValueError(f"hint must have shape ({n_rows},), got {hint_j.shape}")
+    if np.any((hint_j < -1) | (hint_j >= m_all)):
+        raise ValueError(f"hint entries must be mixture indices in [0, {m_all}) or -1 (none)")
     if not np.all(keep):
         index = np.where(keep, np.cumsum(keep) - 1, -1)
         hint_j = np.where(hint_j >= 0, index[np.maximum(hint_j, 0)], -1)
         mean_prev, dmean_prev = mean_prev[keep], dmean_prev[keep]
         log_w_prev, alpha_prev = log_w_prev[keep], alpha_prev[keep]
-    u = np.ascontiguousarray(x @ L_inv.T)
-    w = np.ascontiguousarray(mean_prev @ L_inv.T)
+    u = _kernel_array(x @ L_inv.T)
+    w = _kernel_array(mean_prev @ L_inv.T)
     lw_max = float(np.max(log_w_prev))
     z = np.sqrt(2.0 * (lw_max - log_w_prev))
     # The principal axis of {w'_j}; any axis keeps the result exact, so a subsample will do.
     every = max(1, w.shape[0] // _AXIS_SAMPLES)
-    axis = np.linalg.eigh(_scatter(np.ascontiguousarray(w[::every]),
-                                   np.ascontiguousarray(z[::every])))[1][:, -1]
+    axis = np.linalg.eigh(_scatter(_kernel_array(w[::every]), _kernel_array(z[::every])))[1][:, -1]
     s = w @ axis[:-1] + z * axis[-1]
     t = u @ axis[:-1]
     order = np.argsort(s)
     position = np.empty_like(order)
     position[order] = np.arange(order.size)
     hint_pos = np.where(hint_j >= 0, position[np.maximum(hint_j, 0)], -1)
-    wS, lwS, GB = _sorted_inputs(order, w, np.ascontiguousarray(dmean_prev, dtype=np.float64),
-                                 L_inv, np.ascontiguousarray(alpha_prev, dtype=np.float64),
-                                 np.ascontiguousarray(log_w_prev, dtype=np.float64))
-    alpha, window = _windowed_alpha(u, t, np.argsort(t), hint_pos, wS, lwS,
-                                    np.ascontiguousarray(s[order]), GB, lw_max, float(cutoff))
+    wS, lwS, GB = _sorted_inputs(order, w, _kernel_array(dmean_prev), _kernel_array(L_inv),
+                                 _kernel_array(alpha_prev), _kernel_array(log_w_prev))
+    alpha, window = _windowed_alpha(u, _kernel_array(t), np.argsort(t), hint_pos, wS, lwS,
+                                    _kernel_array(s[order]), GB, lw_max, float(cutoff))
     return (alpha, window) if return_window else alpha
 
 

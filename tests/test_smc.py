@@ -291,6 +291,45 @@ def test_mixture_choice_after_resampling(mixture):
                                       - smc.logsumexp(model.log_likelihood(new.particles, 0.4))))
 
 
+class LinearGaussianAdditive(LinearGaussian):
+    """Adds the additive-Gaussian fast path: the compiled eq. 10 kernel with ancestor hints."""
+
+    def transition_mean(self, x_prev, theta):
+        dmean = np.zeros(x_prev.shape + (theta.size,))
+        dmean[:, 0, 0], dmean[:, 0, 1] = x_prev[:, 0], 1.0
+        return theta[0] * x_prev + theta[1], dmean
+
+    def noise_cholesky(self):
+        return np.array([[np.sqrt(self.q)]])
+
+
+@pytest.mark.parametrize("mixture", ["weighted", "resampled"])
+@pytest.mark.parametrize("threshold", [0.0, 1.0])  # never / always resample
+def test_additive_gaussian_path_equals_the_generic_eq10(mixture, threshold):
+    # A peaked transition (q small against the cloud), zero weights among the ancestors, and
+    # the hints filter_step derives from the ancestors for either mixture.
+    rng = np.random.default_rng(12)
+    n, model = 300, LinearGaussianAdditive(q=1e-4)
+    log_w = np.log(rng.dirichlet(np.ones(n)))
+    log_w[rng.choice(n, 30, replace=False)] = -np.inf
+    state = smc.initial_state(rng.standard_normal((n, 1)), THETA_EVAL,
+                              log_weights=log_w - smc.logsumexp(log_w),
+                              alpha=rng.standard_normal((n, 2)))
+    cfg = smc.FilterConfig(resample_threshold=threshold, mixture=mixture)
+    for _ in range(3):
+        new, info = smc.filter_step(state, 0.3, model, rng, cfg)
+        assert info.resampled == (threshold == 1.0)
+        if info.resampled and mixture == "resampled":
+            a = info.ancestors
+            mix = state.particles[a], np.full(n, -np.log(n)), state.alpha[a]
+        else:
+            mix = state.particles, state.log_weights, state.alpha
+        expected = smc.marginal_alpha(new.particles, *mix, THETA_EVAL, LinearGaussian(q=1e-4))
+        np.testing.assert_allclose(new.alpha, expected, rtol=1e-9,
+                                   atol=1e-9 * np.abs(expected).max())
+        state = new
+
+
 def test_theta_dependent_likelihood_score_matches_kalman():
     # Checked with the path-space estimate: with g theta-dependent and a misfit d the O(N^2)
     # estimate's O(1/N) bias in the d component is a sizeable fraction of the score at N = 300.

@@ -51,6 +51,36 @@ def test_pruned_kernel_equals_the_dense_sum(n):
         assert window.mean() < 0.5 * 600
 
 
+def dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev, cutoff):
+    """eq. 10 over exactly the terms within `cutoff` of each row's largest, in numpy."""
+    Q_inv = np.linalg.inv(L @ L.T)
+    r = x[:, None, :] - mean[None, :, :]
+    logits = log_w[None, :] - 0.5 * np.einsum("ija,ab,ijb->ij", r, Q_inv, r)
+    e = logits - logits.max(axis=1, keepdims=True)
+    P = np.where(e >= -cutoff, np.exp(e), 0.0)
+    P /= P.sum(axis=1, keepdims=True)
+    grad = np.einsum("ija,ab,jbp->ijp", r, Q_inv, dmean)
+    return np.einsum("ij,ijp->ip", P, alpha_prev[None, :, :] + grad)
+
+
+@pytest.mark.parametrize("n, spread, log_w_std", [(1, 30.0, 0.0), (2, 30.0, 0.0),
+                                                  (1, 3.0, 10.0), (6, 3.0, 10.0),
+                                                  (6, 30.0, 2.0)])
+@pytest.mark.parametrize("cutoff", [0.0, 3.0, 8.0])
+def test_small_cutoffs_keep_exactly_the_terms_of_the_dense_sum(n, spread, log_w_std, cutoff):
+    """With a small cutoff a term wrongly left out of a window changes alpha visibly; n = 1 with
+    equal weights makes the projection bound tight, widely spread weights tilt the axis to z."""
+    rng = np.random.default_rng(100 * n + int(log_w_std))
+    x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, n, 500, spread=spread)
+    log_w = rng.normal(0.0, log_w_std, 500) if log_w_std else np.zeros(500)
+    log_w -= np.log(np.sum(np.exp(log_w)))
+    expected = dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev, cutoff)
+    for hint in (ancestors, None):
+        alpha = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, cutoff=cutoff,
+                                        hint=hint)
+        np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
 def test_zero_weights_are_not_in_the_mixture_and_hints_to_them_are_ignored():
     rng = np.random.default_rng(7)
     x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 300)
@@ -71,11 +101,21 @@ def test_a_flat_transition_uses_every_ancestor():
                                rtol=1e-9, atol=1e-12)
 
 
-def test_hint_of_the_wrong_shape_is_rejected():
+def test_bad_arguments_are_rejected_by_name():
     rng = np.random.default_rng(9)
     x, mean, dmean, L, log_w, alpha_prev, _ = peaked_problem(rng, 6, 50)
     with pytest.raises(ValueError, match=r"hint must have shape \(50,\)"):
         marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=np.arange(49))
+    with pytest.raises(ValueError, match=r"hint entries must be mixture indices in \[0, 50\)"):
+        marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=np.arange(50) + 1)
+    with pytest.raises(ValueError, match="cutoff must be a finite number >= 0"):
+        marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, cutoff=-1.0)
+    huge = log_w.copy()
+    huge[0] = -1e308  # a "zero" weight written as a number: z_j would overflow
+    with pytest.raises(ValueError, match="log_w_prev spans more than 1e"):
+        marginal_alpha_gaussian(x, mean, dmean, L, huge, alpha_prev)
+    with pytest.raises(ValueError, match="log_w_prev has no finite entry"):
+        marginal_alpha_gaussian(x, mean, dmean, L, np.full(50, -np.inf), alpha_prev)
 
 
 def test_path_gradient_is_eq19_at_the_ancestor():
@@ -99,4 +139,7 @@ def test_warm_up_compiles_every_kernel_a_filter_step_needs():
         log_w[0] = -np.inf
         for hint in (ancestors, None):
             marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=hint)
+        for a in (dmean, alpha_prev, log_w):  # read-only inputs, and float32 weights
+            a.flags.writeable = False
+        marginal_alpha_gaussian(x, mean, dmean, L, log_w.astype(np.float32), alpha_prev)
     assert [len(kernel.signatures) for kernel in kernels] == compiled
