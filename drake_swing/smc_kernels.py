@@ -277,8 +277,12 @@ def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np
         hint_j = np.where(hint_j >= 0, index[np.maximum(hint_j, 0)], -1)
         mean_prev, dmean_prev = mean_prev[keep], dmean_prev[keep]
         log_w_prev, alpha_prev = log_w_prev[keep], alpha_prev[keep]
-    u = _kernel_array(x @ L_inv.T)
-    w = _kernel_array(mean_prev @ L_inv.T)
+    # Centred on the mixture's mean: eq. 10 depends only on u_i - w_j, and beta_j = alpha_j -
+    # G_j^T w_j then cancels less when the cloud is far from the origin in whitened units.
+    w = mean_prev @ L_inv.T
+    centre = w.mean(axis=0)
+    u = _kernel_array(x @ L_inv.T - centre)
+    w = _kernel_array(w - centre)
     lw_max = float(np.max(log_w_prev))
     z = np.sqrt(2.0 * (lw_max - log_w_prev))
     # The principal axis of {w'_j}; any axis keeps the result exact, so a subsample will do.

@@ -90,6 +90,18 @@ def test_zero_weights_are_not_in_the_mixture_and_hints_to_them_are_ignored():
     np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
 
 
+def test_a_cloud_far_from_the_origin_loses_no_accuracy():
+    """10^7 noise standard deviations from the origin (the whitened coordinates of slow angles
+    over short frames are large): the kernel works relative to the cloud, not the origin."""
+    rng = np.random.default_rng(12)
+    x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 300)
+    offset = L @ np.full(6, 1e7)
+    expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)  # r = x - m: no offset in it
+    alpha = marginal_alpha_gaussian(x + offset, mean + offset, dmean, L, log_w, alpha_prev,
+                                    hint=ancestors)
+    np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
 def test_a_flat_transition_uses_every_ancestor():
     """With noise much wider than the cloud nothing can be pruned: window = M for every row."""
     rng = np.random.default_rng(8)
