@@ -6,7 +6,8 @@ For x_k = m_theta(x_{k-1}) + v_k with v_k ~ N(0, Q), Q = L L^T, whiten with L^{-
 
     u_i = L^{-1} x_k^i,  w_j = L^{-1} m_theta(x_{k-1}^j),  G_j = L^{-1} dm_theta(x_{k-1}^j)/dtheta,
 
-so that log f(x_k^i | x_{k-1}^j) = -|u_i - w_j|^2 / 2 + const and, by eq. 19,
+(the kernel shifts both by the mixture's mean, which changes no difference u_i - w_j), so
+that log f(x_k^i | x_{k-1}^j) = -|u_i - w_j|^2 / 2 + const and, by eq. 19,
 grad_theta log f = (u_i - w_j)^T G_j. The O(N^2) recursion of eq. 10 becomes
 
     alpha_i = sum_j P_ij (beta_j + G_j^T u_i),   beta_j = alpha_j - G_j^T w_j,
