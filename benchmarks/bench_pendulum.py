@@ -7,7 +7,7 @@ Prints the median over repeats of the time per call (ms), for one camera frame (
 * RK4 with 4 substeps, state + sensitivity (`step_with_sensitivity`): numpy path vs the
   compiled kernel (serial), and the state alone (`step`, serial kernel);
 * the paper's explicit Euler at 0.2 ms (`step_euler_with_sensitivity`, numpy), N <= 1000 only;
-* serial vs parallel (prange) kernels at N = 1000 and 8000, optionally with another process
+* serial vs parallel (prange) kernels at N = 1000, 8000 and 12000, optionally with another process
   keeping one core busy (--busy-core), as other jobs do on the target machine;
 * the kernel called directly on preallocated outputs (what the public wrapper's validation
   and allocations cost);
@@ -31,7 +31,7 @@ FRAME_DT = 1.0 / 35.0
 SUBSTEPS = 4
 THETA = np.array([0.03, -0.02, 0.6])
 SIZES = (250, 1000, 4000, 16000)
-PARALLEL_SIZES = (1000, 8000)
+PARALLEL_SIZES = (1000, 8000, 12000)
 
 
 def particles(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
