@@ -7,7 +7,7 @@ of a filter step (the first, the initial search, excluded) and whether 35 Hz is 
 below 1/35 s). The load average and numba's thread count are printed first: the kernels of a
 step (eq. 10, eq. 29, RK4) run on numba's thread pool. `--parts` adds, per N, the median time of
 each part of a full-score step (timers around the calls) and the mean eq. 10 window (the share
-of the ancestors each row evaluates, drake_swing.smc_kernels). Run:
+of the ancestors each row evaluates, drake_swing.estimation.score_kernels). Run:
 `.venv/bin/python benchmarks/bench_estimator.py [--frames 120] [--n 1000 6000] [--parts]`.
 """
 
@@ -24,12 +24,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_swing import smc, smc_kernels, tracking_model
-from drake_swing.estimator import EstimatorSetup, EstimatorState, estimator_step
-from drake_swing.experiment import EXPERIMENTS
-from drake_swing.observation import ObservationModel
+from drake_swing.apps.simulate import EXPERIMENTS
+from drake_swing.estimation import score_kernels as smc_kernels
+from drake_swing.estimation import smc
+from drake_swing.estimation import transition as tracking_model
+from drake_swing.estimation.observation import ObservationModel
 from drake_swing.scenario import load_scenario
-from drake_swing.station import build_world
+from drake_swing.stations.simulated_world import build_world
+from drake_swing.systems.estimator import EstimatorSetup, EstimatorState, estimator_step
 
 
 def render_frames(count: int):

@@ -1,4 +1,4 @@
-"""Timing of the observation kernel `drake_swing.observation.contrast` (eq. 29).
+"""Timing of the observation kernel `drake_swing.estimation.observation.contrast` (eq. 29).
 
 Two 1024 x 768 camera images of the trolley (drawn with cv2 from the segment model, as in
 tests/test_observation.py), the real visual model (12 segments x 8 samples = 96 samples per
@@ -25,12 +25,12 @@ import time
 import cv2
 import numpy as np
 
-from drake_swing.camera import segments_in_world
-from drake_swing.euler import rotation_xyz
-from drake_swing.observation import ObservationConfig, contrast, sample_points
+from drake_swing.estimation.observation import ObservationConfig, contrast, sample_points
+from drake_swing.math.euler import rotation_xyz
+from drake_swing.math.pinhole import segments_in_world
+from drake_swing.math.trolley import load_geometry
 from drake_swing.scenario import load_scenario
-from drake_swing.station import camera_model
-from drake_swing.trolley import load_geometry
+from drake_swing.stations.cameras import camera_model
 
 SIZES = (250, 1000, 4000, 16000)
 PHI_TRUE = np.radians([3.0, -2.0, 4.0])
@@ -40,10 +40,10 @@ _COLD = """
 import json, time
 t0 = time.perf_counter()
 import numpy as np
-from drake_swing.observation import ObservationConfig, contrast, sample_points
+from drake_swing.estimation.observation import ObservationConfig, contrast, sample_points
 from drake_swing.scenario import load_scenario
-from drake_swing.station import camera_model
-from drake_swing.trolley import load_geometry
+from drake_swing.stations.cameras import camera_model
+from drake_swing.math.trolley import load_geometry
 scenario = load_scenario()
 cameras = [camera_model(c) for c in scenario.cameras]
 segments = load_geometry().segments_B

@@ -1,4 +1,5 @@
-"""Per-frame propagation cost of the pendulum model (drake_swing.pendulum), numpy vs numba.
+"""Per-frame propagation cost of the pendulum model (drake_swing.estimation.pendulum), numpy vs
+numba.
 
 Run: python benchmarks/bench_pendulum.py [--repeats 15] [--no-compile] [--busy-core]
 
@@ -25,7 +26,7 @@ import time
 
 import numpy as np
 
-from drake_swing import pendulum
+from drake_swing.estimation import pendulum
 
 FRAME_DT = 1.0 / 35.0
 SUBSTEPS = 4
@@ -183,7 +184,7 @@ def preallocated_row(repeats: int, n: int = 1000) -> None:
 _STARTUP = """
 import time
 t0 = time.perf_counter()
-from drake_swing import pendulum
+from drake_swing.estimation import pendulum
 t1 = time.perf_counter()
 pendulum.warm_up()
 t2 = time.perf_counter()
@@ -192,7 +193,8 @@ print(f"{t1 - t0:.3f} {t2 - t1:.3f}")
 
 
 def compile_times() -> None:
-    print("\nfresh process: import drake_swing.pendulum, then warm_up() (all four kernels)")
+    print("\nfresh process: import drake_swing.estimation.pendulum, then warm_up() "
+          "(all four kernels)")
     with tempfile.TemporaryDirectory() as cache_dir:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)  # empty cache, repo cache untouched
         for label in ("cold (empty cache)", "cached"):

@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from drake_swing.scenario import load_scenario
-from drake_swing.station import build_world
+from drake_swing.stations.simulated_world import build_world
 
 
 def main() -> None:

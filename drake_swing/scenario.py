@@ -21,8 +21,9 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
-EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "examples"
-BASE_SCENARIO = EXAMPLES_DIR / "station.yaml"
+from drake_swing import resources
+
+BASE_SCENARIO = resources.scenario_file("station.yaml")
 
 NAN = math.nan
 
@@ -53,7 +54,7 @@ class TrolleyConfig:
 
 @dataclass
 class ServoConfig:
-    """The UR controller under servoJ, seen from the command stream (drake_swing.servo)."""
+    """The UR controller under servoJ, seen from the command stream (drake_swing.systems.servo)."""
 
     period_s: float = NAN  # command period (UR5 CB3: 0.008 s)
     delay_s: float = NAN  # transport delay, a whole number of periods
@@ -94,8 +95,21 @@ class CameraTimingConfig:
 
 
 @dataclass
+class CameraErrorConfig:
+    """A calibration error: the estimator's model of camera `camera` moved off the true camera.
+
+    The model's optical centre is shifted by p_error_m (in W) and its frame turned by
+    rpy_error_deg (roll, pitch, yaw about the camera's own axes: R_WC' = R_WC R(rpy)).
+    """
+
+    camera: str = ""
+    p_error_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    rpy_error_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclass
 class EstimatorConfig:
-    """The particle-filter state and parameter estimator (drake_swing.estimator)."""
+    """The particle-filter state and parameter estimator (drake_swing.systems.estimator)."""
 
     num_particles: int = 0
     score: str = ""  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
@@ -113,11 +127,14 @@ class EstimatorConfig:
     cutoff_s: float = NAN  # theta is frozen for frames acquired after this time (eq. 7)
     lambda_px: float = NAN  # eq. 29
     samples_per_segment: int = 0
-    sides: int = 0  # 1: eq. 29 as printed, 2: symmetric (drake_swing.observation)
+    sides: int = 0  # 1: eq. 29 as printed, 2: symmetric (drake_swing.estimation.observation)
     temperature: float = NAN  # grey levels^2: log g = contrast score / temperature
     contrast_cap_grey: float = NAN  # robust cap on each image difference
     blur_px: int = -1  # box blur of each image before scoring (0: none; odd pixels)
     camera_file: str = "-"  # calibration from `drake-swing calibrate` ("": the ideal cameras)
+    # Errors applied to the estimator's camera models (the ideal ones or camera_file's), e.g.
+    # to test robustness to a calibration 1 mm / 0.05 deg off; empty: none.
+    camera_errors: list[CameraErrorConfig] = field(default_factory=list)
 
 
 @dataclass
@@ -135,7 +152,7 @@ class ControlConfig:
 
 @dataclass
 class ProgramConfig:
-    """The robot program of Figure 6 (drake_swing.trajectory_source)."""
+    """The robot program of Figure 6 (drake_swing.systems.trajectory_source)."""
 
     start_s: float = NAN  # step 2: tracking starts (t = 0 of eq. 36)
     hook: str = ""  # which loading hook of models/trolley/trolley.yaml
@@ -336,6 +353,9 @@ def validate(s: Scenario) -> None:
            "must be in [0, 1)")
     _check(ct.noise_std >= 0, "camera_timing.noise_std", ct.noise_std, "must be >= 0 grey levels")
     _validate_estimator(s.estimator)
+    unknown = [err.camera for err in s.estimator.camera_errors if err.camera not in names]
+    _check(not unknown, "estimator.camera_errors[].camera", unknown,
+           f"must name scenario cameras ({', '.join(names)})")
     _validate_control(s.control)
     _validate_program(s.program)
 
@@ -401,5 +421,11 @@ def _validate_estimator(e: EstimatorConfig) -> None:
            "must be in (0, 255] grey levels")
     _check(e.camera_file == "" or Path(e.camera_file).is_file(), k + "camera_file",
            e.camera_file, "must be \"\" (ideal cameras) or the file `drake-swing calibrate` wrote")
+    names = [err.camera for err in e.camera_errors]
+    for i, err in enumerate(e.camera_errors):
+        _vector(err.p_error_m, f"{k}camera_errors[{i}].p_error_m", 3)
+        _vector(err.rpy_error_deg, f"{k}camera_errors[{i}].rpy_error_deg", 3)
+    _check(len(set(names)) == len(names), k + "camera_errors", names,
+           "name each camera at most once")
     _check(e.blur_px in (0, 1) or (1 < e.blur_px <= 15 and e.blur_px % 2 == 1), k + "blur_px",
            e.blur_px, "must be 0 (none) or an odd number of pixels up to 15")

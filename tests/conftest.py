@@ -3,10 +3,10 @@
 from collections.abc import Iterator
 
 import pytest
-from support import HOME, HOST
 
-from drake_swing.hardware.ur_emulator import DEFAULT_VERSION
-from drake_swing.hardware.ur_emulator_process import UrEmulatorProcess
+from drake_swing.testing.support import HOME, HOST
+from drake_swing.testing.ur_emulator import DEFAULT_VERSION
+from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
 
 
 @pytest.fixture(scope="module")

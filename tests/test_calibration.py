@@ -15,24 +15,25 @@ import pytest
 import yaml
 from pydrake.math import RollPitchYaw, RotationMatrix
 
-from drake_swing.calibration import (
+from drake_swing.apps.cli import main
+from drake_swing.calibration.camera_file import cameras_from_file, load_camera_file
+from drake_swing.calibration.chessboard import (
     MANIFEST_NAME,
-    RENDER_BOARD,
     _canonical_order,
-    board_mount,
     calibrate,
-    cameras_from_file,
     find_corners,
-    load_camera_file,
     load_manifest,
-    project,
     read_grey,
+)
+from drake_swing.math.pinhole import project_opencv
+from drake_swing.scenario import load_scenario
+from drake_swing.stations.cameras import camera_model
+from drake_swing.testing.calibration_renders import (
+    RENDER_BOARD,
+    board_mount,
     render_calibration_set,
 )
-from drake_swing.cli import main
-from drake_swing.hardware.ur_kinematics import tcp_pose
-from drake_swing.scenario import load_scenario
-from drake_swing.station import camera_model
+from drake_swing.testing.ur_kinematics import tcp_pose
 
 
 def _angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
@@ -130,7 +131,7 @@ def test_projection_matches_opencv():
     K = np.array([[1100.0, 0, 511.5], [0, 1090.0, 383.5], [0, 0, 1]])
     distortion = np.array([-0.2, 0.1, 1e-3, -2e-3, 0.01])
     expected, _ = cv2.projectPoints(points, rvec, tvec, K, distortion)
-    actual = project(points, cv2.Rodrigues(rvec)[0][None], tvec[None], K, distortion)[0]
+    actual = project_opencv(points, cv2.Rodrigues(rvec)[0][None], tvec[None], K, distortion)[0]
     assert np.abs(actual - expected.reshape(-1, 2)).max() < 1e-9
 
 

@@ -7,8 +7,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_swing.cartesian_filter import CartesianFilter, MotionLimits
-from drake_swing.trajectory import so3_log
+from drake_swing.control.trajectory import so3_log
+from drake_swing.systems.cartesian_filter import CartesianFilter, MotionLimits
 
 T = 0.008
 LIMITS = MotionLimits(max_velocity=(0.5, 1.0), max_acceleration=(5.0, 10.0),

@@ -3,9 +3,8 @@
 import json
 from pathlib import Path
 
-from support import small_cameras
-
-from drake_swing.cli import main
+from drake_swing.apps.cli import main
+from drake_swing.testing.support import small_cameras
 
 SMALL = small_cameras(128, 96, count=1)
 

@@ -12,16 +12,16 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from drake_swing.camera_source import CameraFrame
-from drake_swing.estimator import (
+from drake_swing.apps.simulate import EXPERIMENTS, theta_true
+from drake_swing.scenario import load_scenario
+from drake_swing.stations.simulated_world import build_world
+from drake_swing.systems.camera_source import CameraFrame
+from drake_swing.systems.estimator import (
     EstimatorSetup,
     EstimatorState,
     ParticleFilterEstimator,
     estimator_step,
 )
-from drake_swing.experiment import EXPERIMENTS, theta_true
-from drake_swing.scenario import load_scenario
-from drake_swing.station import build_world
 
 
 def _setup(scenario, world):

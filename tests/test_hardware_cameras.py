@@ -10,7 +10,6 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
-from support import small_cameras
 
 from drake_swing.hardware.cameras import (
     CameraSpecError,
@@ -20,9 +19,10 @@ from drake_swing.hardware.cameras import (
     ReplayCameraSource,
     split_capture_specs,
 )
-from drake_swing.hardware.world import build_hardware_world, parse_camera_spec
 from drake_swing.scenario import load_scenario
-from drake_swing.station import build_world
+from drake_swing.stations.hardware_world import build_hardware_world, parse_camera_spec
+from drake_swing.stations.simulated_world import build_world
+from drake_swing.testing.support import small_cameras
 
 SMALL = small_cameras(128, 96) + "camera_timing: {drop_probability: 0.1}\n"
 NAMES = ["camera_left", "camera_right"]

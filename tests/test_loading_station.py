@@ -2,12 +2,13 @@
 
 import numpy as np
 import pytest
-from support import small_cameras
 
-from drake_swing.experiment import EXPERIMENTS
-from drake_swing.loading_station import make_control_plant, simulated_station, tool_pose
-from drake_swing.scenario import load_scenario
-from drake_swing.station import TOOL_FRAME, build_world
+from drake_swing.apps.simulate import EXPERIMENTS
+from drake_swing.scenario import ScenarioError, load_scenario
+from drake_swing.stations.loading_station import simulated_station
+from drake_swing.stations.simulated_world import build_world
+from drake_swing.stations.ur5 import TOOL_FRAME, make_control_plant, tool_pose
+from drake_swing.testing.support import small_cameras
 
 SMALL = small_cameras(256, 192) + """
 estimator: {cutoff_s: 3.0, num_particles: 500}
@@ -65,9 +66,8 @@ def test_control_plant_matches_the_world_robot():
 def test_estimator_cameras_come_from_the_calibration_file(tmp_path):
     import yaml
 
-    from drake_swing.loading_station import estimator_cameras
     from drake_swing.scenario import ScenarioError
-    from drake_swing.station import camera_model
+    from drake_swing.stations.cameras import camera_model, estimator_cameras
 
     scenario = load_scenario()
     ideal = {c.name: camera_model(c) for c in scenario.cameras}
@@ -88,3 +88,25 @@ def test_estimator_cameras_come_from_the_calibration_file(tmp_path):
     path.write_text("cameras: [{name: camera_left}]\n")
     with pytest.raises(ScenarioError, match="estimator.camera_file"):
         estimator_cameras(scenario, ideal)
+
+
+def test_camera_errors_move_the_estimator_cameras_only():
+    from drake_swing.stations.cameras import camera_model, estimator_cameras
+
+    scenario = load_scenario(None, "{estimator: {camera_errors: [{camera: camera_right, "
+                                   "p_error_m: [0.001, 0, 0], rpy_error_deg: [0, 0, 0.05]}]}}")
+    ideal = {c.name: camera_model(c) for c in scenario.cameras}
+    left, right = estimator_cameras(scenario, ideal)
+    assert left == ideal["camera_left"]
+    R_true, p_true = ideal["camera_right"].X_WC
+    R_model, p_model = right.X_WC
+    np.testing.assert_allclose(p_model - p_true, [0.001, 0.0, 0.0], atol=1e-12)
+    angle = np.degrees(np.arccos(np.clip((np.trace(R_true.T @ R_model) - 1) / 2, -1, 1)))
+    assert abs(angle - 0.05) < 1e-6
+    # about the optical axis (camera z): the axis itself does not move
+    np.testing.assert_allclose(R_model[:, 2], R_true[:, 2], atol=1e-12)
+
+
+def test_camera_errors_must_name_a_scenario_camera():
+    with pytest.raises(ScenarioError, match="camera_errors"):
+        load_scenario(None, "{estimator: {camera_errors: [{camera: nope}]}}")

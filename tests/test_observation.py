@@ -6,9 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drake_swing.camera import PinholeCamera, intrinsics, segments_in_world
-from drake_swing.euler import rotation_xyz
-from drake_swing.observation import (
+from drake_swing.estimation.observation import (
     ObservationConfig,
     ObservationModel,
     contrast,
@@ -16,9 +14,11 @@ from drake_swing.observation import (
     log_likelihood,
     sample_points,
 )
+from drake_swing.math.euler import rotation_xyz
+from drake_swing.math.pinhole import PinholeCamera, intrinsics, segments_in_world
+from drake_swing.math.trolley import load_geometry
 from drake_swing.scenario import load_scenario
-from drake_swing.station import camera_model
-from drake_swing.trolley import load_geometry
+from drake_swing.stations.cameras import camera_model
 
 BACKGROUND, BAR, NOISE = 213, 25, 2.0  # grey levels of the rendered scene (light wall, dark bars)
 T = ObservationConfig().temperature
@@ -319,10 +319,10 @@ def test_bad_configuration_and_log_likelihood_input_are_rejected():
 
 
 def test_blur_makes_the_bar_profile_peaked_and_is_validated():
-    from drake_swing.observation import ObservationConfig, ObservationModel
+    from drake_swing.estimation.observation import ObservationConfig, ObservationModel
+    from drake_swing.math.trolley import load_geometry
     from drake_swing.scenario import load_scenario
-    from drake_swing.station import camera_model
-    from drake_swing.trolley import load_geometry
+    from drake_swing.stations.cameras import camera_model
 
     with pytest.raises(ValueError, match="blur_px"):
         ObservationConfig(blur_px=4)

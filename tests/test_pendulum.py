@@ -1,4 +1,5 @@
-"""Tests of the spherical-pendulum model (drake_swing.pendulum) against Drake and itself."""
+"""Tests of the spherical-pendulum model (drake_swing.estimation.pendulum) against Drake and
+itself."""
 
 import math
 
@@ -8,7 +9,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint, SpatialInertia, UnitInertia
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-from drake_swing import pendulum
+from drake_swing.estimation import pendulum
 
 G = 9.81
 THETA = np.array([0.03, -0.02, 0.6])

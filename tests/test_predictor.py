@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_swing import pendulum
-from drake_swing.euler import rotation_xyz
-from drake_swing.predictor import Predictor
+from drake_swing.estimation import pendulum
+from drake_swing.math.euler import rotation_xyz
+from drake_swing.systems.predictor import Predictor
 
 THETA = np.array([0.02, -0.01, 0.8])
 X0 = np.array([0.05, -0.03, 0.01, 0.1, 0.05, 0.0])

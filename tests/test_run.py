@@ -15,21 +15,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import HOME, HOST, hard_timeout, small_cameras
 
-from drake_swing.cli import main
+from drake_swing.apps.cli import main
+from drake_swing.apps.run import RunFailed, run_live
 from drake_swing.hardware.ur_driver import UrDriverConfig
-from drake_swing.hardware.ur_emulator import Command
-from drake_swing.hardware.ur_emulator_process import UrEmulatorProcess
-from drake_swing.run import RunFailed, run
 from drake_swing.scenario import load_scenario
+from drake_swing.testing.support import HOME, HOST, hard_timeout, small_cameras
+from drake_swing.testing.ur_emulator import Command
+from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
 
 SMALL = small_cameras(128, 96) + "estimator: {num_particles: 200}\n"
 
 
 def cli(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
     """`drake-swing ARGS` in a fresh interpreter, as a user runs it."""
-    return subprocess.run([sys.executable, "-m", "drake_swing.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "drake_swing.apps.cli", *args],
+    capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -84,7 +85,7 @@ def test_recorded_run_replays_through_run(sim_run, emu, tmp_path) -> None:
     scenario = load_scenario(None, SMALL)
     lines: list[str] = []
     with hard_timeout(30.0):
-        summary = run(scenario, HOST, f"replay:{recording}", 1.5, tmp_path, log=lines.append)
+        summary = run_live(scenario, HOST, f"replay:{recording}", 1.5, tmp_path, log=lines.append)
     recorded = sum(f["t_delivered"] <= 1.5 for f in manifest["frames"])
     print(f"\nreplay run: realtime factor {summary.realtime_factor:.2f}, update interval "
           f"{summary.driver_timing['interval_mean_ms']:.2f} +- "
@@ -106,7 +107,7 @@ def test_estimates_that_stop_coming_stop_the_run(sim_run, emu, tmp_path) -> None
                                           max_angle_std_rad=math.radians(30.0))
     stops = emu.call("command_counts").get(Command.SERVO_STOP, 0)
     with hard_timeout(30.0), pytest.raises(RunFailed, match="stale estimate") as failure:
-        run(scenario, HOST, f"replay:{recording}", 4.0, tmp_path, driver_config=config,
+        run_live(scenario, HOST, f"replay:{recording}", 4.0, tmp_path, driver_config=config,
             log=lambda line: None)
     summary = json.loads((tmp_path / "run_summary.json").read_text())
     print(f"\n{failure.value}")
@@ -137,4 +138,4 @@ def test_cli_run_rejects_a_bad_duration(capsys) -> None:
 
 def test_missing_recording_is_a_clear_failure(tmp_path: Path) -> None:
     with pytest.raises(RunFailed, match="has no manifest.json"):
-        run(load_scenario(None, SMALL), HOST, f"replay:{tmp_path}", 1.0)
+        run_live(load_scenario(None, SMALL), HOST, f"replay:{tmp_path}", 1.0)

@@ -6,7 +6,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_swing.servo import UrServo
+from drake_swing.systems.servo import UrServo
 
 T, DELAY, TAU = 0.008, 0.016, 0.02
 

@@ -1,4 +1,5 @@
-"""Tests of drake_swing.smc against exact Kalman-filter answers on a linear-Gaussian model.
+"""Tests of drake_swing.estimation.smc against exact Kalman-filter answers on a linear-Gaussian
+model.
 
 Model: x_k = a x_{k-1} + b + v_k, v_k ~ N(0, q); y_k = x_k + d + e_k, e_k ~ N(0, r); x_0 ~
 N(m0, P0) independent of theta. theta = (a, b) (theta-independent g, as the paper's eq. 30) or
@@ -10,7 +11,7 @@ is the Kalman filter with its tangent (sensitivity) recursion.
 import numpy as np
 import pytest
 
-from drake_swing import smc
+from drake_swing.estimation import smc
 
 Q, R_OBS, M0, P0 = 0.2, 0.1, 0.0, 1.0
 

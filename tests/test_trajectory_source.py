@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_swing import pendulum
-from drake_swing.euler import rotation_xyz
-from drake_swing.trajectory import LoadingProgram
-from drake_swing.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
-from drake_swing.trolley import load_geometry
+from drake_swing.control.trajectory import LoadingProgram
+from drake_swing.estimation import pendulum
+from drake_swing.math.euler import rotation_xyz
+from drake_swing.math.trolley import load_geometry
+from drake_swing.systems.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
 
 P_WP = np.array([0.0, 0.55, 1.65])
 THETA = np.array([0.0, 0.0, 0.9])
@@ -110,7 +110,7 @@ def test_feed_forward_matches_the_motion_of_the_reference():
 
 
 def test_vertical_hook_rejected():
-    from drake_swing.trolley import Bar
+    from drake_swing.math.trolley import Bar
 
     with pytest.raises(ValueError, match="vertical"):
         hook_poses(Bar("h", np.zeros(3), np.array([0.0, 0.0, -0.1])), 0.05, 0.02)

@@ -9,8 +9,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_swing.paths import add_package, resolve
-from drake_swing.trolley import (
+from drake_swing.math.trolley import (
     TROLLEY_BODY,
     TROLLEY_JOINTS,
     TROLLEY_SDF_URL,
@@ -19,6 +18,7 @@ from drake_swing.trolley import (
     load_mass_properties,
     to_sdf,
 )
+from drake_swing.resources import add_package, resolve
 
 
 def _trolley_plant(time_step: float = 0.0):
@@ -119,7 +119,7 @@ def test_load_shifts_the_equilibrium_as_the_mass_properties_say():
     phi_eq = mp.equilibrium_angles()
     assert phi_eq[1] > np.radians(5) and phi_eq[0] < 0
     # Gravity torque about the pivot vanishes at the equilibrium: CoM straight below.
-    from drake_swing.euler import rotation_xyz
+    from drake_swing.math.euler import rotation_xyz
 
     p_WCm = rotation_xyz(np.r_[phi_eq, 0.0]) @ mp.p_BCm
     np.testing.assert_allclose(p_WCm[:2], 0.0, atol=1e-12)
@@ -133,7 +133,7 @@ def test_joint_names_are_the_euler_sequence():
 
 
 def test_geometry_errors_name_the_bar(tmp_path, monkeypatch):
-    import drake_swing.trolley as trolley
+    import drake_swing.math.trolley as trolley
 
     bad = tmp_path / "trolley.yaml"
     bad.write_text("bar_width_m: 0.008\ndensity_kg_m3: 7850\nbars:\n"

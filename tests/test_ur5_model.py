@@ -26,7 +26,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
 from pydrake.multibody.tree import ModelInstanceIndex, RevoluteJoint
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
-from drake_swing.paths import add_package
+from drake_swing.resources import add_package
 
 UR5_URL = "package://drake_swing/ur5/ur5.urdf"
 

@@ -18,7 +18,6 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import VectorLogSink
-from support import HOME, HOST, hard_timeout
 
 from drake_swing.hardware.ur_client_process import ControllerInfo, UrConnectionError
 from drake_swing.hardware.ur_driver import (
@@ -30,8 +29,9 @@ from drake_swing.hardware.ur_driver import (
     check_estimate,
     check_version,
 )
-from drake_swing.hardware.ur_emulator import Command
-from drake_swing.hardware.ur_emulator_process import UrEmulatorProcess
+from drake_swing.testing.support import HOME, HOST, hard_timeout
+from drake_swing.testing.ur_emulator import Command
+from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
 
 PERIOD = 0.008
 

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from drake_swing.hardware import rtde_protocol as rtde
-from drake_swing.hardware.ur_emulator import (
+from drake_swing.testing.ur_emulator import (
     Command,
     RuntimeState,
     SafetyMode,
@@ -29,7 +29,7 @@ from drake_swing.hardware.ur_emulator import (
     check_loopback,
     main,
 )
-from drake_swing.hardware.ur_emulator_process import UrEmulatorProcess
+from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
 
 HOST = "127.0.0.1"
 Q_INITIAL = (0.1, -1.4, 1.3, -1.2, -1.5, 0.2)

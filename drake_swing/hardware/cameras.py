@@ -1,4 +1,4 @@
-"""Real and recorded cameras with the ports of drake_swing.camera_source.CameraSource.
+"""Real and recorded cameras with the ports of drake_swing.systems.camera_source.CameraSource.
 
 Every source here has the output ports ``frame`` (the latest delivered `CameraFrame`, None
 before the first) and ``stats`` (3) = [frames captured, frames delivered, images dropped], so
@@ -47,7 +47,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from drake_swing.camera_source import CameraFrame
+from drake_swing.systems.camera_source import CameraFrame
 
 RECORDING_FORMAT = "drake-swing recording"
 RECORDING_VERSION = 1

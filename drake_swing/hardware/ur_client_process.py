@@ -1,6 +1,6 @@
 """The ur_rtde client in a child process, and `UrClient`, the parent's handle on it.
 
-Why a child process (ur_rtde 1.6.5, as seen against drake_swing.hardware.ur_emulator):
+Why a child process (ur_rtde 1.6.5, as seen against drake_swing.testing.ur_emulator):
 
 * its bindings hold the GIL while they wait for the controller, so in the diagram's process
   they would stall the Simulator and every other Python thread;

@@ -1,0 +1,95 @@
+"""The `drake-swing` command line: argument parsing only; each command is the `main(args)` of
+the app module named for it (drake_swing.apps.simulate, .world, .run, .diagram, .models,
+.calibrate)."""
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+from drake_swing.scenario import ScenarioError
+
+
+def _add_scenario_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", type=Path, default=None,
+                        help="YAML scenario file overlaid on examples/station.yaml")
+    parser.add_argument("--scenario_text", default=None,
+                        help="YAML text overlaid last, e.g. \"{random_seed: 3}\"")
+
+
+def _command(module: str):
+    """The `main(args)` of drake_swing.apps.MODULE, imported when the command runs."""
+    def call(args: argparse.Namespace) -> int:
+        return importlib.import_module(f"drake_swing.apps.{module}").main(args)
+    return call
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="drake-swing", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="the part-loading experiments of paper 5.3")
+    _add_scenario_args(p)
+    p.add_argument("--experiment", choices=["stationary", "moving", "both"], default="both")
+    p.add_argument("--output", type=Path, default=Path("results"),
+                   help="directory for metrics, logs, plots (default: results/)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-meshcat", action="store_true", help="skip the Meshcat recording")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="experiments run in parallel processes (default 2: one per core)")
+    p.set_defaults(func=_command("simulate"))
+
+    p = sub.add_parser("world", help="the simulated world alone: robot at home, trolley swinging")
+    _add_scenario_args(p)
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated seconds (overrides simulation.duration_s)")
+    p.add_argument("--output", type=Path, default=Path("results"),
+                   help="directory for world_summary.json (default: results/)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_command("world"))
+
+    p = sub.add_parser("run", help="the loading station on a real UR5 (ur_rtde) and cameras")
+    _add_scenario_args(p)
+    p.add_argument("--robot-ip", required=True, help="the UR controller's address")
+    p.add_argument("--camera", required=True, metavar="SPEC",
+                   help="sim | replay:DIR | opencv:SPEC[,SPEC] (device index, video file or "
+                        "GStreamer pipeline per scenario camera)")
+    p.add_argument("--duration", type=float, required=True,
+                   help="simulated seconds (wall-clock seconds at realtime rate 1)")
+    p.add_argument("--output", type=Path, default=None,
+                   help="directory for run_summary.json (and the recording with --record)")
+    p.add_argument("--record", action="store_true",
+                   help="record frames and q_measured to OUTPUT/recording (for replay:DIR)")
+    p.add_argument("--move-home", action="store_true",
+                   help="moveJ to robot.home_q_deg before starting")
+    p.set_defaults(func=_command("run"))
+
+    p = sub.add_parser("diagram", help="write the Graphviz graph of each diagram")
+    _add_scenario_args(p)
+    p.add_argument("--output", type=Path, default=Path("diagrams"))
+    p.set_defaults(func=_command("diagram"))
+
+    p = sub.add_parser("models", help="regenerate models/trolley/trolley.sdf from trolley.yaml")
+    p.set_defaults(func=_command("models"))
+
+    p = sub.add_parser("calibrate", help="camera intrinsics and fixed-camera poses from chessboard "
+                                         "images on the end effector "
+                                         "(drake_swing.calibration.chessboard)")
+    p.add_argument("--images", type=Path, required=True,
+                   help="directory with calibration.json and the images it lists")
+    p.add_argument("--output", type=Path, required=True, help="camera file to write (YAML)")
+    p.set_defaults(func=_command("calibrate"))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as e:
+        print(f"drake-swing: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""The hardware world: a real UR5 (`UrDriver`) and cameras, with the simulated world's ports.
+
+`build_hardware_world(scenario, robot_ip, camera_spec)` returns a `HardwareWorld` whose
+``diagram`` exports what drake_swing.stations.simulated_world's world exports to the controller:
+
+    inputs:  q_desired (6)            to UrDriver (servoJ at robot.servo.period_s)
+             t_hat (1), spread (6)    optional: the estimator's, for the driver's watchdog
+    outputs: q_measured, v_measured (6), camera_frame (CameraFrame or None), camera_stats (3),
+             controller_time (1), robot_status (6) (UrDriver's status)
+
+so `build_loading_station(scenario, hw.diagram, hw.cameras, hw.geometry)` wires Figure 3
+around it unchanged. `camera_spec` picks the cameras:
+
+* ``sim``: hardware in the loop. The simulated world
+(drake_swing.stations.simulated_world.build_world) renders
+  and swings the trolley and its CameraSource delivers the frames; the real robot comes from
+  UrDriver. The simulated robot is commanded to hold its home pose (it does not follow the
+  real one, so the simulated trolley never feels the real tool). Its ground truth is exported
+  as well: trolley_state, X_WB.
+* ``replay:DIR``: the frames of a FrameRecorder directory at their recorded times.
+* ``opencv:SPEC[,SPEC]``: one OpenCV capture per scenario camera, in order (device index,
+  video file or GStreamer pipeline; separate with ';' when a pipeline contains commas).
+
+``cameras`` is the calibration the estimator uses: the calibration file of
+estimator.camera_file when the scenario names one (`drake-swing calibrate`), else the pinhole
+models of the scenario cameras (drake_swing.stations.cameras.camera_model), through
+drake_swing.stations.cameras.estimator_cameras as for the simulated station. With
+`record_dir`, a FrameRecorder inside the world writes the frames and q_measured.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
+
+from drake_swing.hardware.cameras import (
+    CameraSpecError,
+    FrameRecorder,
+    OpenCvCameraSource,
+    ReplayCameraSource,
+    split_capture_specs,
+)
+from drake_swing.hardware.ur_driver import UrDriver, UrDriverConfig
+from drake_swing.math.pinhole import PinholeCamera
+from drake_swing.math.trolley import TrolleyGeometry, load_geometry
+from drake_swing.scenario import Scenario
+from drake_swing.stations.cameras import camera_model, estimator_cameras
+from drake_swing.stations.simulated_world import World, build_world
+
+CAMERA_SPEC_FORMS = "sim, replay:DIR or opencv:SPEC[,SPEC]"
+
+
+def parse_camera_spec(text: str) -> tuple[str, str]:
+    """("sim", ""), ("replay", DIR) or ("opencv", SPECS); CameraSpecError otherwise."""
+    kind, _, argument = text.partition(":")
+    if text == "sim":
+        return "sim", ""
+    if kind in ("replay", "opencv") and argument.strip():
+        return kind, argument
+    raise CameraSpecError(f"camera spec {text!r}: expected {CAMERA_SPEC_FORMS}")
+
+
+@dataclass
+class HardwareWorld:
+    """The diagram and handles into it (module docstring); `close()` ends the resources."""
+
+    diagram: Diagram
+    driver: UrDriver
+    camera_source: LeafSystem | None  # None for sim: the simulated world's CameraSource
+    cameras: list[PinholeCamera]
+    geometry: TrolleyGeometry
+    sim_world: World | None = None
+    recorder: FrameRecorder | None = None
+
+    def set_initial_conditions(self, root_context: Context, scenario: Scenario) -> None:
+        """The simulated trolley's initial state (sim); the robot's comes from the robot."""
+        if self.sim_world is not None:
+            self.sim_world.set_initial_conditions(root_context, scenario)
+
+    def close(self) -> None:
+        """Stops the robot link (servoStop, stopScript), the captures and the recorder."""
+        try:
+            self.driver.close()
+        finally:
+            if isinstance(self.camera_source, OpenCvCameraSource):
+                self.camera_source.close()
+            if self.recorder is not None:
+                self.recorder.close()
+
+
+def build_hardware_world(scenario: Scenario, robot_ip: str, camera_spec: str,
+                         driver_config: UrDriverConfig | None = None,
+                         record_dir: Path | None = None) -> HardwareWorld:
+    """Builds the hardware world (module docstring). Nothing connects until Initialize."""
+    kind, argument = parse_camera_spec(camera_spec)
+    names = [c.name for c in scenario.cameras]
+    sizes = [(c.width, c.height) for c in scenario.cameras]
+    tick = scenario.simulation.time_step_s
+    q_home = np.radians(scenario.robot.home_q_deg)
+
+    builder = DiagramBuilder()
+    config = driver_config or UrDriverConfig.from_scenario(scenario)
+    driver = builder.AddNamedSystem("ur_driver", UrDriver(robot_ip, config, q_home))
+    sim_world = None
+    source: LeafSystem | None = None
+    if kind == "sim":
+        sim_world = build_world(scenario)
+        builder.AddNamedSystem("simulated_world", sim_world.diagram)
+        hold = builder.AddNamedSystem("simulated_robot_home", ConstantVectorSource(q_home))
+        builder.Connect(hold.get_output_port(), sim_world.diagram.GetInputPort("q_desired"))
+        frame_port = sim_world.diagram.GetOutputPort("camera_frame")
+        stats_port = sim_world.diagram.GetOutputPort("camera_stats")
+        for name in ("trolley_state", "X_WB"):
+            builder.ExportOutput(sim_world.diagram.GetOutputPort(name), name)
+    else:
+        if kind == "replay":
+            source = ReplayCameraSource(Path(argument), names, tick, sizes)
+        else:
+            source = OpenCvCameraSource(split_capture_specs(argument), names, tick, sizes)
+        builder.AddNamedSystem("camera_source", source)
+        frame_port, stats_port = source.GetOutputPort("frame"), source.GetOutputPort("stats")
+
+    recorder = None
+    if record_dir is not None:
+        recorder = builder.AddNamedSystem("frame_recorder", FrameRecorder(
+            Path(record_dir), names, tick, scenario.robot.servo.period_s))
+        builder.Connect(frame_port, recorder.GetInputPort("camera_frame"))
+        builder.Connect(driver.GetOutputPort("q_measured"), recorder.GetInputPort("q_measured"))
+
+    for name in ("q_desired", "t_hat", "spread"):
+        builder.ExportInput(driver.GetInputPort(name), name)
+    builder.ExportOutput(driver.GetOutputPort("q_measured"), "q_measured")
+    builder.ExportOutput(driver.GetOutputPort("v_measured"), "v_measured")
+    builder.ExportOutput(frame_port, "camera_frame")
+    builder.ExportOutput(stats_port, "camera_stats")
+    builder.ExportOutput(driver.GetOutputPort("controller_time"), "controller_time")
+    builder.ExportOutput(driver.GetOutputPort("status"), "robot_status")
+    diagram = builder.Build()
+    diagram.set_name("hardware_world")
+    cameras = estimator_cameras(scenario, {c.name: camera_model(c) for c in scenario.cameras})
+    return HardwareWorld(diagram, driver, source, cameras, load_geometry(), sim_world, recorder)

@@ -1,0 +1,136 @@
+"""The control diagram of Figure 3 around a robot world, simulated or real.
+
+    world.camera_frame -> estimator -> predictor -> trajectory source -> Cartesian filter
+        -> differential IK -> world.q_desired
+
+The estimator runs at the camera rate (one step per frame), the predictor in continuous time,
+the trajectory source, filter and IK at the robot rate (125 Hz). `build_loading_station` takes
+any world that exports `q_desired` (in), `q_measured` and `camera_frame` (out): the simulated
+one of drake_swing.stations.simulated_world, or the hardware one (drake_swing.hardware), with no
+other change;
+a world that also takes `t_hat` and `spread` (the hardware driver's watchdog) gets them from the
+estimator.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import Meshcat
+from pydrake.multibody.inverse_kinematics import (
+    DifferentialInverseKinematicsIntegrator,
+    DifferentialInverseKinematicsParameters,
+)
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+
+from drake_swing.control.trajectory import LoadingProgram
+from drake_swing.math.pinhole import PinholeCamera
+from drake_swing.math.trolley import TrolleyGeometry
+from drake_swing.scenario import Scenario
+from drake_swing.stations.cameras import estimator_cameras
+from drake_swing.stations.simulated_world import World
+from drake_swing.stations.ur5 import TOOL_FRAME, make_control_plant, tool_pose
+from drake_swing.systems.cartesian_filter import CartesianFilter, MotionLimits
+from drake_swing.systems.estimator import EstimatorSetup, ParticleFilterEstimator
+from drake_swing.systems.predictor import Predictor
+from drake_swing.systems.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
+
+
+@dataclass
+class LoadingStation:
+    """The whole diagram and handles to its blocks (handles only; state lives in the Context)."""
+
+    diagram: Diagram
+    world: Diagram
+    estimator: ParticleFilterEstimator
+    predictor: Predictor
+    trajectory: TrajectorySource
+    cartesian_filter: CartesianFilter
+    ik: DifferentialInverseKinematicsIntegrator
+    control_plant: MultibodyPlant
+    program: ProgramSetup
+
+    def set_initial_conditions(self, root_context: Context, scenario: Scenario) -> None:
+        q_home = np.radians(scenario.robot.home_q_deg)
+        self.ik.SetPositions(self.ik.GetMyMutableContextFromRoot(root_context), q_home)
+
+
+def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[PinholeCamera],
+                          geometry: TrolleyGeometry) -> LoadingStation:
+    """Wires Figure 3 around `world` (module docstring). `cameras` is the calibration."""
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("world", world)
+    period = scenario.robot.servo.period_s
+    c = scenario.control
+
+    setup = EstimatorSetup.create(scenario.estimator, geometry.segments_B, scenario.trolley.p_WP,
+                                  cameras, scenario.random_seed)
+    estimator = builder.AddNamedSystem("estimator", ParticleFilterEstimator(
+        setup, scenario.simulation.time_step_s))
+    builder.Connect(world.GetOutputPort("camera_frame"), estimator.get_input_port(0))
+
+    predictor = builder.AddNamedSystem("predictor", Predictor(
+        scenario.trolley.p_WP, c.predictor_lookahead_s, period))
+    for name in ("x_hat", "theta", "t_hat"):
+        builder.Connect(estimator.GetOutputPort(name), predictor.GetInputPort(name))
+
+    plant = make_control_plant(scenario)
+    q_home = np.radians(scenario.robot.home_q_deg)
+    X_WE_home = tool_pose(plant, q_home)
+    p = scenario.program
+    T1, T2 = hook_poses(geometry.hook(p.hook), p.standoff_m, p.insertion_m)
+    program = ProgramSetup(LoadingProgram(p.t_approach_s, p.t_move_s, p.t_hold_s), p.start_s,
+                           T1, T2, p.steepness, X_WE_home, np.asarray(scenario.trolley.p_WP))
+    trajectory = builder.AddNamedSystem("trajectory_source", TrajectorySource(
+        program, period, c.predictor_lookahead_s))
+    builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))
+    builder.Connect(estimator.GetOutputPort("theta"), trajectory.GetInputPort("theta"))
+
+    limits = MotionLimits(tuple(c.filter_max_velocity), tuple(c.filter_max_acceleration),
+                          tuple(c.filter_max_jerk))
+    cartesian = builder.AddNamedSystem("cartesian_filter", CartesianFilter(
+        period, limits, c.filter_position_gain, X_WE_home))
+    for name in ("X_WE_desired", "V_WE_desired", "A_WE_desired"):
+        builder.Connect(trajectory.GetOutputPort(name), cartesian.GetInputPort(name))
+
+    params = DifferentialInverseKinematicsParameters(6, 6)
+    params.set_joint_position_limits((plant.GetPositionLowerLimits(),
+                                      plant.GetPositionUpperLimits()))
+    v_max = np.full(6, c.ik_joint_velocity_limit_rad_s)
+    params.set_joint_velocity_limits((-v_max, v_max))
+    params.set_nominal_joint_position(q_home)
+    params.set_joint_centering_gain(c.ik_joint_centering_gain * np.eye(6))
+    ik = builder.AddNamedSystem("differential_ik", DifferentialInverseKinematicsIntegrator(
+        plant, plant.world_frame(), plant.GetFrameByName(TOOL_FRAME), period, params))
+    builder.Connect(cartesian.GetOutputPort("X_WE_filtered"), ik.GetInputPort("X_AE_desired"))
+    # Open-loop integration of the IK (the servo tracks it); the measured state is not fed back.
+    no_feedback = builder.AddSystem(ConstantValueSource(AbstractValue.Make(False)))
+    builder.Connect(no_feedback.get_output_port(), ik.GetInputPort("use_robot_state"))
+    builder.Connect(ik.GetOutputPort("joint_positions"), world.GetInputPort("q_desired"))
+    # A hardware world watches the estimate (drake_swing.hardware.ur_driver's watchdog).
+    for name in ("t_hat", "spread"):
+        if world.HasInputPort(name):
+            builder.Connect(estimator.GetOutputPort(name), world.GetInputPort(name))
+    diagram = builder.Build()
+    diagram.set_name("loading_station")
+    return LoadingStation(diagram, world, estimator, predictor, trajectory, cartesian, ik, plant,
+                          program)
+
+
+def simulated_station(scenario: Scenario, meshcat: Meshcat | None = None
+                      ) -> tuple[World, LoadingStation, Simulator]:
+    """The loading station around the simulated world, in a Simulator at its initial state."""
+    from drake_swing.stations.simulated_world import build_world
+
+    world = build_world(scenario, meshcat)
+    station = build_loading_station(scenario, world.diagram,
+                                    estimator_cameras(scenario, world.cameras), world.geometry)
+    simulator = Simulator(station.diagram)
+    context = simulator.get_mutable_context()
+    world.set_initial_conditions(context, scenario)
+    station.set_initial_conditions(context, scenario)
+    simulator.set_target_realtime_rate(scenario.simulation.realtime_rate)
+    return world, station, simulator

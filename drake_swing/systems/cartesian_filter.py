@@ -1,0 +1,150 @@
+"""Online Cartesian trajectory filter (paper 4.3): ruckig, the open successor of Reflexxes.
+
+The desired end-effector pose X_WE_desired (eq. 35) carries the particle filter's small
+estimation noise, and jumps a little at each new estimate (35 Hz). The filter turns it into a
+jerk-limited motion at the robot rate. Each period T, in coordinates c = (r, p) (below), ruckig's
+velocity interface plans the time-optimal jerk-limited motion from the filter's state
+(c, c_dot, c_ddot) to the target velocity and acceleration
+
+    c_dot_target  = c_dot_desired + K (c_desired - c),    c_ddot_target = c_ddot_desired,
+
+and the filter advances one period along it. The feed-forward c_dot_desired, c_ddot_desired
+comes from the trajectory source, which differentiates the desired pose through the pendulum
+model (the same estimate, so it carries no estimation noise): with it the filter tracks a
+swinging trolley with no lag, while the low position gain K (1/s) passes position noise only
+below K / (2 pi) Hz. ruckig's limits keep velocity, acceleration and jerk within the robot's
+Cartesian limits; the target velocity is capped at the velocity limit, as ruckig requires.
+
+Coordinates: the position p_WE and a rotation vector r with R_WE = R_ref exp(r) about a
+reference R_ref, the orientation of the initial pose X_WE_initial, where the filter starts at
+rest. For the small r of a loading motion (a few degrees) r_dot = R_ref^T omega_W to first
+order, which is how the angular feed-forward is mapped. If |r| exceeds 0.5 rad the filter
+re-anchors R_ref (R_ref <- R_ref exp(r), r <- 0, rates kept), so r never nears its singularity.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import ruckig
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from drake_swing.control.trajectory import so3_exp, so3_log
+
+_REANCHOR_RAD = 0.5
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Limits per axis as (translation, rotation): m/s, m/s^2, m/s^3 and rad/s, ... ."""
+
+    max_velocity: tuple[float, float]
+    max_acceleration: tuple[float, float]
+    max_jerk: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        for name in ("max_velocity", "max_acceleration", "max_jerk"):
+            values = getattr(self, name)
+            if len(values) != 2 or not all(v > 0 for v in values):
+                raise ValueError(f"MotionLimits.{name} = {values}: needs two values > 0 "
+                                 "(translation, rotation)")
+
+    def vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-coordinate limits in the filter's order: rotation vector (3), then position (3)."""
+        return tuple(np.array([v[1]] * 3 + [v[0]] * 3) for v in
+                     (self.max_velocity, self.max_acceleration, self.max_jerk))
+
+
+# Discrete state layout: c (6), c_dot (6), c_ddot (6), R_ref (9).
+_C, _CD, _CDD, _RREF = slice(0, 6), slice(6, 12), slice(12, 18), slice(18, 27)
+
+
+class CartesianFilter(LeafSystem):
+    """Jerk-limited online filtering of the desired end-effector pose (module docstring).
+
+    .. pydrake_system::
+
+        name: CartesianFilter
+        input_ports:
+        - X_WE_desired
+        - V_WE_desired
+        - A_WE_desired
+        output_ports:
+        - X_WE_filtered
+        - V_WE_filtered
+
+    Inputs are sampled every ``period_s``: ``X_WE_desired`` (RigidTransform) and its spatial
+    velocity and acceleration in W, ``V_WE_desired`` = [omega, v] (6), ``A_WE_desired`` =
+    [alpha, a] (6). ``X_WE_filtered`` (RigidTransform) is the filtered pose and
+    ``V_WE_filtered`` (6) its rate [r_dot, v] in the filter's coordinates.
+    """
+
+    def __init__(self, period_s: float, limits: MotionLimits, position_gain: float,
+                 X_WE_initial: RigidTransform) -> None:
+        super().__init__()
+        if not position_gain > 0:
+            raise ValueError(f"CartesianFilter: position_gain = {position_gain} must be > 0 1/s")
+        self._period = period_s
+        self._gain = position_gain
+        self._v_max, self._a_max, self._j_max = limits.vectors()
+        self.DeclareAbstractInputPort("X_WE_desired", AbstractValue.Make(RigidTransform()))
+        self.DeclareVectorInputPort("V_WE_desired", 6)
+        self.DeclareVectorInputPort("A_WE_desired", 6)
+        self._state = self.DeclareDiscreteState(self.rest_state(X_WE_initial))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "X_WE_filtered", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
+            prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("V_WE_filtered", 6, self._calc_rate,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    @classmethod
+    def rest_state(cls, X_WE: RigidTransform) -> np.ndarray:
+        """The discrete state of the filter at rest at X_WE (R_ref = its orientation)."""
+        c = cls._coordinates(X_WE, X_WE.rotation())
+        return np.r_[c, np.zeros(12), X_WE.rotation().matrix().ravel()]
+
+    @staticmethod
+    def _coordinates(X: RigidTransform, R_ref: RotationMatrix) -> np.ndarray:
+        return np.r_[so3_log(R_ref.inverse() @ X.rotation()), X.translation()]
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        s = context.get_discrete_state(self._state).value().copy()
+        R_ref = RotationMatrix(s[_RREF].reshape(3, 3))
+        if np.linalg.norm(s[_C][:3]) > _REANCHOR_RAD:
+            R_ref = R_ref @ so3_exp(s[_C][:3])
+            s[_C][:3] = 0.0
+            s[_RREF] = R_ref.matrix().ravel()
+        R_refT = R_ref.inverse().matrix()
+        c_desired = self._coordinates(self.get_input_port(0).Eval(context), R_ref)
+        V, A = self.get_input_port(1).Eval(context), self.get_input_port(2).Eval(context)
+        cd_ff = np.r_[R_refT @ V[:3], V[3:]]
+        cdd_ff = np.r_[R_refT @ A[:3], A[3:]]
+        inp = ruckig.InputParameter(6)
+        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp.current_position, inp.current_velocity = s[_C].tolist(), s[_CD].tolist()
+        inp.current_acceleration = s[_CDD].tolist()
+        v_target = np.clip(cd_ff + self._gain * (c_desired - s[_C]), -self._v_max, self._v_max)
+        inp.target_velocity = v_target.tolist()
+        inp.target_acceleration = np.clip(cdd_ff, -self._a_max, self._a_max).tolist()
+        inp.max_velocity = self._v_max.tolist()
+        inp.max_acceleration, inp.max_jerk = self._a_max.tolist(), self._j_max.tolist()
+        inp.synchronization = ruckig.Synchronization.No
+        trajectory = ruckig.Trajectory(6)
+        # A fresh calculator per period: ruckig then holds nothing between calls (the state is
+        # in the Context), and no binding object outlives the diagram.
+        result = ruckig.Ruckig(6).calculate(inp, trajectory)
+        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+            raise RuntimeError(f"CartesianFilter: ruckig failed ({result}) at t = "
+                               f"{context.get_time():.3f} s for target {c_desired}")
+        s[_C], s[_CD], s[_CDD] = trajectory.at_time(self._period)
+        discrete_state.set_value(s)
+
+    def _calc_pose(self, context: Context, output: AbstractValue) -> None:
+        s = context.get_discrete_state(self._state).value()
+        R_ref = RotationMatrix(s[_RREF].reshape(3, 3))
+        output.set_value(RigidTransform(R_ref @ so3_exp(s[_C][:3]), s[_C][3:]))
+
+    def _calc_rate(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._state).value()[_CD])

@@ -1,0 +1,220 @@
+"""The state and parameter estimator of Figure 3: a particle filter on camera frames.
+
+One filter step per new camera frame (eq. 1-10, 29-31), at the camera rate whatever its jitter:
+
+- the frame interval dt_k is the difference of the *acquisition* stamps of the frames, so the
+  pendulum transition (drake_swing.estimation.transition) spans exactly the time between the images;
+- the weights come from the eq. 29 contrast of both images (drake_swing.estimation.observation); a
+camera
+  that dropped its image contributes nothing, and a frame with no image only propagates;
+- theta follows the online gradient ascent of eq. 7 on the particle score (eq. 9-10,
+  drake_swing.estimation.smc) until `cutoff_s`; frames acquired later leave it frozen;
+- the output is the posterior mean x_hat_k (eq. 31), theta_k, the acquisition time t_k of the
+  frame used, the effective sample size and the posterior spread.
+
+Initialisation (not in the paper). A trolley seen for the first time may hang several degrees
+off; a prior wide enough for that puts few particles within the likelihood's ~0.1 deg width.
+The first frame is therefore used for an annealed search: `init_rounds` times the particles are
+weighted with a likelihood tempered by 2^(rounds - r), resampled, and the angles jittered with a
+spread halving each round; the rates keep their prior (a single image has no rate information).
+The filter then starts from this cloud with uniform weights.
+
+Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
+holds no random-number state and a run is reproducible.
+"""
+
+import functools
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+
+from drake_swing.estimation import pendulum, smc
+from drake_swing.estimation import score_kernels as smc_kernels
+from drake_swing.estimation.observation import ObservationConfig, ObservationModel
+from drake_swing.estimation.transition import PendulumTransition, TrolleyModel
+from drake_swing.math.pinhole import PinholeCamera
+from drake_swing.scenario import EstimatorConfig
+from drake_swing.systems.camera_source import CameraFrame
+
+NOMINAL_FRAME_S = 1.0 / 35.0  # the interval over which rate_noise_deg_s is specified
+_STREAM = 0xE57
+
+
+@dataclass(frozen=True)
+class EstimatorSetup:
+    """Everything fixed about an estimator: its configuration and the station it looks at."""
+
+    config: EstimatorConfig
+    observation: ObservationModel
+    random_seed: int
+
+    @staticmethod
+    def create(config: EstimatorConfig, segments_B: np.ndarray, p_WP: np.ndarray,
+               cameras: list[PinholeCamera], random_seed: int) -> "EstimatorSetup":
+        obs = ObservationConfig(lambda_px=config.lambda_px,
+                                samples_per_segment=config.samples_per_segment,
+                                sides=config.sides, contrast_cap=config.contrast_cap_grey**2,
+                                temperature=config.temperature, blur_px=config.blur_px)
+        return EstimatorSetup(config, ObservationModel(segments_B, p_WP, cameras, obs),
+                              random_seed)
+
+    @property
+    def q(self) -> np.ndarray:
+        """Spectral densities of the acceleration noise, rad^2/s^3
+        (drake_swing.estimation.transition)."""
+        return np.radians(self.config.rate_noise_deg_s) ** 2 / NOMINAL_FRAME_S
+
+    @property
+    def theta_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        c = self.config
+        to_si = np.array([np.pi / 180, np.pi / 180, 1.0])
+        return np.asarray(c.theta_min) * to_si, np.asarray(c.theta_max) * to_si
+
+    @property
+    def theta_initial(self) -> np.ndarray:
+        c = self.config.theta_initial
+        return np.array([np.radians(c[0]), np.radians(c[1]), c[2]])
+
+    def rng(self, k: int) -> np.random.Generator:
+        return np.random.default_rng([self.random_seed, _STREAM, k])
+
+    def model(self, dt: float) -> TrolleyModel:
+        return TrolleyModel(PendulumTransition(dt, self.q, self.config.rk4_substeps),
+                            lambda x, images: self.observation.log_likelihood(x[:, :3], images))
+
+    @functools.cached_property
+    def ascent(self) -> smc.OnlineGradient:
+        lower, upper = self.theta_bounds
+        return smc.OnlineGradient(np.diag(self.config.gain), lower=lower, upper=upper,
+                                  decay=self.config.gain_decay)
+
+
+@dataclass(frozen=True)
+class EstimatorState:
+    """The estimator's abstract state (immutable, so Drake's copies are free)."""
+
+    filter: smc.FilterState | None = None
+    last_seq: int = -1
+    t_frame: float = np.nan  # acquisition time of the frame behind the current estimate
+    x_hat: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    spread: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
+    ess: float = np.nan
+    processed: int = 0
+    skipped: int = 0  # frames delivered while the estimator was busy with older ones
+    compute_ms: float = np.nan  # wall-clock time of the last step (diagnostic)
+
+    def __deepcopy__(self, memo: dict) -> "EstimatorState":
+        return self
+
+
+def initialise(setup: EstimatorSetup, images: tuple[np.ndarray | None, ...]) -> smc.FilterState:
+    """The annealed first-frame search (module docstring)."""
+    c = setup.config
+    rng = setup.rng(0)
+    n = c.num_particles
+    angles_std = np.radians(c.prior_angles_std_deg)
+    x = np.zeros((n, 6))
+    x[:, :3] = rng.normal(0.0, angles_std, (n, 3))
+    x[:, 3:] = rng.normal(0.0, np.radians(c.prior_rates_std_deg_s), (n, 3))
+    if any(image is not None for image in images):
+        for r in range(c.init_rounds):
+            log_g = setup.observation.log_likelihood(x[:, :3], images)
+            log_g = log_g / 2.0 ** (c.init_rounds - 1 - r)
+            w = np.exp(log_g - log_g.max())
+            x = x[smc.systematic_resample(w, rng)]
+            x[:, :3] += rng.normal(0.0, angles_std * 0.5 ** (r + 1), (n, 3))
+    return smc.initial_state(x, setup.theta_initial)
+
+
+def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFrame
+                   ) -> EstimatorState:
+    """One filter step on a new frame; pure apart from the wall-clock diagnostic."""
+    start = time.perf_counter()
+    skipped = state.skipped + max(0, frame.seq - state.last_seq - 1) if state.last_seq >= 0 \
+        else state.skipped
+    images = setup.observation.prepare(frame.images)
+    if state.filter is None:
+        filt = initialise(setup, images)
+        info_mean, info_cov, ess = (np.mean(filt.particles, 0), np.cov(filt.particles.T),
+                                    float(filt.particles.shape[0]))
+    else:
+        dt = frame.t_acquired - state.t_frame
+        if not dt > 0:
+            raise ValueError(f"estimator: frame {frame.seq} acquired at {frame.t_acquired} s is "
+                             f"not after the previous one ({state.t_frame} s)")
+        ascent = setup.ascent if frame.t_acquired <= setup.config.cutoff_s else None
+        cfg = smc.FilterConfig(resample_threshold=setup.config.resample_threshold,
+                               score=setup.config.score)
+        filt, info = smc.filter_step(state.filter, images, setup.model(dt),
+                                     setup.rng(frame.seq + 1), cfg, ascent)
+        info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
+    return replace(state, filter=filt, last_seq=frame.seq, t_frame=frame.t_acquired,
+                   x_hat=info_mean, spread=np.sqrt(np.diag(info_cov)), ess=ess,
+                   processed=state.processed + 1, skipped=skipped,
+                   compute_ms=1e3 * (time.perf_counter() - start))
+
+
+class ParticleFilterEstimator(LeafSystem):
+    """Particle-filter estimator of the trolley state and centre of mass (module docstring).
+
+    .. pydrake_system::
+
+        name: ParticleFilterEstimator
+        input_ports:
+        - camera_frame
+        output_ports:
+        - x_hat
+        - theta
+        - t_hat
+        - ess
+        - spread
+        - stats
+
+    ``camera_frame`` is the latest ``CameraFrame`` (or None), polled every ``poll_period_s``.
+    ``x_hat`` (6) is the posterior mean (eq. 31), ``theta`` (3) = (theta1 rad, theta2 rad,
+    theta3 m), ``t_hat`` (1) the acquisition time of the frame used (NaN before the first),
+    ``ess`` (1), ``spread`` (6) the posterior standard deviations, ``stats`` (3) = [frames
+    processed, frames skipped, last step's wall-clock time in ms].
+    """
+
+    def __init__(self, setup: EstimatorSetup, poll_period_s: float) -> None:
+        super().__init__()
+        self._setup = setup
+        # Compile (or load from numba's cache) every kernel now, not on the first live frame.
+        setup.observation.warm_up()
+        pendulum.warm_up()
+        smc_kernels.warm_up()
+        self.DeclareAbstractInputPort("camera_frame", AbstractValue.Make(None))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)
+        ticket = {self.abstract_state_ticket(self._state)}
+        for name, size, fn in (
+                ("x_hat", 6, lambda s: s.x_hat),
+                ("theta", 3, self._theta),
+                ("t_hat", 1, lambda s: [s.t_frame]),
+                ("ess", 1, lambda s: [s.ess]),
+                ("spread", 6, lambda s: s.spread),
+                ("stats", 3, lambda s: [s.processed, s.skipped, s.compute_ms])):
+            self.DeclareVectorOutputPort(name, size, self._out(fn), prerequisites_of_calc=ticket)
+
+    def _theta(self, s: EstimatorState) -> np.ndarray:
+        return self._setup.theta_initial if s.filter is None else s.filter.theta
+
+    def _out(self, fn):
+        def calc(context: Context, output: BasicVector) -> None:
+            output.SetFromVector(fn(context.get_abstract_state(self._state).get_value()))
+        return calc
+
+    def estimator_state(self, context: Context) -> EstimatorState:
+        return context.get_abstract_state(self._state).get_value()
+
+    def _poll(self, context: Context, state: State) -> None:
+        frame = self.get_input_port(0).Eval(context)
+        current = self.estimator_state(context)
+        if frame is None or frame.seq == current.last_seq:
+            return
+        state.get_mutable_abstract_state(self._state).set_value(
+            estimator_step(self._setup, current, frame))

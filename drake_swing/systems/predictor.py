@@ -1,0 +1,117 @@
+"""The predictor: the pendulum model bridges the camera rate to the robot rate (paper 4.1).
+
+Between estimates the trolley state is the solution of the model ODE (eq. 17) started from the
+latest estimate,
+
+    x_hat(t) = x_hat_k + integral_{t_k}^{t} F(x, theta) dt,                          (eq. 32)
+
+where t_k is the *acquisition* time of the frame the estimate used, so the latency between
+acquisition and the estimate is compensated. The system holds x_hat(t) as continuous state,
+integrated by the Simulator; whenever the estimator publishes a newer estimate it is integrated
+from t_k to the current time (RK4) and replaces the state. The outputs look `lookahead_s` ahead
+(x_hat(t + lookahead)), so the command arrives where the trolley will be when the robot acts on
+it: the servo delay plus its lag (paper abstract).
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    ContinuousState,
+    LeafSystem,
+    State,
+)
+
+from drake_swing.estimation import pendulum
+from drake_swing.math.euler import rotation_xyz
+
+_MAX_SUBSTEP_S = 0.004  # RK4 substep for catch-up and look-ahead (error < 1e-9 rad)
+
+
+def integrate(x: np.ndarray, theta: np.ndarray, dt: float) -> np.ndarray:
+    """x_hat(t_k + dt) from x_hat(t_k) by eq. 32 (RK4); dt may be 0."""
+    if dt <= 0.0:
+        return np.array(x, dtype=float)
+    return pendulum.step(x, theta, dt, substeps=max(1, int(np.ceil(dt / _MAX_SUBSTEP_S))))
+
+
+class Predictor(LeafSystem):
+    """Continuous-time prediction of the trolley state and pose (eq. 32, module docstring).
+
+    .. pydrake_system::
+
+        name: Predictor
+        input_ports:
+        - x_hat
+        - theta
+        - t_hat
+        output_ports:
+        - x_predicted
+        - X_WB
+        - valid
+
+    ``x_hat`` (6) and ``theta`` (3) are the latest estimate and parameters, ``t_hat`` (1) the
+    acquisition time of the frame behind them (NaN before the first). ``x_predicted`` (6) is the
+    state at t + lookahead, ``X_WB`` the trolley pose there (origin at the pivot p_WP),
+    ``valid`` (1) is 1 once an estimate has arrived.
+    """
+
+    def __init__(self, p_WP: np.ndarray, lookahead_s: float, check_period_s: float,
+                 x_initial: np.ndarray | None = None) -> None:
+        super().__init__()
+        if lookahead_s < 0:
+            raise ValueError(f"Predictor: lookahead_s = {lookahead_s} must be >= 0")
+        self._p_WP = np.asarray(p_WP, dtype=float)
+        self._lookahead = float(lookahead_s)
+        self.DeclareVectorInputPort("x_hat", 6)
+        self.DeclareVectorInputPort("theta", 3)
+        self.DeclareVectorInputPort("t_hat", 1)
+        x0 = np.zeros(6) if x_initial is None else np.asarray(x_initial, float)
+        self.DeclareContinuousState(BasicVector(x0))
+        # [theta (3), t_hat of the estimate in use (NaN: none yet)].
+        self._info = self.DeclareDiscreteState(np.r_[np.nan, np.nan, np.nan, np.nan])
+        self.DeclarePeriodicUnrestrictedUpdateEvent(check_period_s, 0.0, self._take_estimate)
+        deps = {self.xc_ticket(), self.xd_ticket(), self.time_ticket()}
+        self.DeclareVectorOutputPort("x_predicted", 6, self._calc_x, prerequisites_of_calc=deps)
+        self.DeclareAbstractOutputPort("X_WB", lambda: AbstractValue.Make(RigidTransform()),
+                                       self._calc_pose, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("valid", 1, self._calc_valid,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _theta(self, context: Context) -> np.ndarray | None:
+        info = context.get_discrete_state(self._info).value()
+        return None if np.isnan(info[3]) else info[:3]
+
+    def _take_estimate(self, context: Context, state: State) -> None:
+        t_hat = float(self.get_input_port(2).Eval(context)[0])
+        info = context.get_discrete_state(self._info).value()
+        if np.isnan(t_hat) or (not np.isnan(info[3]) and t_hat <= info[3]):
+            return
+        theta = np.array(self.get_input_port(1).Eval(context))
+        x_now = integrate(self.get_input_port(0).Eval(context), theta,
+                          context.get_time() - t_hat)
+        state.get_mutable_continuous_state().SetFromVector(x_now)
+        state.get_mutable_discrete_state(self._info).set_value(np.r_[theta, t_hat])
+
+    def DoCalcTimeDerivatives(self, context: Context, derivatives: ContinuousState) -> None:
+        theta = self._theta(context)
+        x = context.get_continuous_state_vector().CopyToVector()
+        derivatives.SetFromVector(np.zeros(6) if theta is None
+                                  else pendulum.derivatives(x, theta))
+
+    def _predicted(self, context: Context) -> np.ndarray:
+        x = context.get_continuous_state_vector().CopyToVector()
+        theta = self._theta(context)
+        return x if theta is None else integrate(x, theta, self._lookahead)
+
+    def _calc_x(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._predicted(context))
+
+    def _calc_pose(self, context: Context, output: AbstractValue) -> None:
+        phi = self._predicted(context)[:3]
+        output.set_value(RigidTransform(RotationMatrix(rotation_xyz(phi)), self._p_WP))
+
+    def _calc_valid(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector([0.0 if self._theta(context) is None else 1.0])

@@ -1,0 +1,158 @@
+"""The pruned eq.-10 kernel (drake_swing.estimation.score_kernels) against a dense numpy
+evaluation."""
+
+import numpy as np
+import pytest
+
+from drake_swing.estimation import score_kernels as smc_kernels
+from drake_swing.estimation.score_kernels import marginal_alpha_gaussian, path_grad_gaussian
+
+
+def dense_alpha(x, mean, dmean, L, log_w, alpha_prev):
+    """eq. 10 without grad log g, every term, in plain numpy (the definition)."""
+    Q_inv = np.linalg.inv(L @ L.T)
+    keep = np.isfinite(log_w)
+    mean, dmean, log_w, alpha_prev = mean[keep], dmean[keep], log_w[keep], alpha_prev[keep]
+    r = x[:, None, :] - mean[None, :, :]  # (N, M, n)
+    logits = log_w[None, :] - 0.5 * np.einsum("ija,ab,ijb->ij", r, Q_inv, r)
+    P = np.exp(logits - logits.max(axis=1, keepdims=True))
+    P /= P.sum(axis=1, keepdims=True)
+    grad = np.einsum("ija,ab,jbp->ijp", r, Q_inv, dmean)  # eq. 19
+    return np.einsum("ij,ijp->ip", P, alpha_prev[None, :, :] + grad)
+
+
+def peaked_problem(rng, n, N, spread=30.0, p=3):
+    """A cloud `spread` noise standard deviations wide (as on real frames) with duplicates."""
+    A = rng.normal(size=(n, n))
+    L = np.linalg.cholesky(A @ A.T + n * np.eye(n)) * 1e-2
+    mean = (rng.normal(size=(N, n)) * spread) @ L.T
+    mean[N // 2:] = mean[: N - N // 2]  # duplicated ancestors, as after a resampling
+    dmean = rng.normal(size=(N, n, p))
+    log_w = rng.normal(0.0, 2.0, N)
+    log_w -= np.log(np.sum(np.exp(log_w)))
+    alpha_prev = rng.normal(size=(N, p))
+    ancestors = rng.choice(N, N, p=np.exp(log_w))
+    x = mean[ancestors] + rng.normal(size=(N, n)) @ L.T
+    return x, mean, dmean, L, log_w, alpha_prev, ancestors
+
+
+@pytest.mark.parametrize("n", [6, 2, 3])  # 6 takes the fused pass, others the generic one
+def test_pruned_kernel_equals_the_dense_sum(n):
+    rng = np.random.default_rng(n)
+    x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, n, 600)
+    expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)
+    for hint in (ancestors, None, rng.integers(0, 600, 600)):  # good, none, useless hints
+        alpha, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=hint,
+                                                return_window=True)
+        np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+        assert window.shape == (600,) and np.all(window >= 1)
+    if n == 6:  # the pruning is effective on a peaked 6-D cloud with the ancestor hint
+        _, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors,
+                                            return_window=True)
+        assert window.mean() < 0.5 * 600
+
+
+def dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev, cutoff):
+    """eq. 10 over exactly the terms within `cutoff` of each row's largest, in numpy."""
+    Q_inv = np.linalg.inv(L @ L.T)
+    r = x[:, None, :] - mean[None, :, :]
+    logits = log_w[None, :] - 0.5 * np.einsum("ija,ab,ijb->ij", r, Q_inv, r)
+    e = logits - logits.max(axis=1, keepdims=True)
+    P = np.where(e >= -cutoff, np.exp(e), 0.0)
+    P /= P.sum(axis=1, keepdims=True)
+    grad = np.einsum("ija,ab,jbp->ijp", r, Q_inv, dmean)
+    return np.einsum("ij,ijp->ip", P, alpha_prev[None, :, :] + grad)
+
+
+@pytest.mark.parametrize("n, spread, log_w_std", [(1, 30.0, 0.0), (2, 30.0, 0.0),
+                                                  (1, 3.0, 10.0), (6, 3.0, 10.0),
+                                                  (6, 30.0, 2.0)])
+@pytest.mark.parametrize("cutoff", [0.0, 3.0, 8.0])
+def test_small_cutoffs_keep_exactly_the_terms_of_the_dense_sum(n, spread, log_w_std, cutoff):
+    """With a small cutoff a term wrongly left out of a window changes alpha visibly; n = 1 with
+    equal weights makes the projection bound tight, widely spread weights tilt the axis to z."""
+    rng = np.random.default_rng(100 * n + int(log_w_std))
+    x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, n, 500, spread=spread)
+    log_w = rng.normal(0.0, log_w_std, 500) if log_w_std else np.zeros(500)
+    log_w -= np.log(np.sum(np.exp(log_w)))
+    expected = dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev, cutoff)
+    for hint in (ancestors, None):
+        alpha = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, cutoff=cutoff,
+                                        hint=hint)
+        np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def test_zero_weights_are_not_in_the_mixture_and_hints_to_them_are_ignored():
+    rng = np.random.default_rng(7)
+    x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 300)
+    log_w[ancestors[:40]] = -np.inf  # the best hints of 40+ rows now point nowhere
+    expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)
+    alpha = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors)
+    np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def test_a_cloud_far_from_the_origin_loses_no_accuracy():
+    """10^7 noise standard deviations from the origin (the whitened coordinates of slow angles
+    over short frames are large): the kernel works relative to the cloud, not the origin."""
+    rng = np.random.default_rng(12)
+    x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 300)
+    offset = L @ np.full(6, 1e7)
+    expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)  # r = x - m: no offset in it
+    alpha = marginal_alpha_gaussian(x + offset, mean + offset, dmean, L, log_w, alpha_prev,
+                                    hint=ancestors)
+    np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def test_a_flat_transition_uses_every_ancestor():
+    """With noise much wider than the cloud nothing can be pruned: window = M for every row."""
+    rng = np.random.default_rng(8)
+    x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 200, spread=0.3)
+    alpha, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev,
+                                            hint=ancestors, return_window=True)
+    np.testing.assert_array_equal(window, 200)
+    np.testing.assert_allclose(alpha, dense_alpha(x, mean, dmean, L, log_w, alpha_prev),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_bad_arguments_are_rejected_by_name():
+    rng = np.random.default_rng(9)
+    x, mean, dmean, L, log_w, alpha_prev, _ = peaked_problem(rng, 6, 50)
+    with pytest.raises(ValueError, match=r"hint must have shape \(50,\)"):
+        marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=np.arange(49))
+    with pytest.raises(ValueError, match=r"hint entries must be mixture indices in \[0, 50\)"):
+        marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=np.arange(50) + 1)
+    with pytest.raises(ValueError, match="cutoff must be a finite number >= 0"):
+        marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, cutoff=-1.0)
+    huge = log_w.copy()
+    huge[0] = -1e308  # a "zero" weight written as a number: z_j would overflow
+    with pytest.raises(ValueError, match="log_w_prev spans more than 1e"):
+        marginal_alpha_gaussian(x, mean, dmean, L, huge, alpha_prev)
+    with pytest.raises(ValueError, match="log_w_prev has no finite entry"):
+        marginal_alpha_gaussian(x, mean, dmean, L, np.full(50, -np.inf), alpha_prev)
+
+
+def test_path_gradient_is_eq19_at_the_ancestor():
+    rng = np.random.default_rng(10)
+    x, mean, dmean, L, _, _, _ = peaked_problem(rng, 6, 40)
+    Q_inv = np.linalg.inv(L @ L.T)
+    expected = np.stack([(x[i] - mean[i]) @ Q_inv @ dmean[i] for i in range(40)])
+    np.testing.assert_allclose(path_grad_gaussian(x, mean, dmean, L), expected, rtol=1e-10)
+
+
+def test_warm_up_compiles_every_kernel_a_filter_step_needs():
+    """After warm_up, calls of other sizes, with and without hint or zero weights, compile
+    nothing new (a new specialisation would stall a live frame for seconds)."""
+    smc_kernels.warm_up()
+    kernels = (smc_kernels._windowed_alpha, smc_kernels._sorted_inputs, smc_kernels._scatter)
+    compiled = [len(kernel.signatures) for kernel in kernels]
+    assert all(compiled)
+    rng = np.random.default_rng(11)
+    for N in (50, 3000):  # 3000 also subsamples the cloud for the principal axis
+        x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, N)
+        log_w[0] = -np.inf
+        for hint in (ancestors, None):
+            marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=hint)
+        for a in (dmean, alpha_prev, log_w):  # read-only inputs, and float32 weights
+            a.flags.writeable = False
+        marginal_alpha_gaussian(x, mean, dmean, L, log_w.astype(np.float32), alpha_prev)
+    assert [len(kernel.signatures) for kernel in kernels] == compiled

@@ -1,0 +1,65 @@
+"""The main job: metrics, logs and plots of the paper's experiments (tiny, fast version)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from drake_swing.apps.cli import main
+from drake_swing.apps.simulate import settle_time
+from drake_swing.testing.support import small_cameras
+
+TINY = small_cameras(256, 192) + """
+estimator: {cutoff_s: 2.0, num_particles: 300}
+program: {start_s: 2.0, t_approach_s: 2.0, t_move_s: 1.5, t_hold_s: 0.5}
+"""
+
+
+def test_settle_time():
+    t = np.arange(10.0)
+    estimate = np.array([5, 3, 2, 0.5, 0.05, -0.05, 0.02, 0.0, 0.01, 0.0])
+    assert settle_time(t, estimate, 0.0, 0.1) == 4.0
+    assert settle_time(t, np.zeros(10), 0.0, 0.1) == 0.0
+    assert settle_time(t, np.r_[np.zeros(9), 1.0], 0.0, 0.1) is None
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    output = tmp_path_factory.mktemp("results")
+    code = main(["simulate", "--experiment", "both", "--output", str(output), "--no-progress",
+                 "--scenario_text", TINY, "--jobs", "2"])
+    return code, output
+
+
+def test_outputs_exist_and_agree(tiny_run):
+    code, output = tiny_run
+    document = json.loads((output / "metrics.json").read_text())
+    assert set(document["experiments"]) == {"stationary", "moving"}
+    for name, m in document["experiments"].items():
+        for suffix in ("_log.npz", "_fig5.png", "_fig8.png", "_meshcat.html"):
+            assert (output / f"{name}{suffix}").stat().st_size > 0, name + suffix
+        log = np.load(output / f"{name}_log.npz")
+        step4 = log["step4"]
+        assert step4.any()
+        error = np.linalg.norm(log["p_BE"][step4] - log["p_BE_desired"][step4], axis=1) * 1e3
+        assert m["ee_error_mm"]["max"] == pytest.approx(error.max(), abs=1e-3)
+        assert m["loading_ok"] == (m["ee_error_mm"]["max"] < 6.0 and not m["contact"])
+        assert m["frames"]["processed"] == len(log["t_frame"])
+        assert len(log["t"]) == len(log["phi_true"]) == len(log["p_BE"])
+        at_cutoff = log["theta_hat"][log["t_frame"] <= 2.0][-1]  # cutoff_s of TINY
+        np.testing.assert_allclose(m["theta_hat"], at_cutoff, atol=1e-6)
+        assert m["realtime_factor"] > 0
+    # The exit code says whether both experiments loaded the part.
+    assert code == (0 if all(m["loading_ok"] for m in document["experiments"].values()) else 1)
+
+
+def test_prediction_is_closer_than_a_hold_when_swinging(tiny_run):
+    _, output = tiny_run
+    m = json.loads((output / "metrics.json").read_text())["experiments"]["moving"]
+    # Between frames the trolley moves; the model's prediction tracks it, a hold does not.
+    assert m["prediction_rmse_deg"][1] < m["hold_rmse_deg"][1]
+
+
+def test_bad_jobs_rejected(capsys):
+    assert main(["simulate", "--jobs", "0", "--no-progress"]) == 2
+    assert "--jobs" in capsys.readouterr().err
