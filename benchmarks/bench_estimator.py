@@ -25,9 +25,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_swing.apps.simulate import EXPERIMENTS
-from drake_swing.estimation import score_kernels as smc_kernels
-from drake_swing.estimation import smc
-from drake_swing.estimation import transition as tracking_model
+from drake_swing.estimation import score_kernels, smc, transition
 from drake_swing.estimation.observation import ObservationModel
 from drake_swing.scenario import load_scenario
 from drake_swing.stations.simulated_world import build_world
@@ -75,7 +73,7 @@ def part_timers():
     parts, windows = collections.defaultdict(list), []
 
     def eq10(*args, **kwargs):
-        alpha, window = smc_kernels.marginal_alpha_gaussian(*args, **kwargs, return_window=True)
+        alpha, window = score_kernels.marginal_alpha_gaussian(*args, **kwargs, return_window=True)
         windows.append(window.mean() / args[1].shape[0])
         return alpha
 
@@ -89,7 +87,7 @@ def part_timers():
 
     targets = [(ObservationModel, "prepare", "blur", None),
                (ObservationModel, "log_likelihood", "eq29", None),
-               (tracking_model.PendulumTransition, "transition_mean", "rk4", None),
+               (transition.PendulumTransition, "transition_mean", "rk4", None),
                (smc, "marginal_alpha_gaussian", "eq10", eq10),
                (smc, "filter_step", "filter_step", None)]
     originals = [(owner, name, getattr(owner, name)) for owner, name, _, _ in targets]

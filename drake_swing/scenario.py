@@ -1,14 +1,18 @@
-"""The typed scenario: every physical and scene constant of a run, loaded from YAML.
+"""The typed scenario: every physical and scene constant of a run, in one typed tree.
 
-The numbers live in `examples/station.yaml`, which must set every field (it is loaded with
-`allow_schema_with_no_yaml=False`); the dataclasses below only declare names, types and units, so
-there is one place for each constant. A run overlays, in order, an optional `--scenario FILE` and
-an optional `--scenario_text YAML` on top of that base, as Drake's `hardware_sim` does. Unknown
-keys and wrong types are rejected by `pydrake.common.yaml`; `validate` rejects out-of-range
-values. Every error names the offending key.
+Drake's `hardware_sim` style: the scenario is made of the blocks' own config types
+(`ServoConfig` of drake_swing.systems.servo, `CameraTimingConfig` of .camera_source,
+`EstimatorConfig` and its `ObservationConfig` of .estimator and drake_swing.estimation.observation,
+`CartesianFilterConfig` of .cartesian_filter, `ProgramConfig` of .trajectory_source) and the
+station's own below, and their defaults are the product's values: `Scenario()` is the simulated
+loading station of paper 5.1 / 5.3, and each default is the one source of its value.
+`drake-swing scenario` prints the whole tree as YAML.
 
-Placeholders: a float field not set anywhere stays NaN and a list stays empty, and `validate`
-reports it as unset rather than running with an invented value.
+A run overlays, in order, optional `--scenario FILE`s and an optional `--scenario_text YAML` on
+top of the defaults. Unknown keys and wrong types are rejected before Drake's loader sees them
+(`_check_yaml`); `validate` rejects out-of-range values. Every error names the offending key.
+Frames in Drake monogram notation: W world (z up, floor at z = 0), P conveyor pivot, B trolley,
+L load, R robot base, C camera (z forward, x right, y down), T the camera's look-at point.
 """
 
 
@@ -19,162 +23,108 @@ from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 
 import yaml
-from pydrake.common.yaml import yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from drake_swing import resources
-
-BASE_SCENARIO = resources.scenario_file("station.yaml")
-
-NAN = math.nan
+from drake_swing.systems.camera_source import CameraTimingConfig
+from drake_swing.systems.cartesian_filter import CartesianFilterConfig
+from drake_swing.systems.estimator import EstimatorConfig
+from drake_swing.systems.servo import ServoConfig
+from drake_swing.systems.trajectory_source import ProgramConfig
 
 
 @dataclass
 class SimulationConfig:
-    time_step_s: float = NAN  # MultibodyPlant discrete step; also the camera trigger resolution
-    duration_s: float = NAN
-    realtime_rate: float = NAN  # 0 = as fast as possible
+    time_step_s: float = 0.001  # MultibodyPlant discrete step; also the camera trigger resolution
+    duration_s: float = 10.0  # of `drake-swing world`
+    realtime_rate: float = 0.0  # 0 = as fast as possible
 
 
 @dataclass
 class LoadConfig:
-    """An extra load hung on the trolley (paper Fig. 7a): a solid steel sphere at p_BL."""
+    """An extra load hung on the trolley (paper Fig. 7a): a solid steel sphere at p_BL.
 
-    mass_kg: float = NAN
+    No defaults: a load is given whole, e.g. `{mass_kg: 3.0, p_BL: [0.20, 0.0, -0.55]}`.
+    """
+
+    mass_kg: float = math.nan
     p_BL: list[float] = field(default_factory=list)
 
 
 @dataclass
 class TrolleyConfig:
-    p_WP: list[float] = field(default_factory=list)  # conveyor pivot in W
-    joint_damping_N_m_s: float = NAN  # viscous friction of the hook, each of the three axes
+    p_WP: list[float] = field(default_factory=lambda: [0.0, 0.55, 1.65])  # conveyor pivot in W
+    joint_damping_N_m_s: float = 0.0  # viscous friction of the hook, each of the three axes
     load: LoadConfig | None = None
-    initial_angles_deg: list[float] = field(default_factory=list)  # phi_x, phi_y, phi_z
-    initial_rates_deg_s: list[float] = field(default_factory=list)
-
-
-@dataclass
-class ServoConfig:
-    """The UR controller under servoJ, seen from the command stream (drake_swing.systems.servo)."""
-
-    period_s: float = NAN  # command period (UR5 CB3: 0.008 s)
-    delay_s: float = NAN  # transport delay, a whole number of periods
-    time_constant_s: float = NAN  # first-order lag of the joint response
-    kp: list[float] = field(default_factory=list)  # joint PD gains of the simulated drives
-    kd: list[float] = field(default_factory=list)
+    initial_angles_deg: list[float] = field(default_factory=lambda: [4.0, -3.0, 0.0])  # phi
+    initial_rates_deg_s: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
 
 @dataclass
 class RobotConfig:
-    p_WR: list[float] = field(default_factory=list)  # UR5 base position in W
-    yaw_WR_deg: float = NAN  # UR5 base rotation about W z
-    home_q_deg: list[float] = field(default_factory=list)
+    p_WR: list[float] = field(default_factory=lambda: [0.0, -0.10, 0.50])  # on a 0.5 m pedestal
+    yaw_WR_deg: float = 0.0  # UR5 base rotation about W z
+    # Cylinder mouth at about (0, 0.30, 1.10), bore axis along +y towards the hooks.
+    home_q_deg: list[float] = field(
+        default_factory=lambda: [130.6, -52.8, -115.8, -11.4, 49.3, 0.0])
     servo: ServoConfig = field(default_factory=ServoConfig)
 
 
 @dataclass
-class CameraConfig:
+class StationCameraConfig:
+    """A camera of the station: its pose (by a look-at point) and pinhole intrinsics, in
+    OpenCV's pixel convention (integers at pixel centres)."""
+
     name: str = ""
     p_WC: list[float] = field(default_factory=list)  # optical centre in W
     p_WT: list[float] = field(default_factory=list)  # point the optical axis goes through
-    width: int = 0
-    height: int = 0
-    focal_px: list[float] = field(default_factory=list)  # fx, fy
-    principal_point_px: list[float] = field(default_factory=list)  # cx, cy
+    width: int = 1024
+    height: int = 768
+    focal_px: list[float] = field(default_factory=lambda: [1100.0, 1100.0])  # fx, fy
+    principal_point_px: list[float] = field(default_factory=lambda: [511.5, 383.5])  # cx, cy
+
+
+def _paper_cameras() -> list[StationCameraConfig]:
+    """Two cameras ~2.2 m from the trolley centre (0, 0.55, 0.95) m, 55 deg either side of the
+    trolley plane's normal and 10 deg above it, so swings about x and y both move the bars."""
+    return [StationCameraConfig("camera_left", [-1.774, -0.692, 1.34], [0.0, 0.55, 0.95]),
+            StationCameraConfig("camera_right", [1.774, -0.692, 1.34], [0.0, 0.55, 0.95])]
 
 
 @dataclass
-class CameraTimingConfig:
-    """The dynamics of visual sensing (paper section 1), shared by the synchronised cameras."""
+class DifferentialIkConfig:
+    """Drake's DifferentialInverseKinematicsIntegrator as the loading station sets it up."""
 
-    rate_hz: float = NAN
-    jitter_std_s: float = NAN  # std of each frame interval around 1 / rate_hz
-    latency_mean_s: float = NAN  # acquisition to delivery (exposure readout + transfer)
-    latency_std_s: float = NAN
-    drop_probability: float = NAN  # per camera and frame
-    noise_std: float = NAN  # additive Gaussian image noise, grey levels (0-255)
-
-
-@dataclass
-class CameraErrorConfig:
-    """A calibration error: the estimator's model of camera `camera` moved off the true camera.
-
-    The model's optical centre is shifted by p_error_m (in W) and its frame turned by
-    rpy_error_deg (roll, pitch, yaw about the camera's own axes: R_WC' = R_WC R(rpy)).
-    """
-
-    camera: str = ""
-    p_error_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    rpy_error_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-
-
-@dataclass
-class EstimatorConfig:
-    """The particle-filter state and parameter estimator (drake_swing.systems.estimator)."""
-
-    num_particles: int = 0
-    score: str = ""  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
-    resample_threshold: float = NAN  # resample when ESS < threshold * N
-    rk4_substeps: int = 0  # per frame, for F_d and its sensitivity
-    rate_noise_deg_s: list[float] = field(default_factory=list)  # sigma_a over 1/35 s, eq. 16
-    prior_angles_std_deg: list[float] = field(default_factory=list)  # first-frame search
-    prior_rates_std_deg_s: list[float] = field(default_factory=list)
-    init_rounds: int = -1  # annealed search rounds on the first frame
-    theta_initial: list[float] = field(default_factory=list)  # theta1 deg, theta2 deg, theta3 m
-    gain: list[float] = field(default_factory=list)  # diag of Gamma (eq. 7, 8): rad^2, rad^2, m^2
-    gain_decay: float = NAN  # Gamma_k = Gamma k^-decay (0: the paper's constant gain)
-    theta_min: list[float] = field(default_factory=list)  # deg, deg, m
-    theta_max: list[float] = field(default_factory=list)
-    cutoff_s: float = NAN  # theta is frozen for frames acquired after this time (eq. 7)
-    lambda_px: float = NAN  # eq. 29
-    samples_per_segment: int = 0
-    sides: int = 0  # 1: eq. 29 as printed, 2: symmetric (drake_swing.estimation.observation)
-    temperature: float = NAN  # grey levels^2: log g = contrast score / temperature
-    contrast_cap_grey: float = NAN  # robust cap on each image difference
-    blur_px: int = -1  # box blur of each image before scoring (0: none; odd pixels)
-    camera_file: str = "-"  # calibration from `drake-swing calibrate` ("": the ideal cameras)
-    # Errors applied to the estimator's camera models (the ideal ones or camera_file's), e.g.
-    # to test robustness to a calibration 1 mm / 0.05 deg off; empty: none.
-    camera_errors: list[CameraErrorConfig] = field(default_factory=list)
+    joint_velocity_limit_rad_s: float = 2.0  # |q_dot| bound
+    joint_centering_gain: float = 0.0  # pull towards the home posture in the null space
 
 
 @dataclass
 class ControlConfig:
     """The robot-rate blocks of Figure 3 (predictor, Cartesian filter, differential IK)."""
 
-    predictor_lookahead_s: float = NAN  # predict ahead by the robot's response delay
-    filter_max_velocity: list[float] = field(default_factory=list)  # m/s, rad/s
-    filter_max_acceleration: list[float] = field(default_factory=list)  # m/s^2, rad/s^2
-    filter_max_jerk: list[float] = field(default_factory=list)  # m/s^3, rad/s^3
-    filter_position_gain: float = NAN  # 1/s
-    ik_joint_velocity_limit_rad_s: float = NAN  # |q_dot| bound of differential IK
-    ik_joint_centering_gain: float = NAN  # pull towards the home posture in the null space
-
-
-@dataclass
-class ProgramConfig:
-    """The robot program of Figure 6 (drake_swing.systems.trajectory_source)."""
-
-    start_s: float = NAN  # step 2: tracking starts (t = 0 of eq. 36)
-    hook: str = ""  # which loading hook of models/trolley/trolley.yaml
-    standoff_m: float = NAN  # T1: bore mouth this far in front of the hook tip
-    insertion_m: float = NAN  # T2: hook this deep in the bore
-    t_approach_s: float = NAN  # step 3 (paper: 15 s)
-    t_move_s: float = NAN  # eq. 36 (paper: 5 s)
-    t_hold_s: float = NAN  # eq. 36 (paper: 5 s)
-    steepness: float = NAN  # k of the logistic beta (eq. 34)
+    # Predict ahead by the robot's response delay: servo delay 8 ms + lag 20 ms + one period
+    # each for the filter and the IK integrator.
+    predictor_lookahead_s: float = 0.044
+    cartesian_filter: CartesianFilterConfig = field(default_factory=CartesianFilterConfig)
+    differential_ik: DifferentialIkConfig = field(default_factory=DifferentialIkConfig)
 
 
 @dataclass
 class Scenario:
-    random_seed: int = 0
+    random_seed: int = 0  # feeds every random source (frame timing, drops, noise, the filter)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     trolley: TrolleyConfig = field(default_factory=TrolleyConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
-    cameras: list[CameraConfig] = field(default_factory=list)
+    cameras: list[StationCameraConfig] = field(default_factory=_paper_cameras)
     camera_timing: CameraTimingConfig = field(default_factory=CameraTimingConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     program: ProgramConfig = field(default_factory=ProgramConfig)
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    """The whole scenario as YAML that `load_scenario` reads back to the same scenario."""
+    return yaml_dump_typed(scenario, schema=Scenario)
 
 
 class ScenarioError(ValueError):
@@ -210,31 +160,29 @@ def _check_yaml(node: object, schema: object, key: str) -> None:
     elif schema is int:
         if isinstance(node, bool) or not isinstance(node, int):
             raise ScenarioError(f"scenario key {where} must be an integer, got {node!r}")
+    elif schema is bool:
+        if not isinstance(node, bool):
+            raise ScenarioError(f"scenario key {where} must be true or false, got {node!r}")
     elif schema is str and not isinstance(node, str):
         raise ScenarioError(f"scenario key {where} must be a string, got {node!r}")
 
 
-def _load_layer(label: str, text: str, defaults: Scenario | None) -> Scenario:
+def _load_layer(label: str, text: str, defaults: Scenario) -> Scenario:
     try:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise ScenarioError(f"{label}: not valid YAML: {e}") from e
     _check_yaml({} if raw is None else raw, Scenario, "")
     try:
-        if defaults is None:
-            return yaml_load_typed(schema=Scenario, data=text, allow_schema_with_no_yaml=False)
         return yaml_load_typed(schema=Scenario, data=text or "{}", defaults=defaults)
     except (RuntimeError, ValueError) as e:
         raise ScenarioError(f"{label}: {e}") from e
 
 
-def load_scenario(
-    scenario_file: str | Path | list[str | Path] | None = None,
-    scenario_text: str | None = None,
-    base: str | Path = BASE_SCENARIO,
-) -> Scenario:
-    """Loads `base`, overlays the file(s) then `scenario_text`, validates, and returns it."""
-    scenario = _load_layer(f"base scenario {Path(base).name}", Path(base).read_text(), None)
+def load_scenario(scenario_file: str | Path | list[str | Path] | None = None,
+                  scenario_text: str | None = None) -> Scenario:
+    """`Scenario()` with the file(s) then `scenario_text` overlaid, validated."""
+    scenario = Scenario()
     files = [] if scenario_file is None else (
         list(scenario_file) if isinstance(scenario_file, list) else [scenario_file])
     for file in files:
@@ -262,20 +210,8 @@ def _vector(values: list[float], key: str, n: int) -> None:
            f"must be a list of {n} finite numbers")
 
 
-def _unset(obj: object, prefix: str) -> None:
-    """Rejects NaN floats (fields nobody set), walking nested configs."""
-    for f in fields(obj):
-        value = getattr(obj, f.name)
-        key = f"{prefix}.{f.name}" if prefix else f.name
-        if isinstance(value, float) and math.isnan(value):
-            raise ScenarioError(f"scenario key {key} is not set: give it a value in the scenario")
-        if is_dataclass(value):
-            _unset(value, key)
-
-
 def validate(s: Scenario) -> None:
     """Raises ScenarioError naming the first missing or out-of-range key."""
-    _unset(s, "")
     _check(isinstance(s.random_seed, int) and s.random_seed >= 0, "random_seed", s.random_seed,
            "must be an integer >= 0")
     sim = s.simulation
@@ -360,20 +296,25 @@ def validate(s: Scenario) -> None:
     _validate_program(s.program)
 
 
+def _check_block(validate: typing.Callable[[], None], key: str) -> None:
+    """Runs a block's own `validate()`, naming its error under the scenario key `key`."""
+    try:
+        validate()
+    except ValueError as e:
+        raise ScenarioError(f"scenario key {key}.{e}") from e
+
+
 def _validate_control(c: ControlConfig) -> None:
     k = "control."
     _check(0 <= c.predictor_lookahead_s <= 0.5, k + "predictor_lookahead_s",
            c.predictor_lookahead_s, "must be in [0, 0.5] s")
-    for name in ("filter_max_velocity", "filter_max_acceleration", "filter_max_jerk"):
-        values = getattr(c, name)
-        _check(len(values) == 2 and all(_finite(v) and v > 0 for v in values), k + name, values,
-               "needs two values > 0: [translation, rotation]")
-    _check(c.filter_position_gain > 0, k + "filter_position_gain", c.filter_position_gain,
-           "must be > 0 1/s")
-    _check(0 < c.ik_joint_velocity_limit_rad_s <= 3.15, k + "ik_joint_velocity_limit_rad_s",
-           c.ik_joint_velocity_limit_rad_s, "must be in (0, 3.15] rad/s (the UR5 limit)")
-    _check(c.ik_joint_centering_gain >= 0, k + "ik_joint_centering_gain",
-           c.ik_joint_centering_gain, "must be >= 0")
+    _check_block(c.cartesian_filter.validate, k + "cartesian_filter")
+    ik = c.differential_ik
+    _check(0 < ik.joint_velocity_limit_rad_s <= 3.15,
+           k + "differential_ik.joint_velocity_limit_rad_s", ik.joint_velocity_limit_rad_s,
+           "must be in (0, 3.15] rad/s (the UR5 limit)")
+    _check(ik.joint_centering_gain >= 0, k + "differential_ik.joint_centering_gain",
+           ik.joint_centering_gain, "must be >= 0")
 
 
 def _validate_program(p: ProgramConfig) -> None:
@@ -412,13 +353,7 @@ def _validate_estimator(e: EstimatorConfig) -> None:
            k + "theta_initial", e.theta_initial, "must lie within [theta_min, theta_max]")
     _check(0 <= e.init_rounds <= 20, k + "init_rounds", e.init_rounds, "must be in [0, 20]")
     _check(e.cutoff_s >= 0, k + "cutoff_s", e.cutoff_s, "must be >= 0 s")
-    _check(0 < e.lambda_px <= 50, k + "lambda_px", e.lambda_px, "must be in (0, 50] px")
-    _check(1 <= e.samples_per_segment <= 64, k + "samples_per_segment", e.samples_per_segment,
-           "must be in [1, 64]")
-    _check(e.sides in (1, 2), k + "sides", e.sides, "must be 1 or 2")
-    _check(e.temperature > 0, k + "temperature", e.temperature, "must be > 0 grey levels^2")
-    _check(0 < e.contrast_cap_grey <= 255, k + "contrast_cap_grey", e.contrast_cap_grey,
-           "must be in (0, 255] grey levels")
+    _check_block(e.observation.validate, k + "observation")
     _check(e.camera_file == "" or Path(e.camera_file).is_file(), k + "camera_file",
            e.camera_file, "must be \"\" (ideal cameras) or the file `drake-swing calibrate` wrote")
     names = [err.camera for err in e.camera_errors]
@@ -427,5 +362,3 @@ def _validate_estimator(e: EstimatorConfig) -> None:
         _vector(err.rpy_error_deg, f"{k}camera_errors[{i}].rpy_error_deg", 3)
     _check(len(set(names)) == len(names), k + "camera_errors", names,
            "name each camera at most once")
-    _check(e.blur_px in (0, 1) or (1 < e.blur_px <= 15 and e.blur_px % 2 == 1), k + "blur_px",
-           e.blur_px, "must be 0 (none) or an odd number of pixels up to 15")

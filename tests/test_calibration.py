@@ -35,6 +35,8 @@ from drake_swing.testing.calibration_renders import (
 )
 from drake_swing.testing.ur_kinematics import tcp_pose
 
+pytestmark = pytest.mark.slow  # renders calibration images
+
 
 def _angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R_a.T @ R_b) - 1) / 2, -1.0, 1.0))))

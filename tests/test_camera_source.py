@@ -10,8 +10,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import ImageRgba8U
 
-from drake_swing.scenario import CameraTimingConfig
-from drake_swing.systems.camera_source import CameraSource
+from drake_swing.systems.camera_source import CameraSource, CameraTimingConfig
 
 TICK = 0.001
 IDEAL = CameraTimingConfig(rate_hz=35.0, jitter_std_s=0.0, latency_mean_s=0.0, latency_std_s=0.0,

@@ -7,16 +7,14 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_swing.control.trajectory import so3_log
-from drake_swing.systems.cartesian_filter import CartesianFilter, MotionLimits
+from drake_swing.math.so3 import so3_log
+from drake_swing.systems.cartesian_filter import CartesianFilter, CartesianFilterConfig
 
 T = 0.008
-LIMITS = MotionLimits(max_velocity=(0.5, 1.0), max_acceleration=(5.0, 10.0),
-                      max_jerk=(400.0, 800.0))
+CONFIG = CartesianFilterConfig()  # the product's limits and gain
 X0 = RigidTransform(RotationMatrix.MakeXRotation(-np.pi / 2), [0.0, 0.3, 1.1])
 
 
-GAIN = 5.0
 
 
 class _Target(LeafSystem):
@@ -37,7 +35,7 @@ def _zero(t):
 def _run(fn, duration, fn_v=None, fn_a=None):
     builder = DiagramBuilder()
     source = builder.AddSystem(_Target(fn, fn_v or _zero, fn_a or _zero))
-    dut = builder.AddNamedSystem("dut", CartesianFilter(T, LIMITS, GAIN, X0))
+    dut = builder.AddNamedSystem("dut", CartesianFilter(T, CONFIG, X0))
     for i in range(3):
         builder.Connect(source.get_output_port(i), dut.get_input_port(i))
     simulator = Simulator(builder.Build())
@@ -48,7 +46,7 @@ def _run(fn, duration, fn_v=None, fn_a=None):
         # The state after the event at t is the filter's pose at t + T.
         times.append(t + T)
         poses.append(RigidTransform(dut.GetOutputPort("X_WE_filtered").Eval(context)))
-        rates.append(dut.GetOutputPort("V_WE_filtered").Eval(context).copy())
+        rates.append(dut.GetOutputPort("c_dot_filtered").Eval(context).copy())
     return np.array(times), poses, np.array(rates)
 
 
@@ -56,10 +54,11 @@ def test_step_respects_velocity_and_acceleration_limits():
     target = RigidTransform(X0.rotation() @ RotationMatrix.MakeZRotation(0.3),
                             X0.translation() + [0.2, 0.0, -0.1])
     times, poses, rates = _run(lambda t: target, 3.0)  # converges as exp(-K t)
-    assert np.max(np.abs(rates[:, 3:])) <= 0.5 + 1e-9
-    assert np.max(np.abs(rates[:, :3])) <= 1.0 + 1e-9
+    (v_max, w_max), (a_max, _) = CONFIG.max_velocity, CONFIG.max_acceleration
+    assert np.max(np.abs(rates[:, 3:])) <= v_max + 1e-9
+    assert np.max(np.abs(rates[:, :3])) <= w_max + 1e-9
     accel = np.diff(rates, axis=0) / T
-    assert np.max(np.abs(accel[:, 3:])) <= 5.0 * 1.01
+    assert np.max(np.abs(accel[:, 3:])) <= a_max * 1.01
     np.testing.assert_allclose(poses[-1].GetAsMatrix4(), target.GetAsMatrix4(), atol=1e-6)
 
 
@@ -107,4 +106,6 @@ def test_tracks_a_swinging_target_and_attenuates_noise():
 
 def test_bad_limits_name_the_field():
     with pytest.raises(ValueError, match="max_jerk"):
-        MotionLimits((0.5, 1.0), (2.0, 4.0), (0.0, 80.0))
+        CartesianFilter(T, CartesianFilterConfig(max_jerk=[0.0, 80.0]), X0)
+    with pytest.raises(ValueError, match="position_gain"):
+        CartesianFilter(T, CartesianFilterConfig(position_gain=0.0), X0)

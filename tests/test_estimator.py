@@ -23,6 +23,8 @@ from drake_swing.systems.estimator import (
     estimator_step,
 )
 
+pytestmark = pytest.mark.slow  # filters rendered frames
+
 
 def _setup(scenario, world):
     return EstimatorSetup.create(scenario.estimator, world.geometry.segments_B,

@@ -10,6 +10,8 @@ from drake_swing.stations.simulated_world import build_world
 from drake_swing.stations.ur5 import TOOL_FRAME, make_control_plant, tool_pose
 from drake_swing.testing.support import small_cameras
 
+pytestmark = pytest.mark.slow  # runs the closed loop
+
 SMALL = small_cameras(256, 192) + """
 estimator: {cutoff_s: 3.0, num_particles: 500}
 program: {start_s: 3.0, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}

@@ -10,7 +10,6 @@ from drake_swing.estimation.observation import (
     ObservationConfig,
     ObservationModel,
     contrast,
-    contrast_reference,
     log_likelihood,
     sample_points,
 )
@@ -19,6 +18,7 @@ from drake_swing.math.pinhole import PinholeCamera, intrinsics, segments_in_worl
 from drake_swing.math.trolley import load_geometry
 from drake_swing.scenario import load_scenario
 from drake_swing.stations.cameras import camera_model
+from drake_swing.testing.observation_reference import contrast_reference
 
 BACKGROUND, BAR, NOISE = 213, 25, 2.0  # grey levels of the rendered scene (light wall, dark bars)
 T = ObservationConfig().temperature
@@ -64,9 +64,11 @@ def _rms_px(station, phi_a, phi_b, camera_indices=(0, 1)):
 
 
 def _score(station, phi, images, config=None):
+    """Eq. 29 as the product scores a frame: images prepared (blurred), then contrast."""
     cameras, segments_B, points_B, p_WP = station
-    return contrast(phi, p_WP, points_B, segments_B, cameras, images,
-                    config or ObservationConfig())
+    config = config or ObservationConfig()
+    prepared = ObservationModel(segments_B, p_WP, cameras, config).prepare(images)
+    return contrast(phi, p_WP, points_B, segments_B, cameras, prepared, config)
 
 
 def test_sample_points_lie_strictly_inside_the_segments():
@@ -88,7 +90,7 @@ def test_kernel_matches_the_numpy_reference(station, parallel):
     phi = np.radians([3.0, -2.0, 4.0]) + rng.normal(0.0, 0.35, (130, 3))
     configs = [ObservationConfig(parallel=parallel),
                ObservationConfig(sides=1, parallel=parallel),
-               ObservationConfig(contrast_cap=np.inf, lambda_px=3.5, parallel=parallel)]
+               ObservationConfig(contrast_cap_grey=np.inf, lambda_px=3.5, parallel=parallel)]
     for config, images in itertools.product(configs, [drawn, random, [None, drawn[1]],
                                                      [random[0], None]]):
         score, n = contrast(phi, p_WP, points_B, segments_B, cameras, images, config)
@@ -132,7 +134,7 @@ def test_symmetric_ghost_is_half_height_and_one_sided_is_full(station):
     delta = np.arange(-10.0, 10.01, 0.25)
     profiles = {}
     for sides in (1, 2):
-        config = ObservationConfig(sides=sides, contrast_cap=np.inf)
+        config = ObservationConfig(sides=sides, contrast_cap_grey=np.inf)
         profiles[sides] = np.array([
             contrast(np.zeros((1, 3)), [d * 2.0 / 1000.0, 0.0, 2.0], sample_points(segment, 8),
                      segment, [camera], [image], config)[0][0] for d in delta])
@@ -156,19 +158,19 @@ def _grid(phi_true):
 
 
 def _check_peak(station, phi_true, score, camera_indices=(0, 1), plateau_px=1.5):
-    """The best grid pose is within the bars' flat core (< plateau_px RMS) and one grid step of
-    the truth; every pose further away scores below the truth.
+    """The best grid pose is within the bars' flat core (< plateau_px RMS from the truth); every
+    pose further away scores below the truth.
 
-    Eq. 29 is flat while every sample stays on the flat core of its bar (~4-5 px wide): there the
-    maximum is decided by noise and by samples whose p +- lambda n fall on a neighbouring bar
-    (the hooks), ~1 px from the truth. So the test cannot and does not ask for the exact maximum.
+    Eq. 29 is flat while every sample stays on the flat core of its bar: there the maximum is
+    decided by noise and by samples whose p +- lambda n fall on a neighbouring bar (the hooks).
+    With the product's blur the best grid pose is at most 0.7 px from the truth (0.5 deg off in
+    yaw, the weakly seen axis), so the test does not ask for the exact maximum.
     Returns the margin of the truth over the poses outside the core.
     """
     grid = _grid(phi_true)
     distance = np.array([_rms_px(station, g, phi_true, camera_indices) for g in grid])
     best = int(np.argmax(score))
     assert distance[best] < plateau_px, (distance[best], GRID_INDEX[best])
-    assert np.abs(GRID_INDEX[best] - GRID_INDEX[TRUTH]).max() <= 1, GRID_INDEX[best]
     far = distance >= plateau_px
     assert far.sum() > 50  # the grid does test something
     return score[TRUTH] - score[far].max()
@@ -181,10 +183,10 @@ def test_score_peaks_at_the_true_pose(station, phi_deg):
     images = [_draw(station, phi_true, rng, c) for c in range(2)]
     score, n = _score(station, _grid(phi_true), images)
     assert np.all(n == 192)
-    # Beyond the core the truth wins by more than one e-fold of the likelihood; inside it the
-    # best pose beats the truth by less than half an e-fold.
-    assert _check_peak(station, phi_true, score) > T
-    assert score[TRUTH] > score.max() - 0.5 * T
+    # Beyond the core the truth wins by many e-folds of the likelihood (about 10 with the
+    # product's blur and T); inside it the best pose beats the truth by less than one.
+    assert _check_peak(station, phi_true, score) > 5 * T
+    assert score[TRUTH] > score.max() - T
 
 
 @pytest.mark.parametrize("phi_deg", [[3.0, -2.0, 4.0], [-6.0, 4.0, -10.0]])
@@ -240,7 +242,7 @@ def test_log_likelihood_is_the_tempered_score():
 
 
 def test_one_pixel_of_misalignment_costs_about_one_e_fold(station):
-    """The default temperature's rationale (module docstring), on the drawn scene."""
+    """The product temperature's rationale (module docstring), on the drawn scene."""
     phi_true = np.radians([3.0, -2.0, 4.0])
     rng = np.random.default_rng(6)
     images = [_draw(station, phi_true, rng, c) for c in range(2)]
@@ -250,12 +252,14 @@ def test_one_pixel_of_misalignment_costs_about_one_e_fold(station):
                            for d in directions])
     s0, n0 = _score(station, phi_true[None], images)
     change = {}
-    for px in (1.0, 3.0, 5.0):
+    for px in (0.5, 1.0, 3.0, 5.0):
         score, n = _score(station, phi_true + directions * (px / px_per_rad)[:, None], images)
         change[px] = np.median(log_likelihood(score, n) - log_likelihood(s0, n0)[0])
-    assert -1.5 < change[1.0] < 0.0
-    assert -12.0 < change[3.0] < -4.0
-    assert change[5.0] < -10.0
+    # Measured with the product's blur 3 and T = 100: +0.05 / -3.4 / -34 / -54.
+    assert abs(change[0.5]) < 0.5  # the plateau of the bar's core
+    assert -5.0 < change[1.0] < -2.0
+    assert -45.0 < change[3.0] < -25.0
+    assert change[5.0] < -40.0
     # Image noise moves the weights far less.
     again = _score(station, phi_true[None], [_draw(station, phi_true, rng, c) for c in range(2)])
     assert abs(again[0][0] - s0[0]) / T < 0.1
@@ -305,7 +309,7 @@ def test_bad_input_is_rejected_naming_the_argument(station, change, match):
 def test_bad_configuration_and_log_likelihood_input_are_rejected():
     for kwargs, match in [(dict(sides=3), "sides"), (dict(lambda_px=0.0), "lambda_px"),
                           (dict(samples_per_segment=0), "samples_per_segment"),
-                          (dict(contrast_cap=0.0), "contrast_cap"),
+                          (dict(contrast_cap_grey=0.0), "contrast_cap_grey"),
                           (dict(temperature=-1.0), "temperature"),
                           (dict(min_visible_fraction=2.0), "min_visible_fraction")]:
         with pytest.raises(ValueError, match=match):
@@ -339,5 +343,8 @@ def test_blur_makes_the_bar_profile_peaked_and_is_validated():
     assert row[501] == row[502] == row.min()
     assert row[500] > row[501] and row[503] > row[502] and row[499] > row[500]
     assert model.prepare([image, None])[0] is not image
-    unblurred = ObservationModel(load_geometry().segments_B, scenario.trolley.p_WP, cameras)
+    unblurred = ObservationModel(load_geometry().segments_B, scenario.trolley.p_WP, cameras,
+                                 ObservationConfig(blur_px=0))
     assert unblurred.prepare([image, None])[0] is image
+    # The product blurs (estimator.observation.blur_px = 3 by default).
+    assert ObservationConfig().blur_px == 3

@@ -9,7 +9,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint, SpatialInertia, UnitInertia
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-from drake_swing.estimation import pendulum
+from drake_swing.estimation import kernels, pendulum
 
 G = 9.81
 THETA = np.array([0.03, -0.02, 0.6])
@@ -451,13 +451,13 @@ def test_parallel_kernels_equal_serial(monkeypatch, kernel_calls):
     monkeypatch.setattr(pendulum, "PARALLEL_MIN_PARTICLES", None)
     serial = run()
     monkeypatch.setattr(pendulum, "PARALLEL_MIN_PARTICLES", 100)
-    monkeypatch.setattr(pendulum.numba, "get_num_threads", lambda: 2)
+    monkeypatch.setattr(kernels.numba, "get_num_threads", lambda: 2)
     for a, b in zip(serial, run(), strict=True):
         np.testing.assert_array_equal(a, b)
     assert kernel_calls == ["_sensitivity_kernel", "_step_kernel",
                             "_sensitivity_kernel_parallel", "_step_kernel_parallel"]
     # With one numba thread the serial kernels run whatever the size.
-    monkeypatch.setattr(pendulum.numba, "get_num_threads", lambda: 1)
+    monkeypatch.setattr(kernels.numba, "get_num_threads", lambda: 1)
     run()
     assert kernel_calls[4:] == ["_sensitivity_kernel", "_step_kernel"]
 

@@ -18,11 +18,13 @@ import pytest
 
 from drake_swing.apps.cli import main
 from drake_swing.apps.run import RunFailed, run_live
-from drake_swing.hardware.ur_driver import UrDriverConfig
 from drake_swing.scenario import load_scenario
+from drake_swing.stations.hardware_world import make_driver_config
 from drake_swing.testing.support import HOME, HOST, hard_timeout, small_cameras
 from drake_swing.testing.ur_emulator import Command
 from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
+
+pytestmark = pytest.mark.slow  # drives the emulator in real time
 
 SMALL = small_cameras(128, 96) + "estimator: {num_particles: 200}\n"
 
@@ -103,7 +105,7 @@ def test_estimates_that_stop_coming_stop_the_run(sim_run, emu, tmp_path) -> None
     # watchdog is armed from 1 s; the spread limit is wide for the 128 x 96 images.
     recording = sim_run["output"] / "recording"
     scenario = load_scenario(None, SMALL)
-    config = UrDriverConfig.from_scenario(scenario, estimate_grace_s=1.0,
+    config = make_driver_config(scenario, estimate_grace_s=1.0,
                                           max_angle_std_rad=math.radians(30.0))
     stops = emu.call("command_counts").get(Command.SERVO_STOP, 0)
     with hard_timeout(30.0), pytest.raises(RunFailed, match="stale estimate") as failure:

@@ -1,15 +1,17 @@
-"""The typed scenario: base file, overlays, and errors that name the key."""
+"""The typed scenario: defaults that run, overlays, and errors that name the key."""
 
 import dataclasses
 
 import pytest
 
-from drake_swing.scenario import BASE_SCENARIO, Scenario, ScenarioError, load_scenario
+from drake_swing.apps.cli import main
+from drake_swing.scenario import Scenario, ScenarioError, dump_scenario, load_scenario, validate
 
 
-def test_base_scenario_sets_every_field_and_validates():
+def test_the_defaults_are_the_paper_station_and_validate():
+    validate(Scenario())
     scenario = load_scenario()
-    assert isinstance(scenario, Scenario)
+    assert scenario == Scenario()
     assert scenario.camera_timing.rate_hz == 35.0
     assert [c.width for c in scenario.cameras] == [1024, 1024]
     assert scenario.trolley.load is None
@@ -68,7 +70,7 @@ def test_load_null_removes_a_load():
     ("estimator: {gain_decay: 2.0}", r"estimator\.gain_decay"),
     ("estimator: {score: fast}", r"estimator\.score"),
     ("estimator: {theta_initial: [0.0, 0.0, 2.0]}", r"estimator\.theta_initial"),
-    ("control: {filter_max_jerk: [400.0]}", r"control\.filter_max_jerk"),
+    ("control: {cartesian_filter: {max_jerk: [400.0]}}", r"control\.cartesian_filter\.max_jerk"),
     ("program: {hook: \"\"}", r"program\.hook"),
 ])
 def test_bad_values_name_the_key(text, message):
@@ -89,20 +91,29 @@ def test_missing_file_is_named(tmp_path):
         load_scenario(tmp_path / "missing.yaml")
 
 
-def test_base_must_set_every_field(tmp_path):
-    # A base file that forgets a key is an error naming it, not a silent default.
-    lines = BASE_SCENARIO.read_text().splitlines()
-    base = tmp_path / "base.yaml"
-    base.write_text("\n".join(line for line in lines if "latency_std_s" not in line))
-    with pytest.raises(ScenarioError, match="latency_std_s"):
-        load_scenario(base=base)
+def test_dump_reads_back_to_the_same_scenario(tmp_path, capsys):
+    text = "{trolley: {load: {mass_kg: 3.0, p_BL: [0.2, 0.0, -0.55]}}, random_seed: 4}"
+    scenario = load_scenario(scenario_text=text)
+    path = tmp_path / "full.yaml"
+    path.write_text(dump_scenario(scenario))
+    assert load_scenario(path) == scenario
+    # `drake-swing scenario` prints the same text.
+    assert main(["scenario", "--scenario_text", text]) == 0
+    assert capsys.readouterr().out == dump_scenario(scenario)
 
 
-def test_unset_placeholder_is_reported():
-    from drake_swing.scenario import validate
+def test_block_configs_are_checked_under_their_scenario_key():
+    with pytest.raises(ScenarioError, match=r"estimator\.observation\.blur_px = 4"):
+        load_scenario(scenario_text="estimator: {observation: {blur_px: 4}}")
+    with pytest.raises(ScenarioError, match=r"control\.cartesian_filter\.position_gain"):
+        load_scenario(scenario_text="control: {cartesian_filter: {position_gain: 0.0}}")
+    with pytest.raises(ScenarioError, match=r"estimator\.observation\.parallel must be true"):
+        load_scenario(scenario_text="estimator: {observation: {parallel: 3}}")
 
+
+def test_nan_is_out_of_range():
     scenario = load_scenario()
     scenario = dataclasses.replace(
         scenario, simulation=dataclasses.replace(scenario.simulation, duration_s=float("nan")))
-    with pytest.raises(ScenarioError, match=r"simulation\.duration_s is not set"):
+    with pytest.raises(ScenarioError, match=r"simulation\.duration_s = nan"):
         validate(scenario)

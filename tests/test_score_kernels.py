@@ -4,7 +4,7 @@ evaluation."""
 import numpy as np
 import pytest
 
-from drake_swing.estimation import score_kernels as smc_kernels
+from drake_swing.estimation import score_kernels
 from drake_swing.estimation.score_kernels import marginal_alpha_gaussian, path_grad_gaussian
 
 
@@ -142,8 +142,8 @@ def test_path_gradient_is_eq19_at_the_ancestor():
 def test_warm_up_compiles_every_kernel_a_filter_step_needs():
     """After warm_up, calls of other sizes, with and without hint or zero weights, compile
     nothing new (a new specialisation would stall a live frame for seconds)."""
-    smc_kernels.warm_up()
-    kernels = (smc_kernels._windowed_alpha, smc_kernels._sorted_inputs, smc_kernels._scatter)
+    score_kernels.warm_up()
+    kernels = (score_kernels._windowed_alpha, score_kernels._sorted_inputs, score_kernels._scatter)
     compiled = [len(kernel.signatures) for kernel in kernels]
     assert all(compiled)
     rng = np.random.default_rng(11)

@@ -9,6 +9,8 @@ from drake_swing.apps.cli import main
 from drake_swing.apps.simulate import settle_time
 from drake_swing.testing.support import small_cameras
 
+pytestmark = pytest.mark.slow  # runs the main job on small images
+
 TINY = small_cameras(256, 192) + """
 estimator: {cutoff_s: 2.0, num_particles: 300}
 program: {start_s: 2.0, t_approach_s: 2.0, t_move_s: 1.5, t_hold_s: 0.5}

@@ -17,6 +17,8 @@ from drake_swing.stations.ur5 import TOOL_FRAME
 from drake_swing.systems.camera_source import to_grey
 from drake_swing.testing.support import small_cameras
 
+pytestmark = pytest.mark.slow  # renders the station's cameras and simulates the plant
+
 # Small cameras keep the closed-loop tests fast; the rendering test uses the real ones.
 SMALL_CAMERAS = small_cameras(128, 96, count=1) + "camera_timing: {noise_std: 0.0}\n"
 

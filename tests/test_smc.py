@@ -373,6 +373,26 @@ def test_path_score_fallback_equals_pairwise_method():
     np.testing.assert_allclose(fallback.alpha, pairwise.alpha, rtol=1e-12, atol=1e-12)
 
 
+def test_a_score_collector_plugs_in():
+    """FilterConfig.score takes any ScoreCollector; the built-in ones are in smc.SCORES."""
+    calls = []
+
+    class Recording(smc.PathScore):
+        def alpha(self, state, proposal, model, config):
+            calls.append((state.k, proposal.x.shape))
+            return super().alpha(state, proposal, model, config)
+
+    ys = simulate(THETA_TRUE, 6, seed=4)
+    plugged, _ = run_filter(LinearGaussian(), ys, THETA_EVAL, 100, 5,
+                            smc.FilterConfig(score=Recording()))
+    builtin, _ = run_filter(LinearGaussian(), ys, THETA_EVAL, 100, 5,
+                            smc.FilterConfig(score="path"))
+    assert [k for k, _ in calls] == list(range(6)) and calls[0][1] == (100, 1)
+    np.testing.assert_array_equal(plugged.alpha, builtin.alpha)
+    with pytest.raises(ValueError, match="ScoreCollector"):
+        smc.FilterConfig(score="fast")
+
+
 # O(N^2) kernel: blocking and numerical safety.
 
 

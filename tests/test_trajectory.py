@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from drake_swing.control.trajectory import LoadingProgram, beta, interpolate, so3_exp, so3_log
+from drake_swing.control.trajectory import LoadingProgram, beta, interpolate
+from drake_swing.math.so3 import so3_exp, so3_log
 
 T1 = RigidTransform(RotationMatrix.MakeZRotation(0.3), [0.1, -0.2, -0.45])
 T2 = RigidTransform(RollPitchYaw(0.1, 0.2, -0.4).ToRotationMatrix(), [0.15, -0.05, -0.45])

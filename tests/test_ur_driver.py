@@ -33,6 +33,8 @@ from drake_swing.testing.support import HOME, HOST, hard_timeout
 from drake_swing.testing.ur_emulator import Command
 from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
 
+pytestmark = pytest.mark.slow  # drives the emulator in real time
+
 PERIOD = 0.008
 
 

@@ -1,6 +1,6 @@
 """The `drake-swing` command line: argument parsing only; each command is the `main(args)` of
-the app module named for it (drake_swing.apps.simulate, .world, .run, .diagram, .models,
-.calibrate)."""
+the app module named for it (drake_swing.apps.simulate, .world, .run, .scenario, .diagram,
+.models, .calibrate)."""
 
 import argparse
 import importlib
@@ -12,7 +12,8 @@ from drake_swing.scenario import ScenarioError
 
 def _add_scenario_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", type=Path, default=None,
-                        help="YAML scenario file overlaid on examples/station.yaml")
+                        help="YAML scenario file overlaid on the defaults (`drake-swing scenario` "
+                             "prints them)")
     parser.add_argument("--scenario_text", default=None,
                         help="YAML text overlaid last, e.g. \"{random_seed: 3}\"")
 
@@ -63,6 +64,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--move-home", action="store_true",
                    help="moveJ to robot.home_q_deg before starting")
     p.set_defaults(func=_command("run"))
+
+    p = sub.add_parser("scenario", help="print the whole scenario (defaults and overlays) as YAML")
+    _add_scenario_args(p)
+    p.set_defaults(func=_command("scenario"))
 
     p = sub.add_parser("diagram", help="write the Graphviz graph of each diagram")
     _add_scenario_args(p)

@@ -103,7 +103,7 @@ def run_live(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: fl
         log=print) -> RunSummary:
     """Runs the loading station on the robot at `robot_ip` (module docstring).
 
-    `driver_config` defaults to UrDriverConfig.from_scenario(scenario).
+    `driver_config` defaults to hardware_world.make_driver_config(scenario).
     """
     if not duration_s > 0:
         raise RunFailed(f"duration {duration_s} s: must be > 0")

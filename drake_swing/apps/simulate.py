@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatParams
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context
 from tqdm import tqdm
 
 from drake_swing.resources import scenario_file
@@ -110,11 +110,23 @@ def run_experiment(name: str, scenario: Scenario, output: Path | None, progress:
                    record_meshcat: bool = True) -> tuple[Metrics, dict]:
     meshcat = Meshcat(MeshcatParams(host="localhost")) if record_meshcat else None
     world, station, simulator = simulated_station(scenario, meshcat)
-    simulator.Initialize()
-    if meshcat is not None:
-        meshcat.StartRecording(frames_per_second=30.0, set_visualizations_while_recording=False)
-
-    log = _record(name, scenario, world, station, simulator, progress)
+    program = station.program
+    duration = program.start_s + program.program.t_end + 1.0
+    recorder = LoadingRecorder(world, station, scenario.robot.servo.period_s)
+    with tqdm(total=recorder.samples(duration), disable=not progress, unit="step", desc=name,
+              position=list(EXPERIMENTS).index(name) if name in EXPERIMENTS else 0,
+              bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
+                         "[{elapsed}<{remaining}]") as bar:
+        recorder.on_sample = lambda: bar.update(1)
+        simulator.set_monitor(recorder.monitor)
+        simulator.Initialize()
+        if meshcat is not None:
+            meshcat.StartRecording(frames_per_second=30.0,
+                                   set_visualizations_while_recording=False)
+        start = time.perf_counter()
+        simulator.AdvanceTo(duration)
+        wall = time.perf_counter() - start
+    log = recorder.log(simulator.get_context(), wall, duration)
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
@@ -130,66 +142,85 @@ def run_experiment(name: str, scenario: Scenario, output: Path | None, progress:
     return metrics, log
 
 
-def _record(name: str, scenario: Scenario, world: World, station: LoadingStation,
-            simulator: Simulator, progress: bool) -> dict:
-    context = simulator.get_context()
-    wd = station.world
-    wc = wd.GetMyContextFromRoot(context)
-    ec = station.estimator.GetMyContextFromRoot(context)
-    pc = station.predictor.GetMyContextFromRoot(context)
-    tc = station.trajectory.GetMyContextFromRoot(context)
-    plant_context = world.plant.GetMyContextFromRoot(context)
-    tool = world.plant.GetFrameByName(TOOL_FRAME)
-    contacts = _Contacts(world)
-    program = station.program
-    period = scenario.robot.servo.period_s
-    duration = program.start_s + program.program.t_end + 1.0
-    rows, frames, clearance, touched = [], [], [], False
-    last_seq = -1
-    start = time.perf_counter()
-    steps = np.arange(period, duration + 1e-9, period)
-    with tqdm(total=len(steps), disable=not progress, unit="step", desc=name,
-              position=list(EXPERIMENTS).index(name) if name in EXPERIMENTS else 0,
-              bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
-                         "[{elapsed}<{remaining}]") as bar:
-        for t in steps:
-            simulator.AdvanceTo(t)
-            truth = wd.GetOutputPort("trolley_state").Eval(wc)
-            X_WB = wd.GetOutputPort("X_WB").Eval(wc)
-            p_WE = tool.CalcPoseInWorld(plant_context).translation()
-            est = station.estimator.estimator_state(ec)
-            x_pred = pc.get_continuous_state_vector().CopyToVector()
-            t_prog = t - program.start_s
-            start_pose = station.trajectory.X_BE_start(tc)
-            X_BE_des = (program.program.X_BE(t_prog, start_pose, program.T1, program.T2,
-                                             program.steepness)
-                        if start_pose is not None else
-                        X_WB.inverse() @ program.X_WE_home)
-            in4 = program.program.in_step4(t_prog)
-            if in4:
-                clearance.append(contacts.clearance(wd.GetOutputPort("query_object").Eval(wc)))
-            touched = touched or contacts.touching(
-                wd.GetOutputPort("contact_results").Eval(wc))
-            rows.append(np.r_[t, truth[:3], x_pred[:3], est.x_hat[:3],
-                              X_WB.inverse() @ p_WE, X_BE_des.translation(), float(in4)])
-            if est.last_seq != last_seq and est.filter is not None:
-                last_seq = est.last_seq
-                frames.append(np.r_[est.t_frame, est.x_hat[:3], est.filter.theta,
-                                    est.compute_ms])
-            bar.update(1)
-    wall = time.perf_counter() - start
-    rows, frames = np.array(rows), np.array(frames)
-    stats = wd.GetOutputPort("camera_stats").Eval(wc)
-    est = station.estimator.estimator_state(ec)
-    return {
-        "t": rows[:, 0], "phi_true": rows[:, 1:4], "phi_pred": rows[:, 4:7],
-        "phi_hold": rows[:, 7:10], "p_BE": rows[:, 10:13], "p_BE_desired": rows[:, 13:16],
-        "step4": rows[:, 16].astype(bool), "t_frame": frames[:, 0], "phi_hat": frames[:, 1:4],
-        "theta_hat": frames[:, 4:7], "estimator_ms": frames[:, 7],
-        "clearance": np.array(clearance), "contact": np.array(touched),
-        "frames": np.array([stats[0], est.processed, stats[2]]),
-        "wall_time_s": np.array(wall), "sim_time_s": np.array(duration),
-    }
+class LoadingRecorder:
+    """The experiment's log at the robot rate: a Simulator monitor, sampled every `period_s`.
+
+    At each sample time t (k * period_s) it reads, from the root Context after the step to t
+    (what a publish event at t would see): the true trolley angles, the predictor's state, the
+    latest estimate, the bore mouth in the true trolley frame and its reference, the
+    cylinder-trolley clearance during step 4 and any robot-trolley contact; and every new
+    estimate at the camera rate. `log()` returns the arrays `_score` and the plots use.
+    """
+
+    def __init__(self, world: World, station: LoadingStation, period_s: float) -> None:
+        self._world, self._station, self._period = world, station, period_s
+        self._tool = world.plant.GetFrameByName(TOOL_FRAME)
+        self._contacts = _Contacts(world)
+        self._rows: list[np.ndarray] = []
+        self._frames: list[np.ndarray] = []
+        self._clearance: list[float] = []
+        self._touched = False
+        self._last_seq = -1
+        self._next = period_s
+        self.on_sample = lambda: None
+
+    def samples(self, duration_s: float) -> int:
+        return len(np.arange(self._period, duration_s + 1e-9, self._period))
+
+    def monitor(self, root_context: Context) -> None:
+        t = root_context.get_time()
+        if t < self._next - 1e-9:
+            return
+        self._next += self._period
+        self._sample(t, root_context)
+        self.on_sample()
+
+    def _sample(self, t: float, root_context: Context) -> None:
+        world, station, program = self._station.world, self._station, self._station.program
+        wc = world.GetMyContextFromRoot(root_context)
+        truth = world.GetOutputPort("trolley_state").Eval(wc)
+        X_WB = world.GetOutputPort("X_WB").Eval(wc)
+        plant_context = self._world.plant.GetMyContextFromRoot(root_context)
+        p_WE = self._tool.CalcPoseInWorld(plant_context).translation()
+        est = station.estimator.estimator_state(
+            station.estimator.GetMyContextFromRoot(root_context))
+        x_pred = station.predictor.GetMyContextFromRoot(
+            root_context).get_continuous_state_vector().CopyToVector()
+        t_prog = t - program.start_s
+        start_pose = station.trajectory.X_BE_start(
+            station.trajectory.GetMyContextFromRoot(root_context))
+        X_BE_des = (program.program.X_BE(t_prog, start_pose, program.T1, program.T2,
+                                         program.steepness)
+                    if start_pose is not None else X_WB.inverse() @ program.X_WE_home)
+        in4 = program.program.in_step4(t_prog)
+        if in4:
+            self._clearance.append(self._contacts.clearance(
+                world.GetOutputPort("query_object").Eval(wc)))
+        self._touched = self._touched or self._contacts.touching(
+            world.GetOutputPort("contact_results").Eval(wc))
+        self._rows.append(np.r_[t, truth[:3], x_pred[:3], est.x_hat[:3], X_WB.inverse() @ p_WE,
+                                X_BE_des.translation(), float(in4)])
+        if est.last_seq != self._last_seq and est.filter is not None:
+            self._last_seq = est.last_seq
+            self._frames.append(np.r_[est.t_frame, est.x_hat[:3], est.filter.theta,
+                                      est.compute_ms])
+
+    def log(self, root_context: Context, wall_time_s: float, sim_time_s: float) -> dict:
+        rows, frames = np.array(self._rows), np.array(self._frames)
+        wc = self._station.world.GetMyContextFromRoot(root_context)
+        stats = self._station.world.GetOutputPort("camera_stats").Eval(wc)
+        est = self._station.estimator.estimator_state(
+            self._station.estimator.GetMyContextFromRoot(root_context))
+        return {
+            "t": rows[:, 0], "phi_true": rows[:, 1:4], "phi_pred": rows[:, 4:7],
+            "phi_hold": rows[:, 7:10], "p_BE": rows[:, 10:13], "p_BE_desired": rows[:, 13:16],
+            "step4": rows[:, 16].astype(bool), "t_frame": frames[:, 0],
+            "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 4:7],
+            "estimator_ms": frames[:, 7], "clearance": np.array(self._clearance),
+            "contact": np.array(self._touched),
+            "frames": np.array([stats[0], est.processed, stats[2]]),
+            "wall_time_s": np.array(wall_time_s), "sim_time_s": np.array(sim_time_s),
+        }
 
 
 def _rmse_deg(error: np.ndarray) -> list[float]:

@@ -20,28 +20,50 @@ Every problem raises ValueError naming the file and field and the fix.
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import yaml
-from pydrake.math import RollPitchYaw, RotationMatrix
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from drake_swing.calibration.fields import fail, integer, mapping, numbers, unique_name
 from drake_swing.math.pinhole import PinholeCamera, intrinsics, project_opencv
 from drake_swing.scenario import Scenario
 
-if TYPE_CHECKING:
-    from drake_swing.calibration.chessboard import CameraCalibration
 
+@dataclass
+class CameraCalibration:
+    """One camera's result, and the intermediate Zhang / Park-Martin estimates for comparison."""
+
+    name: str
+    width: int
+    height: int
+    K: np.ndarray
+    distortion: np.ndarray  # k1, k2, p1, p2, k3
+    X_RC: RigidTransform
+    X_WC: RigidTransform
+    X_GT: RigidTransform  # the board's mount on the end effector
+    zhang_rms_px: float  # step 1: every view posed freely
+    handeye_rms_px: float  # step 2: every view posed by the chain X_RC^-1 X_RG_i X_GT
+    K_zhang: np.ndarray
+    X_WC_park: RigidTransform
+    refined_rms_px: float = math.nan  # step 3, the chain after the joint refinement
+    p_WC_std_m: np.ndarray | None = None  # step 3: 1-sigma of p_WC along W's axes
+    R_WC_std_deg: float = math.nan  # step 3: 1-sigma of the orientation, worst axis
+    images_used: list[str] = field(default_factory=list)
+    images_skipped: list[str] = field(default_factory=list)
+
+    def pinhole(self) -> PinholeCamera:
+        return PinholeCamera.from_pose(self.K, self.X_WC.rotation().matrix(),
+                                       self.X_WC.translation(), self.width, self.height)
 
 
 def _floats(values: object) -> list:
     return np.asarray(values, float).tolist()
 
 
-def write_camera_file(path: str | Path, calibrations: "list[CameraCalibration]",
+def write_camera_file(path: str | Path, calibrations: list[CameraCalibration],
                       source: str = "") -> Path:
     """Writes the camera file (module docstring), with each camera's diagnostics."""
     cameras = []

@@ -100,8 +100,7 @@ Every problem with the inputs raises ValueError naming the file and field and th
 """
 
 import json
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -109,7 +108,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 
-from drake_swing.calibration.camera_file import write_camera_file
+from drake_swing.calibration.camera_file import CameraCalibration, write_camera_file
 from drake_swing.calibration.fields import (
     fail,
     flag,
@@ -119,7 +118,8 @@ from drake_swing.calibration.fields import (
     positive,
     unique_name,
 )
-from drake_swing.math.pinhole import PinholeCamera, project_opencv
+from drake_swing.math.pinhole import project_opencv
+from drake_swing.math.so3 import so3_exp, so3_log
 from drake_swing.stations.ur5 import UR5_URL, add_ur5
 
 MANIFEST_NAME = "calibration.json"
@@ -182,33 +182,6 @@ class Manifest:
     refine: bool = True
 
 
-@dataclass
-class CameraCalibration:
-    """One camera's result, and the intermediate Zhang / Park-Martin estimates for comparison."""
-
-    name: str
-    width: int
-    height: int
-    K: np.ndarray
-    distortion: np.ndarray  # k1, k2, p1, p2, k3
-    X_RC: RigidTransform
-    X_WC: RigidTransform
-    X_GT: RigidTransform  # the board's mount on the end effector
-    zhang_rms_px: float  # step 1: every view posed freely
-    handeye_rms_px: float  # step 2: every view posed by the chain X_RC^-1 X_RG_i X_GT
-    K_zhang: np.ndarray
-    X_WC_park: RigidTransform
-    refined_rms_px: float = math.nan  # step 3, the chain after the joint refinement
-    p_WC_std_m: np.ndarray | None = None  # step 3: 1-sigma of p_WC along W's axes
-    R_WC_std_deg: float = math.nan  # step 3: 1-sigma of the orientation, worst axis
-    images_used: list[str] = field(default_factory=list)
-    images_skipped: list[str] = field(default_factory=list)
-
-    def pinhole(self) -> PinholeCamera:
-        return PinholeCamera.from_pose(self.K, self.X_WC.rotation().matrix(),
-                                       self.X_WC.translation(), self.width, self.height)
-
-
 # ---------------------------------------------------------------------------------------------
 # The manifest
 
@@ -219,7 +192,7 @@ def transform(R: np.ndarray, p: np.ndarray) -> RigidTransform:
 
 def rotation_exp(w: np.ndarray) -> np.ndarray:
     """The rotation matrix of an axis-angle vector (UR's rotation vectors, perturbations)."""
-    return cv2.Rodrigues(np.asarray(w, float).reshape(3, 1))[0]
+    return so3_exp(w).matrix()
 
 
 class _Kinematics:
@@ -541,7 +514,7 @@ def _check_rotations(X_RG: list[RigidTransform], where: str) -> None:
     R_0 = X_RG[0].rotation().matrix()
     axes = []
     for X in X_RG[1:]:
-        w = cv2.Rodrigues(R_0.T @ X.rotation().matrix())[0].ravel()
+        w = so3_log(RotationMatrix(R_0.T @ X.rotation().matrix()))
         if np.linalg.norm(w) > np.radians(5.0):
             axes.append(w / np.linalg.norm(w))
     if len(axes) < 2 or np.linalg.svd(np.array(axes), compute_uv=False)[1] < 0.2:

@@ -30,8 +30,9 @@ step 4: s = (t - t_approach) / t_move up to 1, holds for t_hold, then back to 0 
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.eigen_geometry import AngleAxis
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
+
+from drake_swing.math.so3 import so3_exp, so3_log
 
 
 def logistic(z: np.ndarray) -> np.ndarray:
@@ -48,21 +49,6 @@ def beta(s: np.ndarray, k: float = 10.0) -> np.ndarray:
     return a * logistic(k * (s - 0.5)) - b
 
 
-def so3_exp(w: np.ndarray) -> RotationMatrix:
-    """exp: so(3) -> SO(3) of a rotation vector w (rad)."""
-    w = np.asarray(w, dtype=float)
-    angle = float(np.linalg.norm(w))
-    if angle == 0.0:
-        return RotationMatrix()
-    return RotationMatrix(AngleAxis(angle, w / angle))
-
-
-def so3_log(R: RotationMatrix) -> np.ndarray:
-    """log: SO(3) -> so(3) as a rotation vector (angle in [0, pi])."""
-    angle_axis = R.ToAngleAxis()
-    return angle_axis.angle() * angle_axis.axis()
-
-
 def interpolate(T1: RigidTransform, T2: RigidTransform, s: float, k: float = 10.0
                 ) -> RigidTransform:
     """E_d^B(T1, T2, s) of eq. 33 with beta of eq. 34; s outside [0, 1] is an error."""
@@ -76,11 +62,15 @@ def interpolate(T1: RigidTransform, T2: RigidTransform, s: float, k: float = 10.
 
 @dataclass(frozen=True)
 class LoadingProgram:
-    """Times of the Figure 6 program after tracking starts (t = 0 at step 2), in seconds."""
+    """Times of the Figure 6 program after tracking starts (t = 0 at step 2), in seconds.
 
-    t_approach: float = 15.0
-    t_move: float = 5.0
-    t_hold: float = 5.0
+    Built from the scenario's `program` (drake_swing.systems.trajectory_source.ProgramConfig),
+    which holds the values.
+    """
+
+    t_approach: float
+    t_move: float
+    t_hold: float
 
     def __post_init__(self) -> None:
         for name in ("t_approach", "t_move", "t_hold"):

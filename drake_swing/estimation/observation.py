@@ -33,7 +33,7 @@ light bars on a dark background work too.
    I(p - lambda n))^2 is 2 C^2 at delta = 0 and C^2 at delta = +-lambda, so its ghosts are half as
    high. `sides = 1` keeps the paper's form.
 
-3. Robust cap. Each squared difference is clipped at `contrast_cap` (grey levels^2). A feature
+3. Robust cap. Each squared difference is clipped at `contrast_cap_grey`^2. A feature
    that is not the trolley (an occluding robot link, a specular edge) then adds at most the cap,
    however high its contrast. The cap sits a little below the bars' own contrast: C ~ 190-200 in
    the rendered scene (background 213, bars ~10-30), so cap = 150^2 ~ (0.75 C)^2. A cap far below
@@ -86,20 +86,18 @@ their weight ratio by a factor e, so T sets how sharply one frame concentrates t
 paper uses g = score itself as the weight. That is linear in the score, so a half-height ghost
 keeps half the weight of the truth.)
 
-Default T = 300 (`DEFAULT_TEMPERATURE`). The resolution of the measurement is about one pixel.
-The model agrees with the rendered bars to <= 1 px (tests/test_station.py). The score is flat
-while every sample stays on the flat core of its ~4-5 px bar, that is for shifts below ~1 px, and
-beyond that it falls about quadratically. T is chosen so that a particle 1 px RMS off loses about
-a factor e, and beyond the plateau the weight falls off like a Gaussian reprojection error with
-sigma ~ 0.8-0.9 px. On the rendered scene, the change in log-weight is -0.9 / -4.7 / -9 / -15 at
-1 / 2 / 3 / 5 px (about -0.3 / -4 / -8 / -15 on the cv2-drawn images of the tests). Image noise
-does not set T. Its effect on the score (std 1.7 grey levels^2 at sigma_n = 2) changes weights by
-< 1 %. Treating the ~1000 pixel reads per particle as independent Gaussian measurements of
-sigma_n would instead make the weights differ by thousands of e-folds per pixel, and the filter
-would collapse onto one particle inside a plateau the score cannot resolve. A smaller T
-over-concentrates in the same way. A larger T lets the half-height ghosts at +-lambda keep
-weight. At T = 300, a model lying entirely on ghosts sits ~cap / (2 T) ~ 35 e-folds below the
-truth.
+The product's T = 100 (`ObservationConfig.temperature`), chosen with the blur below on rendered
+frames. The resolution of the measurement is about one pixel: the model agrees with the rendered
+bars to <= 0.5 px (tests/test_simulated_world.py), the score is flat while every sample stays on
+the core of its bar, and beyond that it falls steeply. With the product's settings, on the
+cv2-drawn images of tests/test_observation.py, the median change in log-weight is +0.05 / -3.4 /
+-34 / -54 at 0.5 / 1 / 3 / 5 px RMS off, while image noise (sigma_n = 2 grey levels) moves a
+weight by < 0.03 e-fold. Treating the ~1000 pixel reads per particle as independent Gaussian
+measurements of sigma_n would instead make the weights differ by thousands of e-folds per pixel,
+and the filter would collapse onto one particle inside a plateau the score cannot resolve. A
+smaller T over-concentrates in the same way; a larger one lets the half-height ghosts at
++-lambda keep weight (at T = 100 a model lying entirely on ghosts sits ~cap / (2 T) ~ 110
+e-folds below the truth).
 
 Frames. When no camera delivered an image, every n_visible is 0 and `log_likelihood` returns
 zeros: the frame carries no information and the filter just propagates. A particle that sees
@@ -108,13 +106,14 @@ frame (its model has left the image) has its score scaled down in proportion: th
 count as zero contrast. This stops a particle with three lucky samples on an edge from
 outscoring one that is fully visible.
 
-Known limitation. Inside the plateau the score's maximum is set by image noise and by the few
-samples whose p +- lambda n fall on a neighbouring bar: the cross-bar samples next to the hooks,
-and the hooks' own samples near their roots. On the test scenes this pulls the maximum about 1 px
-(RMS over the model) off the truth, worth < 0.5 e-fold. Smoothing the images gives the bars a
-peaked profile. On the test scenes a 5 x 5 box filter (cv2.blur, ~0.4 ms for both frames) put the
-maximum exactly on the truth and raised the margin over poses >= 1.5 px away about 4x. T would
-then have to be derived again. Dropping the samples next to the hooks would also help.
+Blur. Without it, the score's maximum inside the plateau is set by image noise and by the few
+samples whose p +- lambda n fall on a neighbouring bar (the cross-bar samples next to the hooks,
+the hooks' own samples near their roots): on the test scenes about 1 px (RMS over the model) off
+the truth. A box blur of each frame (`blur_px`, 3 in the product; cv2.blur, ~0.4 ms for both
+frames) gives the bars a peaked profile and the score sub-pixel resolution: on the test scenes
+the maximum is then within 0.7 px of the truth (0.5 deg off in yaw, the weakly seen axis) and
+the truth's margin over poses >= 1.5 px away grows from ~5 to ~10 e-folds; T = 100 was chosen
+with it.
 
 Implementation
 --------------
@@ -132,63 +131,75 @@ N = 1000). The default, `parallel=None`, takes the prange kernel whenever numba 
 thread (`numba.set_num_threads`), like the prange score kernel of
 drake_swing.estimation.score_kernels; the
 main job runs its two experiments in two processes with one numba thread each, so there both are
-serial and the cores are not oversubscribed. `contrast_reference` is a plain numpy
-implementation of the same maths, for the tests.
+serial and the cores are not oversubscribed. drake_swing.testing.observation_reference is a
+plain numpy implementation of the same maths, for the tests.
 """
 
-from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import cv2
-import numba
 import numpy as np
 from numba import float64, int64, njit, prange, uint64
 
-from drake_swing.math.euler import rotation_xyz
+from drake_swing.estimation.kernels import use_parallel
 from drake_swing.math.pinhole import PinholeCamera
 
-DEFAULT_TEMPERATURE = 300.0
 
-
-@dataclass(frozen=True)
+@dataclass
 class ObservationConfig:
-    """Parameters of the observation model (module docstring)."""
+    """Parameters of the observation model (module docstring); the defaults are the product's.
+
+    The scenario holds this type as `estimator.observation`, so these defaults are the one
+    source of each value.
+    """
 
     lambda_px: float = 5.0  # eq. 29: offset along the image normal, pixels
     samples_per_segment: int = 8  # S points inside each segment (the paper: the endpoint only)
     sides: int = 2  # 1 = eq. 29's one-sided difference, 2 = symmetric (half-height ghosts)
-    contrast_cap: float = 150.0**2  # robust cap on each squared difference, grey levels^2
-    temperature: float = DEFAULT_TEMPERATURE  # log g = score / T, grey levels^2
+    contrast_cap_grey: float = 150.0  # robust cap on each image difference, grey levels (inf: none)
+    temperature: float = 100.0  # log g = score / T, grey levels^2 (chosen on rendered frames)
     min_visible_fraction: float = 0.25  # below this share of the best particle's samples, shrink
     # Box blur (pixels, odd; 0 or 1 = none) applied once per frame by `ObservationModel.prepare`:
     # a rendered 8 mm bar is a flat-bottomed ~4 px dip, whose centre sample does not change for
     # +-1.5 px; the blur makes the profile peaked, so the score has sub-pixel resolution.
-    blur_px: int = 0
+    blur_px: int = 3
     # prange over particle blocks on numba's thread pool; None: when numba has > 1 thread.
     parallel: bool | None = None
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.lambda_px) and self.lambda_px > 0):
-            raise ValueError(f"lambda_px must be a positive number, got {self.lambda_px!r}")
-        if int(self.samples_per_segment) != self.samples_per_segment or \
-                self.samples_per_segment < 1:
-            raise ValueError(f"samples_per_segment must be an integer >= 1, "
-                             f"got {self.samples_per_segment!r}")
+        self.validate()
+
+    @property
+    def contrast_cap(self) -> float:
+        """The cap on each squared difference, grey levels^2."""
+        return self.contrast_cap_grey ** 2
+
+    def validate(self) -> None:
+        """Raises ValueError starting with the name of the first bad field."""
+        if not (np.isfinite(self.lambda_px) and 0 < self.lambda_px <= 50):
+            raise ValueError(f"lambda_px = {self.lambda_px!r}: must be in (0, 50] px")
+        if isinstance(self.samples_per_segment, bool) or \
+                int(self.samples_per_segment) != self.samples_per_segment or \
+                not 1 <= self.samples_per_segment <= 64:
+            raise ValueError(f"samples_per_segment = {self.samples_per_segment!r}: must be an "
+                             "integer in [1, 64]")
         if self.sides not in (1, 2):
-            raise ValueError(f"sides must be 1 or 2, got {self.sides!r}")
-        if not self.contrast_cap > 0:
-            raise ValueError(f"contrast_cap must be > 0 (inf: no cap), got {self.contrast_cap!r}")
+            raise ValueError(f"sides = {self.sides!r}: must be 1 or 2")
+        if not self.contrast_cap_grey > 0:
+            raise ValueError(f"contrast_cap_grey = {self.contrast_cap_grey!r}: must be > 0 grey "
+                             "levels (inf: no cap)")
         if not (np.isfinite(self.temperature) and self.temperature > 0):
-            raise ValueError(f"temperature must be a positive number, got {self.temperature!r}")
-        if int(self.blur_px) != self.blur_px or self.blur_px < 0 or (
+            raise ValueError(f"temperature = {self.temperature!r}: must be a positive number "
+                             "(grey levels^2)")
+        if int(self.blur_px) != self.blur_px or not 0 <= self.blur_px <= 15 or (
                 self.blur_px > 1 and self.blur_px % 2 == 0):
-            raise ValueError(f"blur_px must be 0, 1 or an odd number of pixels, got "
-                             f"{self.blur_px!r}")
+            raise ValueError(f"blur_px = {self.blur_px!r}: must be 0 (none) or an odd number of "
+                             "pixels up to 15")
         if not 0.0 <= self.min_visible_fraction <= 1.0:
-            raise ValueError(f"min_visible_fraction must be in [0, 1], "
-                             f"got {self.min_visible_fraction!r}")
+            raise ValueError(f"min_visible_fraction = {self.min_visible_fraction!r}: must be in "
+                             "[0, 1]")
 
 
 def sample_points(segments_B: np.ndarray, samples_per_segment: int) -> np.ndarray:
@@ -419,13 +430,14 @@ def _check_images(cameras: Sequence[PinholeCamera], images: Sequence[np.ndarray 
 
 def contrast(phi: np.ndarray, p_WP: np.ndarray, points_B: np.ndarray, segments_B: np.ndarray,
              cameras: Sequence[PinholeCamera], images: Sequence[np.ndarray | None],
-             config: ObservationConfig = ObservationConfig()) -> tuple[np.ndarray, np.ndarray]:
+             config: ObservationConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Mean capped eq.-29 contrast per used sample pair (N,) and used samples (N,) int64.
 
     phi (N, 3): geometry angles of the particles; p_WP (3,): pivot in W; points_B (G, S, 3):
     sample points (`sample_points`); segments_B (G, 2, 3): the segments they lie on; cameras and
     images: one image (grey uint8, camera.height x camera.width) or None per camera.
     """
+    config = ObservationConfig() if config is None else config
     phi = _array(phi, "phi", (None, 3))
     p_WP = _array(p_WP, "p_WP", (3,))
     segments_B = _array(segments_B, "segments_B", (None, 2, 3))
@@ -450,74 +462,22 @@ def _run(phi: np.ndarray, points_B: np.ndarray, segments_B: np.ndarray, M: np.nd
         view = np.ascontiguousarray(image).reshape(-1)
         view.flags.writeable = False
         views.append(view)
-    parallel = numba.get_num_threads() > 1 if config.parallel is None else config.parallel
+    parallel = use_parallel() if config.parallel is None else config.parallel
     kernel = _contrast_parallel if parallel else _contrast_serial
     kernel(phi, points_B, segments_B, M, b, tuple(views), sizes, float(config.lambda_px),
            int(config.sides), float(config.contrast_cap), score, visible)
     return score, visible
 
 
-def _bilinear_reference(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Bilinear interpolation of img (H, W) at pts (..., 2), clamped into the image."""
-    H, W = img.shape
-    u = np.clip(pts[..., 0], 0, W - 1)
-    v = np.clip(pts[..., 1], 0, H - 1)
-    x0 = np.minimum(np.floor(u).astype(int), W - 2)
-    y0 = np.minimum(np.floor(v).astype(int), H - 2)
-    fx, fy = u - x0, v - y0
-    return ((1 - fy) * ((1 - fx) * img[y0, x0] + fx * img[y0, x0 + 1])
-            + fy * ((1 - fx) * img[y0 + 1, x0] + fx * img[y0 + 1, x0 + 1]))
-
-
-def contrast_reference(phi: np.ndarray, p_WP: np.ndarray, points_B: np.ndarray,
-                       segments_B: np.ndarray, cameras: Sequence[PinholeCamera],
-                       images: Sequence[np.ndarray | None],
-                       config: ObservationConfig = ObservationConfig()
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """`contrast` in plain numpy (slow, for tests): projection via PinholeCamera, eq. 21-28."""
-    phi = np.asarray(phi, float)
-    p_WP = np.asarray(p_WP, float)
-    segments_B = np.asarray(segments_B, float)
-    points_B = np.asarray(points_B, float)
-    R_WB = rotation_xyz(phi)[:, None, None]  # (N, 1, 1, 3, 3)
-    lam, cap = config.lambda_px, config.contrast_cap
-    total = np.zeros(len(phi))
-    count = np.zeros(len(phi), np.int64)
-    for camera, image in zip(cameras, images, strict=True):
-        if image is None:
-            continue
-        H, W = image.shape
-        img = image.astype(float)
-        # Homogeneous image points p~ = K p_C (eq. 25-27), (N, G, 2, 3) and (N, G, S, 3).
-        ends = (camera.to_camera(p_WP + (R_WB @ segments_B[..., None])[..., 0])) @ camera.K.T
-        h = (camera.to_camera(p_WP + (R_WB @ points_B[..., None])[..., 0])) @ camera.K.T
-        line = np.cross(ends[:, :, 1], ends[:, :, 0])  # eq. 28: q~ x p~
-        norm = np.linalg.norm(line[..., :2], axis=-1, keepdims=True)
-        n = lam * line[..., :2] / np.where(norm > 0, norm, 1.0)  # (N, G, 2)
-        ok = (norm > 0) & (h[..., 2] > 0)  # (N, G, 1) & (N, G, S)
-        uv = h[..., :2] / np.where(h[..., 2:] > 0, h[..., 2:], 1.0)
-        offsets = [uv + n[:, :, None], uv - n[:, :, None]][:config.sides]
-        for pts in [uv, *offsets]:
-            ok &= (pts[..., 0] >= 0) & (pts[..., 0] <= W - 1) & (pts[..., 1] >= 0) & \
-                (pts[..., 1] <= H - 1)
-
-        centre = _bilinear_reference(img, uv)
-        for pts in offsets:
-            d2 = (centre - _bilinear_reference(img, pts)) ** 2
-            total += np.where(ok, np.minimum(d2, cap), 0.0).sum((1, 2))
-        count += ok.sum((1, 2))
-    score = np.where(count > 0, total / (config.sides * np.maximum(count, 1)), 0.0)
-    return score, count
-
-
 def log_likelihood(score: np.ndarray, n_visible: np.ndarray,
-                   config: ObservationConfig = ObservationConfig()) -> np.ndarray:
+                   config: ObservationConfig | None = None) -> np.ndarray:
     """Particle log-weights log g(I | x) = score_eff / T, up to a constant (module docstring).
 
     All zeros when no particle saw anything (every camera dropped its frame). Particles seeing
     fewer than min_visible_fraction x (the most samples any particle sees) have their score
     scaled by n_visible / that threshold (missing samples count as zero contrast).
     """
+    config = ObservationConfig() if config is None else config
     score = np.asarray(score, float)
     n_visible = np.asarray(n_visible)
     if score.ndim != 1:
@@ -542,7 +502,9 @@ class ObservationModel:
 
     def __init__(self, segments_B: np.ndarray, p_WP: np.ndarray,
                  cameras: Sequence[PinholeCamera],
-                 config: ObservationConfig = ObservationConfig()) -> None:
+                 config: ObservationConfig | None = None) -> None:
+        config = ObservationConfig() if config is None else config
+        config.validate()  # a config loaded from YAML was filled in after __post_init__
         self.config = config
         self.cameras = tuple(cameras)
         self.segments_B = _array(segments_B, "segments_B", (None, 2, 3))

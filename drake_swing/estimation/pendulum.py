@@ -111,9 +111,10 @@ produced ``x_next`` (to rounding), not just an approximation of the continuous s
 
 import math
 
-import numba
 import numpy as np
 from numba import njit, prange
+
+from drake_swing.estimation.kernels import kernel_array, use_parallel
 
 GRAVITY = 9.81  # m/s^2, as in the paper (eq. 13)
 EULER_STEP = 2e-4  # s, the paper's Euler step size (sec. 5.1)
@@ -609,14 +610,8 @@ PARALLEL_MIN_PARTICLES: int | None = 512
 
 
 def _use_parallel(n_particles: int) -> bool:
-    return (PARALLEL_MIN_PARTICLES is not None and n_particles >= PARALLEL_MIN_PARTICLES
-            and numba.get_num_threads() > 1)
-
-
-def _kernel_array(a: np.ndarray) -> np.ndarray:
-    # One numba signature per kernel: C-contiguous, aligned, writeable float64 (copies otherwise;
-    # a read-only or strided input would compile, and cache, another specialisation).
-    return np.require(a, np.float64, "CAW")
+    return PARALLEL_MIN_PARTICLES is not None and use_parallel(n_particles,
+                                                               PARALLEL_MIN_PARTICLES)
 
 
 def warm_up() -> None:
@@ -688,7 +683,7 @@ def step(
     dt, n, g = _check_step_args(dt), _check_substeps(substeps), float(g)
     if not (x.ndim == 2 and theta.ndim == 1):
         return _step_numpy(x, theta, dt, n, g)
-    x, theta = _kernel_array(x), _kernel_array(theta)
+    x, theta = kernel_array(x), kernel_array(theta)
     x_out = np.empty(x.shape)
     flagged = np.empty(x.shape[0], dtype=np.bool_)
     kernel = _step_kernel_parallel if _use_parallel(x.shape[0]) else _step_kernel
@@ -723,7 +718,7 @@ def step_with_sensitivity(
         return _step_with_sensitivity_numpy(x, S, theta, dt, n, g)
     if S.shape != x.shape + (3,):
         S = np.broadcast_to(S, x.shape + (3,))  # e.g. one S for all: same kernel as `step`
-    x, S, theta = _kernel_array(x), _kernel_array(S), _kernel_array(theta)
+    x, S, theta = kernel_array(x), kernel_array(S), kernel_array(theta)
     N = x.shape[0]
     x_out, S_out = np.empty(x.shape), np.empty(S.shape)
     flagged = np.empty(N, dtype=np.bool_)

@@ -51,6 +51,8 @@ in one pass per coordinate; both index views starting at zero, which lets LLVM v
 import numpy as np
 from numba import njit, prange
 
+from drake_swing.estimation.kernels import kernel_array
+
 DEFAULT_CUTOFF = 40.0
 _ROW_BLOCK = 64  # rows per parallel task; the rows are processed in the order of t
 _NEIGHBOURS = 8  # without a hint, the bound is the best of 2 x 8 neighbours in s
@@ -238,12 +240,6 @@ def _scatter(w: np.ndarray, z: np.ndarray) -> np.ndarray:
     return out
 
 
-def _kernel_array(a: np.ndarray) -> np.ndarray:
-    # One numba signature per kernel: C-contiguous, aligned, writeable float64 (copies otherwise;
-    # a read-only or float32 input would compile, and cache, another specialisation).
-    return np.require(a, np.float64, "CAW")
-
-
 def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np.ndarray,
                             L: np.ndarray, log_w_prev: np.ndarray, alpha_prev: np.ndarray,
                             cutoff: float = DEFAULT_CUTOFF, hint: np.ndarray | None = None,
@@ -283,23 +279,23 @@ def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np
     # G_j^T w_j then cancels less when the cloud is far from the origin in whitened units.
     w = mean_prev @ L_inv.T
     centre = w.mean(axis=0)
-    u = _kernel_array(x @ L_inv.T - centre)
-    w = _kernel_array(w - centre)
+    u = kernel_array(x @ L_inv.T - centre)
+    w = kernel_array(w - centre)
     lw_max = float(np.max(log_w_prev))
     z = np.sqrt(2.0 * (lw_max - log_w_prev))
     # The principal axis of {w'_j}; any axis keeps the result exact, so a subsample will do.
     every = max(1, w.shape[0] // _AXIS_SAMPLES)
-    axis = np.linalg.eigh(_scatter(_kernel_array(w[::every]), _kernel_array(z[::every])))[1][:, -1]
+    axis = np.linalg.eigh(_scatter(kernel_array(w[::every]), kernel_array(z[::every])))[1][:, -1]
     s = w @ axis[:-1] + z * axis[-1]
     t = u @ axis[:-1]
     order = np.argsort(s)
     position = np.empty_like(order)
     position[order] = np.arange(order.size)
     hint_pos = np.where(hint_j >= 0, position[np.maximum(hint_j, 0)], -1)
-    wS, lwS, GB = _sorted_inputs(order, w, _kernel_array(dmean_prev), _kernel_array(L_inv),
-                                 _kernel_array(alpha_prev), _kernel_array(log_w_prev))
-    alpha, window = _windowed_alpha(u, _kernel_array(t), np.argsort(t), hint_pos, wS, lwS,
-                                    _kernel_array(s[order]), GB, lw_max, float(cutoff))
+    wS, lwS, GB = _sorted_inputs(order, w, kernel_array(dmean_prev), kernel_array(L_inv),
+                                 kernel_array(alpha_prev), kernel_array(log_w_prev))
+    alpha, window = _windowed_alpha(u, kernel_array(t), np.argsort(t), hint_pos, wS, lwS,
+                                    kernel_array(s[order]), GB, lw_max, float(cutoff))
     return (alpha, window) if return_window else alpha
 
 

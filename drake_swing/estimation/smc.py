@@ -231,14 +231,15 @@ class FilterConfig:
 
     resample_threshold: resample before propagation when ESS < threshold * N; 0 never
         resamples, >= 1 resamples every step.
-    score: "marginal" is the O(N^2) estimate of eq. 10, "path" the O(N) path-space one.
+    score: "marginal" is the O(N^2) estimate of eq. 10, "path" the O(N) path-space one (the
+        `SCORES` collectors), or any `ScoreCollector`.
     mixture: ancestor set used by eq. 10 after a resampling, "weighted" (pre-resampling, default)
         or "resampled" (equally weighted resampled particles with their alphas).
     max_block_bytes: memory bound of one (rows, N, p) gradient block in the O(N^2) kernel.
     """
 
     resample_threshold: float = 0.5
-    score: Literal["marginal", "path"] = "marginal"
+    score: Literal['marginal', 'path'] | ScoreCollector = "marginal"
     mixture: Literal["weighted", "resampled"] = "weighted"
     max_block_bytes: int = 64 * 2**20
 
@@ -246,8 +247,9 @@ class FilterConfig:
         if not np.isfinite(self.resample_threshold) or self.resample_threshold < 0:
             raise ValueError(f"FilterConfig.resample_threshold must be finite and >= 0, got "
                              f"{self.resample_threshold}")
-        if self.score not in ("marginal", "path"):
-            raise ValueError(f"FilterConfig.score must be 'marginal' or 'path', got {self.score!r}")
+        if isinstance(self.score, str) and self.score not in SCORES:
+            raise ValueError(f"FilterConfig.score must be 'marginal' or 'path' or a "
+                             f"ScoreCollector, got {self.score!r}")
         if self.mixture not in ("weighted", "resampled"):
             raise ValueError(f"FilterConfig.mixture must be 'weighted' or 'resampled', got "
                              f"{self.mixture!r}")
@@ -403,6 +405,75 @@ def score_estimate(state: FilterState) -> np.ndarray:
     return np.exp(state.log_weights) @ state.alpha
 
 
+@dataclasses.dataclass(frozen=True, slots=True)
+class Proposal:
+    """Step k's resampling and bootstrap proposal (eq. 3), what the weights and scores use.
+
+    ancestors (N,) a_i; logw_pre (N,): the weights the particles carry into eq. 4 (uniform after
+    a resampling); x (N, n): x_k^i ~ f(. | x_{k-1}^{a_i}). For an additive-Gaussian model also the
+    transition means of every x_{k-1}^j, their theta-derivatives and the noise factor L.
+    """
+
+    ess: float
+    resampled: bool
+    ancestors: np.ndarray
+    logw_pre: np.ndarray
+    x: np.ndarray
+    mean_prev: np.ndarray | None = None
+    dmean_prev: np.ndarray | None = None
+    chol: np.ndarray | None = None
+
+    @property
+    def gaussian(self) -> bool:
+        return self.chol is not None
+
+
+class ScoreCollector(Protocol):
+    """Computes the new score vectors alpha_k^i (eq. 10 or a cheaper estimate), without the
+    likelihood term grad log g that `filter_step` adds."""
+
+    def alpha(self, state: FilterState, proposal: Proposal, model: StateSpaceModel,
+              config: FilterConfig) -> np.ndarray:
+        ...
+
+
+class MarginalScore:
+    """The O(N^2) marginal score of Poyiadjis et al., eq. 10 (pruned exact kernel for an
+    additive-Gaussian transition, drake_swing.estimation.score_kernels)."""
+
+    def alpha(self, state: FilterState, proposal: Proposal, model: StateSpaceModel,
+              config: FilterConfig) -> np.ndarray:
+        resampled_mixture = proposal.resampled and config.mixture == "resampled"
+        mix = proposal.ancestors if resampled_mixture else slice(None)
+        mix_logw = proposal.logw_pre if resampled_mixture else state.log_weights
+        if proposal.gaussian:
+            # Row i's own ancestor, as an index into the mixture: a large term of its row.
+            hint = np.arange(proposal.x.shape[0]) if resampled_mixture else proposal.ancestors
+            return marginal_alpha_gaussian(proposal.x, proposal.mean_prev[mix],
+                                           proposal.dmean_prev[mix], proposal.chol, mix_logw,
+                                           state.alpha[mix], hint=hint)
+        return marginal_alpha(proposal.x, state.particles[mix], mix_logw, state.alpha[mix],
+                              state.theta, model, config.max_block_bytes)
+
+
+class PathScore:
+    """The O(N) path-space score: alpha_k^i = alpha_{k-1}^{a_i} + grad log f(x_k^i | x^{a_i})."""
+
+    def alpha(self, state: FilterState, proposal: Proposal, model: StateSpaceModel,
+              config: FilterConfig) -> np.ndarray:
+        a = proposal.ancestors
+        if proposal.gaussian:
+            step = path_grad_gaussian(proposal.x, proposal.mean_prev[a], proposal.dmean_prev[a],
+                                      proposal.chol)
+        else:
+            step = _pairwise_grad(model, proposal.x, state.particles[a], state.theta,
+                                  config.max_block_bytes)
+        return state.alpha[a] + step
+
+
+SCORES: dict[str, ScoreCollector] = {"marginal": MarginalScore(), "path": PathScore()}
+
+
 def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
                 rng: np.random.Generator, config: FilterConfig | None = None,
                 ascent: OnlineGradient | None = None) -> tuple[FilterState, StepInfo]:
@@ -412,120 +483,121 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
     model output has the wrong shape or leaves no usable weight (e.g. every log g = -inf).
     """
     cfg = FilterConfig() if config is None else config
-    x_prev, logw_prev, alpha_prev, theta = (state.particles, state.log_weights, state.alpha,
-                                            state.theta)
+    _check_state(state, ascent)
+    k = state.k + 1
+    proposal = _propagate(state, model, rng, *_resample(state, cfg, rng))
+    logw, log_marginal, grad_g = _weight(proposal, observation, model, state.theta, k)
+    alpha = _score_vectors(state, proposal, model, cfg, grad_g)
+    w = np.exp(logw)
+    score = w @ alpha
+    score_increment = score - np.exp(state.log_weights) @ state.alpha  # eq. 9, telescopes
+    new_theta, updated, clipped = _ascend(state.theta, score_increment, ascent, k)
+    mean = w @ proposal.x  # eqs. 6 and 31
+    dx = proposal.x - mean
+    info = StepInfo(k=k, ess=proposal.ess, resampled=proposal.resampled,
+                    ancestors=proposal.ancestors, ess_updated=effective_sample_size(logw),
+                    log_marginal_increment=log_marginal, score_increment=score_increment,
+                    score=score, mean=mean, covariance=(dx * w[:, None]).T @ dx,
+                    theta_used=state.theta, theta_updated=updated, theta_clipped=clipped)
+    return FilterState(proposal.x, logw, alpha, new_theta, k), info
+
+
+def _check_state(state: FilterState, ascent: OnlineGradient | None) -> None:
+    n_part, p = state.particles.shape[0], state.theta.size
+    if state.log_weights.shape != (n_part,) or state.alpha.shape != (n_part, p):
+        raise ValueError(f"FilterState shapes inconsistent: particles {state.particles.shape}, "
+                         f"log_weights {state.log_weights.shape}, alpha {state.alpha.shape}, "
+                         f"theta ({p},)")
+    if ascent is not None:
+        _check_ascent(ascent, state.theta)
+
+
+def _resample(state: FilterState, cfg: FilterConfig, rng: np.random.Generator
+              ) -> tuple[float, bool, np.ndarray, np.ndarray]:
+    """Step 1: systematic resampling before propagation when the ESS of w_{k-1} is low."""
+    n_part = state.log_weights.shape[0]
+    ess = effective_sample_size(state.log_weights)
+    if cfg.resample_threshold >= 1.0 or ess < cfg.resample_threshold * n_part:
+        return (ess, True, systematic_resample(np.exp(state.log_weights), rng),
+                np.full(n_part, -np.log(n_part)))
+    return ess, False, np.arange(n_part), state.log_weights
+
+
+def _propagate(state: FilterState, model: StateSpaceModel, rng: np.random.Generator, ess: float,
+               resampled: bool, ancestors: np.ndarray, logw_pre: np.ndarray) -> Proposal:
+    """Step 2: the bootstrap proposal of eq. 3, x_k^i ~ f(. | x_{k-1}^{a_i})."""
+    x_prev, theta = state.particles, state.theta
     n_part, n = x_prev.shape
     p = theta.size
-    if logw_prev.shape != (n_part,) or alpha_prev.shape != (n_part, p):
-        raise ValueError(f"FilterState shapes inconsistent: particles {x_prev.shape}, "
-                         f"log_weights {logw_prev.shape}, alpha {alpha_prev.shape}, theta ({p},)")
-    if ascent is not None:
-        _check_ascent(ascent, theta)
-    k = state.k + 1
-
-    # 1. Resample before propagation (systematic) when the ESS of w_{k-1} is low.
-    ess = effective_sample_size(logw_prev)
-    resampled = cfg.resample_threshold >= 1.0 or ess < cfg.resample_threshold * n_part
-    if resampled:
-        ancestors = systematic_resample(np.exp(logw_prev), rng)
-        logw_pre = np.full(n_part, -np.log(n_part))
-    else:
-        ancestors = np.arange(n_part)
-        logw_pre = logw_prev
-
-    # 2. Bootstrap proposal, eq. 3: x_k^i ~ f(. | x_{k-1}^{a_i}).
-    x_anc = x_prev[ancestors]
-    gaussian = _implements(model, AdditiveGaussianTransition)
-    if gaussian:
+    extra = {}
+    if _implements(model, AdditiveGaussianTransition):
         mean_prev, dmean_prev = model.transition_mean(x_prev, theta)
         chol = np.asarray(model.noise_cholesky(), dtype=np.float64)
         if mean_prev.shape != (n_part, n) or dmean_prev.shape != (n_part, n, p):
             raise ValueError(f"model.transition_mean must return shapes {(n_part, n)} and "
                              f"{(n_part, n, p)}, got {mean_prev.shape}, {dmean_prev.shape}")
         x = mean_prev[ancestors] + rng.standard_normal((n_part, n)) @ chol.T
+        extra = dict(mean_prev=mean_prev, dmean_prev=dmean_prev, chol=chol)
     else:
-        x = np.asarray(model.propagate(x_anc, theta, rng), dtype=np.float64)
+        x = np.asarray(model.propagate(x_prev[ancestors], theta, rng), dtype=np.float64)
     if x.shape != (n_part, n) or not np.all(np.isfinite(x)):
         raise ValueError(f"model.propagate must return finite values of shape {(n_part, n)}, "
                          f"got shape {x.shape}")
+    return Proposal(ess, resampled, ancestors, logw_pre, x, **extra)
 
-    # 3. Weights, eq. 4.
+
+def _weight(proposal: Proposal, observation: Any, model: StateSpaceModel, theta: np.ndarray,
+            k: int) -> tuple[np.ndarray, float, np.ndarray | None]:
+    """Step 3, eq. 4: normalised log-weights, log p(y_k | y_1:k-1) and grad log g (or None)."""
+    x = proposal.x
+    n_part, p = x.shape[0], theta.size
     parametric = _implements(model, DifferentiableLikelihood)
-    if parametric:
-        loglik = model.log_likelihood(x, observation, theta)
-    else:
-        loglik = model.log_likelihood(x, observation)
-    loglik = np.asarray(loglik, dtype=np.float64)
+    loglik = np.asarray(model.log_likelihood(x, observation, theta) if parametric
+                        else model.log_likelihood(x, observation), dtype=np.float64)
     if loglik.shape != (n_part,):
         raise ValueError(f"model.log_likelihood must return shape ({n_part},), got {loglik.shape}")
     if np.any(np.isnan(loglik)) or np.any(loglik == np.inf):
         raise ValueError("model.log_likelihood returned NaN or +inf")
-    logw_un = logw_pre + loglik
+    logw_un = proposal.logw_pre + loglik
     log_marginal = float(logsumexp(logw_un))
     if not np.isfinite(log_marginal):
         raise ValueError(f"model.log_likelihood is -inf for every particle with nonzero weight at "
                          f"step k={k}: the observation is incompatible with all particles")
-    logw = logw_un - log_marginal
+    grad_g = model.grad_log_likelihood(x, observation, theta) if parametric else None
+    if grad_g is not None:
+        grad_g = np.asarray(grad_g, dtype=np.float64)
+        if grad_g.shape != (n_part, p):
+            raise ValueError(f"model.grad_log_likelihood must return shape {(n_part, p)}, "
+                             f"got {grad_g.shape}")
+    return logw_un - log_marginal, log_marginal, grad_g
 
-    grad_g = None
-    if parametric:
-        grad_g = model.grad_log_likelihood(x, observation, theta)
-        if grad_g is not None:
-            grad_g = np.asarray(grad_g, dtype=np.float64)
-            if grad_g.shape != (n_part, p):
-                raise ValueError(f"model.grad_log_likelihood must return shape {(n_part, p)}, "
-                                 f"got {grad_g.shape}")
 
-    # 4. Score vectors, eq. 10 (O(N^2)) or the path-space recursion (O(N)).
-    if cfg.score == "marginal":
-        mix = ancestors if resampled and cfg.mixture == "resampled" else slice(None)
-        mix_logw = logw_pre if resampled and cfg.mixture == "resampled" else logw_prev
-        if gaussian:
-            # Row i's own ancestor, as an index into the mixture: a large term of its row.
-            hint = np.arange(n_part) if isinstance(mix, np.ndarray) else ancestors
-            alpha = marginal_alpha_gaussian(x, mean_prev[mix], dmean_prev[mix], chol, mix_logw,
-                                            alpha_prev[mix], hint=hint)
-        else:
-            alpha = marginal_alpha(x, x_prev[mix], mix_logw, alpha_prev[mix], theta, model,
-                                   cfg.max_block_bytes)
-    elif gaussian:
-        alpha = alpha_prev[ancestors] + path_grad_gaussian(x, mean_prev[ancestors],
-                                                           dmean_prev[ancestors], chol)
-    else:
-        alpha = alpha_prev[ancestors] + _pairwise_grad(model, x, x_anc, theta,
-                                                       cfg.max_block_bytes)
+def _score_vectors(state: FilterState, proposal: Proposal, model: StateSpaceModel,
+                   cfg: FilterConfig, grad_g: np.ndarray | None) -> np.ndarray:
+    """Step 4: alpha_k^i from the configured collector, plus grad log g."""
+    collector = SCORES[cfg.score] if isinstance(cfg.score, str) else cfg.score
+    alpha = collector.alpha(state, proposal, model, cfg)
     if grad_g is not None:
         alpha = alpha + grad_g
     if not np.all(np.isfinite(alpha)):
         raise ValueError("non-finite alpha: model.grad_log_transition (or grad_log_likelihood) "
                          "returned NaN/inf")
+    return alpha
 
-    w = np.exp(logw)
-    score = w @ alpha
-    score_increment = score - np.exp(logw_prev) @ alpha_prev  # eq. 9, telescopes to S_k
-    mean = w @ x  # eqs. 6 and 31
-    dx = x - mean
-    covariance = (dx * w[:, None]).T @ dx
 
-    # 5. Online gradient ascent, eq. 7.
-    new_theta, updated, clipped = theta, False, False
-    if ascent is not None and (ascent.stop_after is None or k <= ascent.stop_after):
-        gain = ascent.gain * float(k) ** (-ascent.decay) if ascent.decay else ascent.gain
-        proposed = theta + gain @ score_increment
-        new_theta = proposed
-        if ascent.lower is not None:
-            new_theta = np.maximum(new_theta, ascent.lower)
-        if ascent.upper is not None:
-            new_theta = np.minimum(new_theta, ascent.upper)
-        updated, clipped = True, bool(np.any(new_theta != proposed))
-
-    new_state = FilterState(particles=x, log_weights=logw, alpha=alpha, theta=new_theta, k=k)
-    info = StepInfo(k=k, ess=ess, resampled=bool(resampled), ancestors=ancestors,
-                    ess_updated=effective_sample_size(logw),
-                    log_marginal_increment=log_marginal, score_increment=score_increment,
-                    score=score, mean=mean, covariance=covariance, theta_used=theta,
-                    theta_updated=updated, theta_clipped=clipped)
-    return new_state, info
+def _ascend(theta: np.ndarray, score_increment: np.ndarray, ascent: OnlineGradient | None,
+            k: int) -> tuple[np.ndarray, bool, bool]:
+    """Step 5, eq. 7: theta + Gamma_k dS_k projected onto the bounds; (theta, updated, clipped)."""
+    if ascent is None or (ascent.stop_after is not None and k > ascent.stop_after):
+        return theta, False, False
+    gain = ascent.gain * float(k) ** (-ascent.decay) if ascent.decay else ascent.gain
+    proposed = theta + gain @ score_increment
+    new_theta = proposed
+    if ascent.lower is not None:
+        new_theta = np.maximum(new_theta, ascent.lower)
+    if ascent.upper is not None:
+        new_theta = np.minimum(new_theta, ascent.upper)
+    return new_theta, True, bool(np.any(new_theta != proposed))
 
 
 def marginal_alpha(x: np.ndarray, x_prev: np.ndarray, log_w_prev: np.ndarray,

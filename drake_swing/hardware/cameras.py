@@ -48,6 +48,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
 from drake_swing.systems.camera_source import CameraFrame
+from drake_swing.systems.context_value import ContextValue
 
 RECORDING_FORMAT = "drake-swing recording"
 RECORDING_VERSION = 1
@@ -190,7 +191,7 @@ class _Grabber:
 
 
 @dataclass(frozen=True)
-class _LiveState:
+class _LiveState(ContextValue):
     offset: float | None = None  # t_sim - t_monotonic, fixed at the first poll
     seen: tuple[int, ...] = ()  # grab count consumed per camera
     latest: CameraFrame | None = None
@@ -198,8 +199,6 @@ class _LiveState:
     delivered: int = 0
     dropped: int = 0
 
-    def __deepcopy__(self, memo: dict) -> "_LiveState":
-        return self
 
 
 class OpenCvCameraSource(LeafSystem):
@@ -382,10 +381,6 @@ class FrameRecorder(LeafSystem):
             self._robot_t.append(context.get_time())
             self._robot_q.append(np.array(self.get_input_port(1).Eval(context)))
 
-    @property
-    def frames_recorded(self) -> int:
-        return len(self._frames)
-
     def close(self) -> Path:
         """Finishes the images and writes the manifest; returns the manifest's path."""
         path = self.directory / MANIFEST
@@ -499,15 +494,13 @@ def load_recording(directory: Path, camera_names: list[str],
 
 
 @dataclass(frozen=True)
-class _ReplayState:
+class _ReplayState(ContextValue):
     next_index: int = 0  # first frame not delivered yet
     latest: CameraFrame | None = None
     captured: int = 0
     delivered: int = 0
     dropped: int = 0
 
-    def __deepcopy__(self, memo: dict) -> "_ReplayState":
-        return self
 
 
 class ReplayCameraSource(LeafSystem):
@@ -539,11 +532,6 @@ class ReplayCameraSource(LeafSystem):
         self.DeclareAbstractOutputPort("frame", lambda: _abstract(None), self._calc_frame,
                                        prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("stats", 3, self._calc_stats, prerequisites_of_calc=deps)
-
-    @property
-    def end_time(self) -> float:
-        """Delivery time of the last recorded frame (-inf for an empty recording)."""
-        return self.frames[-1].t_delivered if self.frames else -math.inf
 
     def _load(self, frame: RecordedFrame) -> CameraFrame:
         images: list[np.ndarray | None] = []

@@ -218,10 +218,3 @@ def unflatten(types: Sequence[str], flat: Sequence[object]) -> list[object]:
 def packet(packet_type: int, payload: bytes = b"") -> bytes:
     """A complete RTDE packet of `packet_type` around `payload`."""
     return HEADER.pack(HEADER.size + len(payload), packet_type) + payload
-
-
-def text_message(message: str, source: str = "urcontrol", level: int = 1) -> bytes:
-    """A protocol-2 text message: length-prefixed message and source, then warning level."""
-    msg, src = message.encode()[:255], source.encode()[:255]
-    payload = bytes([len(msg)]) + msg + bytes([len(src)]) + src + bytes([level])
-    return packet(TEXT_MESSAGE, payload)

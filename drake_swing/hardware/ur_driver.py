@@ -21,7 +21,8 @@ Stops. Any of the following stops the robot and is reported by name (``stop_caus
   |v_cmd - v_prev| / period <= a_max (v_cmd the command's finite difference). The first
   command must be within `start_tolerance_rad` of the measured q and then counts as the
   previous command (the controller absorbs that offset, it is no commanded motion).
-* watchdog on the estimate (optional inputs), armed from `estimate_grace_s` (from_scenario:
+* watchdog on the estimate (optional inputs), armed from `estimate_grace_s`
+  (hardware_world.make_driver_config:
   program.start_s, when the robot starts following the estimate): ``t_hat`` older than
   `stale_after_s` or none at all; ``spread`` (the filter's posterior std, first three entries
   the angles) above `max_angle_std_rad` (default 5 deg; the converged filter on the base
@@ -71,7 +72,7 @@ from drake_swing.hardware.ur_client_process import (
     UrConnectionError,
     probe_controller,
 )
-from drake_swing.scenario import Scenario
+from drake_swing.systems.context_value import ContextValue
 
 JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY",
@@ -98,7 +99,8 @@ class RobotStopped(RuntimeError):  # noqa: N818  (it names what happened, like S
 
 @dataclass(frozen=True)
 class UrDriverConfig:
-    """Driver parameters; `from_scenario` fills the period and limits from a scenario."""
+    """Driver parameters (drake_swing.stations.hardware_world.driver_config fills the period
+    and limits from a scenario)."""
 
     period_s: float = 0.008
     # servoJ arguments: speed and acceleration are ignored by UR's servoj; lookahead in
@@ -132,16 +134,6 @@ class UrDriverConfig:
     supported_versions: tuple[tuple[int, int], tuple[int, int]] = ((3, 10), (3, 99))
     expected_model: str | None = "UR5"
     raise_on_stop: bool = True
-
-    @staticmethod
-    def from_scenario(scenario: Scenario, **overrides: object) -> "UrDriverConfig":
-        """Period from robot.servo; v_max 1.5x the IK limit (at most the UR5's); the estimate
-        watchdog armed from program.start_s, when the robot starts following the estimate."""
-        v = min(1.5 * scenario.control.ik_joint_velocity_limit_rad_s, UR5_JOINT_SPEED_RAD_S)
-        config = UrDriverConfig(period_s=scenario.robot.servo.period_s,
-                                velocity_limit_rad_s=(v,) * 6,
-                                estimate_grace_s=scenario.program.start_s)
-        return replace(config, **overrides)
 
 
 @dataclass(frozen=True)
@@ -185,7 +177,7 @@ class CycleStatistics:
 
 
 @dataclass(frozen=True)
-class _DriverState:
+class _DriverState(ContextValue):
     connected: bool = False
     q: np.ndarray = field(default_factory=lambda: np.zeros(6))
     v: np.ndarray = field(default_factory=lambda: np.zeros(6))
@@ -201,8 +193,6 @@ class _DriverState:
     stopped_at: float = math.nan  # sim time of the stop
     timing: CycleStatistics = field(default_factory=CycleStatistics)
 
-    def __deepcopy__(self, memo: dict) -> "_DriverState":
-        return self  # immutable: Drake copies abstract state on every event
 
 
 def _close_client(client: UrClient, graceful: bool) -> None:

@@ -46,12 +46,3 @@ def rotation_xyz(phi: np.ndarray) -> np.ndarray:
     """R = Rx(phi[..., 0]) Ry(phi[..., 1]) Rz(phi[..., 2]) for phi of shape (..., 3)."""
     phi = np.asarray(phi, dtype=float)
     return rotation_x(phi[..., 0]) @ rotation_y(phi[..., 1]) @ rotation_z(phi[..., 2])
-
-
-def angles_xyz(R: np.ndarray) -> np.ndarray:
-    """Inverse of `rotation_xyz` for |phi_y| < pi/2; R of shape (..., 3, 3), returns (..., 3)."""
-    R = np.asarray(R, dtype=float)
-    phi_y = np.arcsin(np.clip(R[..., 0, 2], -1.0, 1.0))
-    phi_x = np.arctan2(-R[..., 1, 2], R[..., 2, 2])
-    phi_z = np.arctan2(-R[..., 0, 1], R[..., 0, 0])
-    return np.stack([phi_x, phi_y, phi_z], -1)

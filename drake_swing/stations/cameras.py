@@ -15,27 +15,28 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from drake_swing.math.pinhole import PinholeCamera, intrinsics, look_at
-from drake_swing.scenario import CameraConfig, CameraErrorConfig, Scenario, ScenarioError
+from drake_swing.scenario import Scenario, ScenarioError, StationCameraConfig
+from drake_swing.systems.estimator import CameraErrorConfig
 
 RENDERER = "vtk"
 BACKGROUND_RGB = (0.82, 0.84, 0.86)
 RENDER_PIXEL_OFFSET = 0.5  # OpenCV principal point + this = Drake CameraInfo's (see add_camera)
 
 
-def camera_model(config: CameraConfig) -> PinholeCamera:
+def camera_model(config: StationCameraConfig) -> PinholeCamera:
     """The ideal pinhole model of a scenario camera (what a perfect calibration would give)."""
     K = intrinsics(*config.focal_px, *config.principal_point_px)
     return PinholeCamera.from_pose(K, look_at(config.p_WC, config.p_WT), config.p_WC,
                                    config.width, config.height)
 
 
-def add_camera(builder: DiagramBuilder, scene_graph, config: CameraConfig) -> RgbdSensor:
+def add_camera(builder: DiagramBuilder, scene_graph, config: StationCameraConfig) -> RgbdSensor:
     """A scenario camera as an RgbdSensor rendering with the station's VTK renderer."""
     fx, fy = config.focal_px
     # The scenario's principal point is in OpenCV's pixel convention (integers at pixel
     # centres, drake_swing.math.pinhole). Drake 1.51's VTK renderer puts integers at pixel corners:
     # an image rendered with CameraInfo cx shows the optical axis at cx - 0.5 in OpenCV
-    # coordinates (measured: tests/test_station.py and the chessboard calibration).
+    # coordinates (measured: tests/test_simulated_world.py and the chessboard calibration).
     cx, cy = (c + RENDER_PIXEL_OFFSET for c in config.principal_point_px)
     core = RenderCameraCore(RENDERER, CameraInfo(config.width, config.height, fx, fy, cx, cy),
                             ClippingRange(0.05, 20.0), RigidTransform())

@@ -28,7 +28,7 @@ drake_swing.stations.cameras.estimator_cameras as for the simulated station. Wit
 `record_dir`, a FrameRecorder inside the world writes the frames and q_measured.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +42,7 @@ from drake_swing.hardware.cameras import (
     ReplayCameraSource,
     split_capture_specs,
 )
-from drake_swing.hardware.ur_driver import UrDriver, UrDriverConfig
+from drake_swing.hardware.ur_driver import UR5_JOINT_SPEED_RAD_S, UrDriver, UrDriverConfig
 from drake_swing.math.pinhole import PinholeCamera
 from drake_swing.math.trolley import TrolleyGeometry, load_geometry
 from drake_swing.scenario import Scenario
@@ -60,6 +60,18 @@ def parse_camera_spec(text: str) -> tuple[str, str]:
     if kind in ("replay", "opencv") and argument.strip():
         return kind, argument
     raise CameraSpecError(f"camera spec {text!r}: expected {CAMERA_SPEC_FORMS}")
+
+
+def make_driver_config(scenario: Scenario, **overrides: object) -> UrDriverConfig:
+    """The driver for `scenario`: period from robot.servo; v_max 1.5x the IK limit (at most the
+    UR5's); the estimate watchdog armed from program.start_s, when the robot starts following
+    the estimate."""
+    v = min(1.5 * scenario.control.differential_ik.joint_velocity_limit_rad_s,
+            UR5_JOINT_SPEED_RAD_S)
+    config = UrDriverConfig(period_s=scenario.robot.servo.period_s,
+                            velocity_limit_rad_s=(v,) * 6,
+                            estimate_grace_s=scenario.program.start_s)
+    return replace(config, **overrides)
 
 
 @dataclass
@@ -101,7 +113,7 @@ def build_hardware_world(scenario: Scenario, robot_ip: str, camera_spec: str,
     q_home = np.radians(scenario.robot.home_q_deg)
 
     builder = DiagramBuilder()
-    config = driver_config or UrDriverConfig.from_scenario(scenario)
+    config = driver_config or make_driver_config(scenario)
     driver = builder.AddNamedSystem("ur_driver", UrDriver(robot_ip, config, q_home))
     sim_world = None
     source: LeafSystem | None = None

@@ -33,7 +33,7 @@ from drake_swing.scenario import Scenario
 from drake_swing.stations.cameras import estimator_cameras
 from drake_swing.stations.simulated_world import World
 from drake_swing.stations.ur5 import TOOL_FRAME, make_control_plant, tool_pose
-from drake_swing.systems.cartesian_filter import CartesianFilter, MotionLimits
+from drake_swing.systems.cartesian_filter import CartesianFilter
 from drake_swing.systems.estimator import EstimatorSetup, ParticleFilterEstimator
 from drake_swing.systems.predictor import Predictor
 from drake_swing.systems.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
@@ -89,20 +89,18 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))
     builder.Connect(estimator.GetOutputPort("theta"), trajectory.GetInputPort("theta"))
 
-    limits = MotionLimits(tuple(c.filter_max_velocity), tuple(c.filter_max_acceleration),
-                          tuple(c.filter_max_jerk))
     cartesian = builder.AddNamedSystem("cartesian_filter", CartesianFilter(
-        period, limits, c.filter_position_gain, X_WE_home))
+        period, c.cartesian_filter, X_WE_home))
     for name in ("X_WE_desired", "V_WE_desired", "A_WE_desired"):
         builder.Connect(trajectory.GetOutputPort(name), cartesian.GetInputPort(name))
 
     params = DifferentialInverseKinematicsParameters(6, 6)
     params.set_joint_position_limits((plant.GetPositionLowerLimits(),
                                       plant.GetPositionUpperLimits()))
-    v_max = np.full(6, c.ik_joint_velocity_limit_rad_s)
+    v_max = np.full(6, c.differential_ik.joint_velocity_limit_rad_s)
     params.set_joint_velocity_limits((-v_max, v_max))
     params.set_nominal_joint_position(q_home)
-    params.set_joint_centering_gain(c.ik_joint_centering_gain * np.eye(6))
+    params.set_joint_centering_gain(c.differential_ik.joint_centering_gain * np.eye(6))
     ik = builder.AddNamedSystem("differential_ik", DifferentialInverseKinematicsIntegrator(
         plant, plant.world_frame(), plant.GetFrameByName(TOOL_FRAME), period, params))
     builder.Connect(cartesian.GetOutputPort("X_WE_filtered"), ik.GetInputPort("X_AE_desired"))

@@ -23,13 +23,25 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 from pydrake.systems.sensors import ImageRgba8U
 
-from drake_swing.scenario import CameraTimingConfig
+from drake_swing.systems.context_value import ContextValue
 
 _STREAM = 0xCA5E  # keeps this source's random stream apart from others fed by random_seed
 
 
+@dataclass
+class CameraTimingConfig:
+    """The dynamics of visual sensing (paper section 1), shared by the synchronised cameras."""
+
+    rate_hz: float = 35.0
+    jitter_std_s: float = 0.002  # std of each frame interval around 1 / rate_hz
+    latency_mean_s: float = 0.025  # acquisition to delivery (exposure readout + transfer)
+    latency_std_s: float = 0.004
+    drop_probability: float = 0.01  # per camera and frame
+    noise_std: float = 2.0  # additive Gaussian image noise, grey levels (0-255)
+
+
 @dataclass(frozen=True)
-class CameraFrame:
+class CameraFrame(ContextValue):
     """One synchronised acquisition: grey images (uint8, H x W, read-only) or None if dropped."""
 
     seq: int
@@ -38,12 +50,10 @@ class CameraFrame:
     camera_names: tuple[str, ...]
     images: tuple[np.ndarray | None, ...]
 
-    def __deepcopy__(self, memo: dict) -> "CameraFrame":
-        return self  # immutable: Drake copies abstract state on every event
 
 
 @dataclass(frozen=True)
-class _SourceState:
+class _SourceState(ContextValue):
     next_acquisition: float
     next_seq: int
     in_flight: tuple[CameraFrame, ...]
@@ -52,8 +62,6 @@ class _SourceState:
     delivered: int = 0
     dropped_images: int = 0
 
-    def __deepcopy__(self, memo: dict) -> "_SourceState":
-        return self
 
 
 def frame_rng(random_seed: int, seq: int) -> np.random.Generator:

@@ -22,7 +22,7 @@ order, which is how the angular feed-forward is mapped. If |r| exceeds 0.5 rad t
 re-anchors R_ref (R_ref <- R_ref exp(r), r <- 0, rates kept), so r never nears its singularity.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import ruckig
@@ -30,25 +30,30 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from drake_swing.control.trajectory import so3_exp, so3_log
+from drake_swing.math.so3 import so3_exp, so3_log
 
 _REANCHOR_RAD = 0.5
 
 
-@dataclass(frozen=True)
-class MotionLimits:
-    """Limits per axis as (translation, rotation): m/s, m/s^2, m/s^3 and rad/s, ... ."""
+@dataclass
+class CartesianFilterConfig:
+    """Limits per axis as [translation, rotation] (m/s, m/s^2, m/s^3 and rad/s, rad/s^2,
+    rad/s^3) and the gain on the position error of the velocity-interface tracking."""
 
-    max_velocity: tuple[float, float]
-    max_acceleration: tuple[float, float]
-    max_jerk: tuple[float, float]
+    max_velocity: list[float] = field(default_factory=lambda: [0.5, 1.0])
+    max_acceleration: list[float] = field(default_factory=lambda: [5.0, 10.0])
+    max_jerk: list[float] = field(default_factory=lambda: [400.0, 800.0])
+    position_gain: float = 5.0  # 1/s
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
+        """Raises ValueError starting with the name of the first bad field."""
         for name in ("max_velocity", "max_acceleration", "max_jerk"):
             values = getattr(self, name)
-            if len(values) != 2 or not all(v > 0 for v in values):
-                raise ValueError(f"MotionLimits.{name} = {values}: needs two values > 0 "
-                                 "(translation, rotation)")
+            if len(values) != 2 or not all(np.isfinite(v) and v > 0 for v in values):
+                raise ValueError(f"{name} = {values}: needs two finite values > 0 "
+                                 "[translation, rotation]")
+        if not (np.isfinite(self.position_gain) and self.position_gain > 0):
+            raise ValueError(f"position_gain = {self.position_gain!r}: must be > 0 1/s")
 
     def vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-coordinate limits in the filter's order: rotation vector (3), then position (3)."""
@@ -72,22 +77,25 @@ class CartesianFilter(LeafSystem):
         - A_WE_desired
         output_ports:
         - X_WE_filtered
-        - V_WE_filtered
+        - c_dot_filtered
 
     Inputs are sampled every ``period_s``: ``X_WE_desired`` (RigidTransform) and its spatial
     velocity and acceleration in W, ``V_WE_desired`` = [omega, v] (6), ``A_WE_desired`` =
     [alpha, a] (6). ``X_WE_filtered`` (RigidTransform) is the filtered pose and
-    ``V_WE_filtered`` (6) its rate [r_dot, v] in the filter's coordinates.
+    ``c_dot_filtered`` (6) the rate of the filter's coordinates c = [r, p] (r: rotation vector
+    from the reference orientation R_ref, p: position in W): [r_dot, v], not a spatial velocity.
     """
 
-    def __init__(self, period_s: float, limits: MotionLimits, position_gain: float,
+    def __init__(self, period_s: float, config: CartesianFilterConfig,
                  X_WE_initial: RigidTransform) -> None:
         super().__init__()
-        if not position_gain > 0:
-            raise ValueError(f"CartesianFilter: position_gain = {position_gain} must be > 0 1/s")
+        try:
+            config.validate()
+        except ValueError as e:
+            raise ValueError(f"CartesianFilter: {e}") from e
         self._period = period_s
-        self._gain = position_gain
-        self._v_max, self._a_max, self._j_max = limits.vectors()
+        self._gain = config.position_gain
+        self._v_max, self._a_max, self._j_max = config.vectors()
         self.DeclareAbstractInputPort("X_WE_desired", AbstractValue.Make(RigidTransform()))
         self.DeclareVectorInputPort("V_WE_desired", 6)
         self.DeclareVectorInputPort("A_WE_desired", 6)
@@ -96,7 +104,7 @@ class CartesianFilter(LeafSystem):
         self.DeclareAbstractOutputPort(
             "X_WE_filtered", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
             prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("V_WE_filtered", 6, self._calc_rate,
+        self.DeclareVectorOutputPort("c_dot_filtered", 6, self._calc_rate,
                                      prerequisites_of_calc={self.xd_ticket()})
 
     @classmethod

@@ -31,16 +31,57 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from drake_swing.estimation import pendulum, smc
-from drake_swing.estimation import score_kernels as smc_kernels
+from drake_swing.estimation import pendulum, score_kernels, smc
 from drake_swing.estimation.observation import ObservationConfig, ObservationModel
 from drake_swing.estimation.transition import PendulumTransition, TrolleyModel
 from drake_swing.math.pinhole import PinholeCamera
-from drake_swing.scenario import EstimatorConfig
 from drake_swing.systems.camera_source import CameraFrame
+from drake_swing.systems.context_value import ContextValue
 
 NOMINAL_FRAME_S = 1.0 / 35.0  # the interval over which rate_noise_deg_s is specified
 _STREAM = 0xE57
+
+
+@dataclass
+class CameraErrorConfig:
+    """A calibration error: the estimator's model of camera `camera` moved off the true camera.
+
+    The model's optical centre is shifted by p_error_m (in W) and its frame turned by
+    rpy_error_deg (roll, pitch, yaw about the camera's own axes: R_WC' = R_WC R(rpy)).
+    """
+
+    camera: str = ""
+    p_error_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    rpy_error_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclass
+class EstimatorConfig:
+    """The particle-filter state and parameter estimator (module docstring); product defaults."""
+
+    num_particles: int = 1000
+    score: str = "marginal"  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
+    resample_threshold: float = 0.5  # resample when ESS < threshold * N
+    rk4_substeps: int = 4  # per frame, for F_d and its sensitivity
+    # sigma_a over 1/35 s (eq. 16), as white acceleration noise (drake_swing.estimation.transition)
+    rate_noise_deg_s: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.3])
+    prior_angles_std_deg: list[float] = field(default_factory=lambda: [10.0, 10.0, 3.0])
+    prior_rates_std_deg_s: list[float] = field(default_factory=lambda: [10.0, 10.0, 3.0])
+    init_rounds: int = 6  # annealed search rounds on the first frame
+    theta_initial: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.70])  # deg, deg, m
+    # diag of Gamma (eq. 7, 8): rad^2, rad^2, m^2
+    gain: list[float] = field(default_factory=lambda: [1.0e-4, 1.0e-4, 1.0e-2])
+    gain_decay: float = 0.0  # Gamma_k = Gamma k^-decay (0: the paper's constant gain)
+    # theta3 is bounded by the trolley's size (pivot to bottom bar: 1.2 m); at rest it is not
+    # identifiable and would drift (paper 5.3), slowing theta1, theta2.
+    theta_min: list[float] = field(default_factory=lambda: [-20.0, -20.0, 0.3])  # deg, deg, m
+    theta_max: list[float] = field(default_factory=lambda: [20.0, 20.0, 1.3])
+    cutoff_s: float = 10.0  # theta is frozen for frames acquired after this time (eq. 7)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)  # eq. 29
+    camera_file: str = ""  # calibration from `drake-swing calibrate` ("": the ideal cameras)
+    # Errors applied to the estimator's camera models (the ideal ones or camera_file's), e.g.
+    # to test robustness to a calibration 1 mm / 0.05 deg off; empty: none.
+    camera_errors: list[CameraErrorConfig] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -54,12 +95,8 @@ class EstimatorSetup:
     @staticmethod
     def create(config: EstimatorConfig, segments_B: np.ndarray, p_WP: np.ndarray,
                cameras: list[PinholeCamera], random_seed: int) -> "EstimatorSetup":
-        obs = ObservationConfig(lambda_px=config.lambda_px,
-                                samples_per_segment=config.samples_per_segment,
-                                sides=config.sides, contrast_cap=config.contrast_cap_grey**2,
-                                temperature=config.temperature, blur_px=config.blur_px)
-        return EstimatorSetup(config, ObservationModel(segments_B, p_WP, cameras, obs),
-                              random_seed)
+        return EstimatorSetup(config, ObservationModel(segments_B, p_WP, cameras,
+                                                       config.observation), random_seed)
 
     @property
     def q(self) -> np.ndarray:
@@ -93,7 +130,7 @@ class EstimatorSetup:
 
 
 @dataclass(frozen=True)
-class EstimatorState:
+class EstimatorState(ContextValue):
     """The estimator's abstract state (immutable, so Drake's copies are free)."""
 
     filter: smc.FilterState | None = None
@@ -106,8 +143,6 @@ class EstimatorState:
     skipped: int = 0  # frames delivered while the estimator was busy with older ones
     compute_ms: float = np.nan  # wall-clock time of the last step (diagnostic)
 
-    def __deepcopy__(self, memo: dict) -> "EstimatorState":
-        return self
 
 
 def initialise(setup: EstimatorSetup, images: tuple[np.ndarray | None, ...]) -> smc.FilterState:
@@ -186,7 +221,7 @@ class ParticleFilterEstimator(LeafSystem):
         # Compile (or load from numba's cache) every kernel now, not on the first live frame.
         setup.observation.warm_up()
         pendulum.warm_up()
-        smc_kernels.warm_up()
+        score_kernels.warm_up()
         self.DeclareAbstractInputPort("camera_frame", AbstractValue.Make(None))
         self._state = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)

@@ -14,8 +14,23 @@ q(kT) = step (1 - exp(-(kT - delay_s) / tau)) for kT >= delay_s. The stiff joint
 MultibodyPlant (gravity compensated, like the real controller) then follow that reference.
 """
 
+from dataclasses import dataclass, field
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+
+@dataclass
+class ServoConfig:
+    """The UR controller under servoJ, seen from the command stream (UrServo), and the gains
+    of the simulated joint drives that follow its reference."""
+
+    period_s: float = 0.008  # command period (UR5 CB3: 0.008 s)
+    delay_s: float = 0.008  # transport delay, a whole number of periods
+    time_constant_s: float = 0.02  # first-order lag of the joint response
+    kp: list[float] = field(default_factory=lambda: [20000.0, 20000.0, 10000.0, 500.0, 500.0,
+                                                     200.0])  # joint PD gains, simulated drives
+    kd: list[float] = field(default_factory=lambda: [400.0, 400.0, 200.0, 10.0, 10.0, 4.0])
 
 
 class UrServo(LeafSystem):

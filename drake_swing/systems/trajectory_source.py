@@ -27,12 +27,27 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from drake_swing.control.trajectory import LoadingProgram, so3_log
+from drake_swing.control.trajectory import LoadingProgram
 from drake_swing.estimation import pendulum
 from drake_swing.math.euler import rotation_xyz
+from drake_swing.math.so3 import so3_log
 from drake_swing.math.trolley import Bar
 
 _H = 0.002  # s, the central-difference step of the feed-forward
+
+
+@dataclass
+class ProgramConfig:
+    """The robot program of Figure 6 (module docstring)."""
+
+    start_s: float = 10.0  # step 2: tracking starts (t = 0 of eq. 36)
+    hook: str = "hook_ur"  # which loading hook of models/trolley/trolley.yaml
+    standoff_m: float = 0.06  # T1: bore mouth this far in front of the hook tip
+    insertion_m: float = 0.04  # T2: hook this deep in the bore
+    t_approach_s: float = 15.0  # step 3 (paper: 15 s)
+    t_move_s: float = 5.0  # eq. 36 (paper: 5 s)
+    t_hold_s: float = 5.0  # eq. 36 (paper: 5 s)
+    steepness: float = 10.0  # k of the logistic beta (eq. 34)
 
 
 def hook_poses(hook: Bar, standoff_m: float, insertion_m: float
