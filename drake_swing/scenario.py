@@ -25,8 +25,9 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from drake_swing.systems.camera_source import CameraTimingConfig
+from drake_swing.systems.camera_source import FAULT_KINDS, CameraFaultConfig, CameraTimingConfig
 from drake_swing.systems.cartesian_filter import CartesianFilterConfig
+from drake_swing.systems.estimate_monitor import SafetyConfig
 from drake_swing.systems.estimator import EstimatorConfig
 from drake_swing.systems.servo import ServoConfig
 from drake_swing.systems.trajectory_source import ProgramConfig
@@ -117,9 +118,12 @@ class Scenario:
     robot: RobotConfig = field(default_factory=RobotConfig)
     cameras: list[StationCameraConfig] = field(default_factory=_paper_cameras)
     camera_timing: CameraTimingConfig = field(default_factory=CameraTimingConfig)
+    # Injected camera faults (drake_swing.systems.camera_source), for tests and sweeps.
+    camera_faults: list[CameraFaultConfig] = field(default_factory=list)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     program: ProgramConfig = field(default_factory=ProgramConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)  # health, go / no-go, abort
 
 
 def dump_scenario(scenario: Scenario) -> str:
@@ -288,12 +292,14 @@ def validate(s: Scenario) -> None:
     _check(0 <= ct.drop_probability < 1, "camera_timing.drop_probability", ct.drop_probability,
            "must be in [0, 1)")
     _check(ct.noise_std >= 0, "camera_timing.noise_std", ct.noise_std, "must be >= 0 grey levels")
+    _validate_camera_faults(s.camera_faults, names)
     _validate_estimator(s.estimator)
     unknown = [err.camera for err in s.estimator.camera_errors if err.camera not in names]
     _check(not unknown, "estimator.camera_errors[].camera", unknown,
            f"must name scenario cameras ({', '.join(names)})")
     _validate_control(s.control)
     _validate_program(s.program)
+    _check_block(s.safety.validate, "safety")
 
 
 def _check_block(validate: typing.Callable[[], None], key: str) -> None:
@@ -317,6 +323,22 @@ def _validate_control(c: ControlConfig) -> None:
            ik.joint_centering_gain, "must be >= 0")
 
 
+def _validate_camera_faults(faults: list[CameraFaultConfig], names: list[str]) -> None:
+    for i, f in enumerate(faults):
+        k = f"camera_faults[{i}]."
+        _check(f.kind in FAULT_KINDS, k + "kind", f.kind,
+               f"must be one of {', '.join(FAULT_KINDS)}")
+        _check(f.camera == "all" or f.camera in names, k + "camera", f.camera,
+               f"must be 'all' or a scenario camera ({', '.join(names)})")
+        _check(_finite(f.start_s) and f.start_s >= 0, k + "start_s", f.start_s, "must be >= 0 s")
+        _check(_finite(f.duration_s) and f.duration_s > 0, k + "duration_s", f.duration_s,
+               "must be > 0 s")
+        _check(_finite(f.delay_s) and f.delay_s >= 0, k + "delay_s", f.delay_s, "must be >= 0 s")
+        _check(f.kind != "delay" or (f.camera == "all" and f.delay_s > 0), k + "delay_s",
+               f.delay_s, "a delay needs camera 'all' (the cameras share one link) and "
+               "delay_s > 0")
+
+
 def _validate_program(p: ProgramConfig) -> None:
     k = "program."
     _check(p.start_s >= 0, k + "start_s", p.start_s, "must be >= 0 s")
@@ -326,6 +348,8 @@ def _validate_program(p: ProgramConfig) -> None:
     for name in ("t_approach_s", "t_move_s", "t_hold_s"):
         _check(getattr(p, name) > 0, k + name, getattr(p, name), "must be > 0 s")
     _check(p.steepness > 0, k + "steepness", p.steepness, "must be > 0")
+    _check(_finite(p.blend_s) and 0 <= p.blend_s <= p.t_approach_s, k + "blend_s", p.blend_s,
+           "must be in [0, program.t_approach_s] s")
 
 
 def _validate_estimator(e: EstimatorConfig) -> None:

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import ImageRgba8U
 
-from drake_swing.systems.camera_source import CameraSource, CameraTimingConfig
+from drake_swing.systems.camera_source import CameraFaultConfig, CameraSource, CameraTimingConfig
 
 TICK = 0.001
 IDEAL = CameraTimingConfig(rate_hz=35.0, jitter_std_s=0.0, latency_mean_s=0.0, latency_std_s=0.0,
@@ -24,13 +24,26 @@ def _image(grey: int) -> ImageRgba8U:
     return image
 
 
-def _run(timing: CameraTimingConfig, duration: float, seed: int = 0, cameras: int = 2):
+class _Ramp(LeafSystem):
+    """An image whose grey level is 10 + 100 t: every frame differs from the one before."""
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareAbstractOutputPort("rgba", lambda: AbstractValue.Make(_image(0)), self._calc)
+
+    def _calc(self, context, output):
+        output.set_value(_image(int(10 + 100 * context.get_time())))
+
+
+def _run(timing: CameraTimingConfig, duration: float, seed: int = 0, cameras: int = 2,
+         faults=None, moving=False):
     """Simulates the source; returns every distinct delivered frame, and the final stats."""
     builder = DiagramBuilder()
     names = [f"cam{i}" for i in range(cameras)]
-    dut = builder.AddNamedSystem("dut", CameraSource(names, timing, TICK, seed))
+    dut = builder.AddNamedSystem("dut", CameraSource(names, timing, TICK, seed, faults))
     for i, name in enumerate(names):
-        source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(_image(100 + 20 * i))))
+        source = builder.AddSystem(_Ramp() if moving else ConstantValueSource(
+            AbstractValue.Make(_image(100 + 20 * i))))
         builder.Connect(source.get_output_port(), dut.GetInputPort(f"{name}_rgba"))
     simulator = Simulator(builder.Build())
     context = dut.GetMyContextFromRoot(simulator.get_context())
@@ -107,3 +120,44 @@ def test_noise_level_and_determinism():
     # Two cameras of one frame get different noise.
     a0, a1 = frames_a[0][1].images
     assert not np.array_equal(a0.astype(int) - 100, a1.astype(int) - 120)
+
+
+def test_blackout_delivers_no_image_from_that_camera_in_its_window():
+    fault = CameraFaultConfig(camera="cam1", start_s=0.3, duration_s=0.4, kind="blackout")
+    frames, stats = _run(IDEAL, 1.0, faults=[fault])
+    for _, f in frames:
+        inside = fault.active(f.t_acquired)
+        assert (f.images[1] is None) == inside
+        assert f.images[0] is not None
+    assert stats[2] == sum(fault.active(f.t_acquired) for _, f in frames)
+
+
+def test_freeze_repeats_the_last_image_with_new_stamps():
+    fault = CameraFaultConfig(camera="all", start_s=0.3, duration_s=0.4, kind="freeze")
+    frames, _ = _run(IDEAL, 1.0, faults=[fault], moving=True)
+    before = [f for _, f in frames if f.t_acquired < 0.3][-1]
+    inside = [f for _, f in frames if fault.active(f.t_acquired)]
+    after = [f for _, f in frames if f.t_acquired >= 0.7]
+    assert len(inside) >= 10
+    for f in inside:
+        assert f.t_acquired > before.t_acquired
+        for camera in (0, 1):
+            np.testing.assert_array_equal(f.images[camera], before.images[camera])
+    assert after[0].images[0][0, 0] > before.images[0][0, 0] + 30  # live again
+
+
+def test_delay_adds_latency_to_every_camera_and_keeps_the_order():
+    fault = CameraFaultConfig(start_s=0.3, duration_s=0.2, kind="delay", delay_s=0.2)
+    frames, _ = _run(IDEAL, 1.2, faults=[fault])
+    latency = {round(f.t_acquired, 3): f.t_delivered - f.t_acquired for _, f in frames}
+    assert all(abs(v - 0.2) < 1e-9 for t, v in latency.items() if fault.active(t))
+    assert all(v == 0.0 for t, v in latency.items() if t < 0.3)
+    t_del = [f.t_delivered for _, f in frames]
+    assert np.all(np.diff(t_del) >= 0.0)
+
+
+def test_bad_faults_are_rejected():
+    with pytest.raises(ValueError, match="fault"):
+        CameraSource(["cam0"], IDEAL, TICK, 0, [CameraFaultConfig(camera="nope")])
+    with pytest.raises(ValueError, match="fault"):
+        CameraSource(["cam0"], IDEAL, TICK, 0, [CameraFaultConfig(kind="smoke")])

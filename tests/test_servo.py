@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
+from drake_swing.systems.command_limits import CommandLimits, check_command
 from drake_swing.systems.servo import UrServo
 
 T, DELAY, TAU = 0.008, 0.016, 0.02
@@ -79,3 +80,66 @@ def test_no_or_short_delay(delay):
     simulator.AdvanceTo((n + 1) * T + 1e-9)
     q = dut.GetOutputPort("q_reference").Eval(context)
     np.testing.assert_allclose(q, 1.0 - np.exp(-T / TAU), atol=1e-12)
+
+
+class _Ramp(LeafSystem):
+    """q_desired = v * t on joint 0, then a jump of `jump` rad at `t_jump`."""
+
+    def __init__(self, v: float, t_jump: float, jump: float):
+        super().__init__()
+        self._v, self._t_jump, self._jump = v, t_jump, jump
+        self.DeclareVectorOutputPort("q", 6, self._calc)
+
+    def _calc(self, context, output):
+        t = context.get_time()
+        q = np.zeros(6)
+        q[0] = self._v * t + (self._jump if t >= self._t_jump else 0.0)
+        output.SetFromVector(q)
+
+
+def _run_checked(v: float, t_jump: float, jump: float, duration: float = 0.5):
+    builder = DiagramBuilder()
+    dut = builder.AddNamedSystem("dut", UrServo(np.zeros(6), T, DELAY, TAU, CommandLimits(T)))
+    source = builder.AddSystem(_Ramp(v, t_jump, jump))
+    builder.Connect(source.get_output_port(), dut.get_input_port(0))
+    simulator = Simulator(builder.Build())
+    context = dut.GetMyContextFromRoot(simulator.get_context())
+    simulator.AdvanceTo(duration)
+    return dut, context
+
+
+def test_commands_within_the_limits_are_followed():
+    # Starting at 0.2 rad/s is an acceleration of 25 rad/s^2 over one period: within 30.
+    dut, context = _run_checked(0.2, np.inf, 0.0)
+    assert dut.stop_reason(context) is None
+    assert np.isnan(dut.GetOutputPort("stopped").Eval(context)[0])
+    q = dut.GetOutputPort("q_reference").Eval(context)
+    assert 0.09 < q[0] < 0.1  # following the ramp, behind by delay and lag
+    # The same ramp at 1 rad/s starts with 125 rad/s^2: refused, as the driver would.
+    dut, context = _run_checked(1.0, np.inf, 0.0)
+    assert "acceleration limit" in dut.stop_reason(context)
+
+
+def test_a_command_the_driver_refuses_stops_the_simulated_robot():
+    # A 0.03 rad jump in one period: 3.75 rad/s > the UR5's 3.15 rad/s.
+    dut, context = _run_checked(0.0, 0.2, 0.03)
+    reason = dut.stop_reason(context)
+    assert reason is not None and "velocity limit: joint 0 (shoulder_pan)" in reason
+    t_stop = dut.GetOutputPort("stopped").Eval(context)[0]
+    assert abs(t_stop - 0.2) < T + 1e-9
+    # The reference holds where it was: the jump is never applied.
+    np.testing.assert_array_equal(dut.GetOutputPort("q_reference").Eval(context), np.zeros(6))
+
+
+def test_the_live_driver_and_the_simulated_robot_share_the_checks():
+    from drake_swing.hardware.ur_driver import UrDriverConfig
+    from drake_swing.hardware.ur_driver import check_command as driver_check
+
+    assert driver_check is check_command
+    limits = UrDriverConfig().command_limits()
+    assert limits == CommandLimits()
+    q = np.zeros(6)
+    slow = CommandLimits(acceleration_limit_rad_s2=(3.0,) * 6)
+    assert "acceleration limit" in check_command(q + 0.02, q, np.zeros(6), q, slow)
+    assert "start pose" in check_command(q + 0.01, None, np.zeros(6), q, limits)
+    assert "position limit" in check_command(q + 7.0, q, np.zeros(6), q, limits)

@@ -114,3 +114,109 @@ def test_vertical_hook_rejected():
 
     with pytest.raises(ValueError, match="vertical"):
         hook_poses(Bar("h", np.zeros(3), np.array([0.0, 0.0, -0.1])), 0.05, 0.02)
+
+
+# Safety: go / no-go, abort and retreat (drake_swing.systems.estimate_monitor gives `health`).
+
+
+def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5):
+    """A trajectory source with safety on; `healthy(t)` drives its health input."""
+    from dataclasses import replace
+
+    from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+    class Health(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareVectorOutputPort("health", 7, lambda c, o: o.SetFromVector(
+                [float(healthy(c.get_time())), 0.0 if healthy(c.get_time()) else 4.0,
+                 0.0, 0.1, 0.3, 1.0, np.inf]))
+
+    setup = replace(_setup(), safety=True, go_timeout_s=go_timeout_s, blend_s=blend_s)
+    builder = DiagramBuilder()
+    dut = builder.AddNamedSystem("dut", TrajectorySource(setup, 0.008, LOOKAHEAD))
+    source = builder.AddSystem(Health())
+    builder.Connect(source.get_output_port(), dut.GetInputPort("health"))
+    diagram = builder.Build()
+    from pydrake.systems.analysis import Simulator
+
+    simulator = Simulator(diagram)
+    context = dut.GetMyContextFromRoot(simulator.get_mutable_context())
+    dut.GetInputPort("x_predicted").FixValue(context, np.array([0.02, 0.05, 0.0, 0.0, 0.0, 0.0]))
+    dut.GetInputPort("theta").FixValue(context, THETA)
+    return dut, context, simulator, setup
+
+
+def test_no_go_holds_home_until_healthy():
+    dut, context, simulator, _ = _safe_dut(lambda t: t >= 1.5)
+    simulator.AdvanceTo(1.4)
+    s = dut.program_state(context)
+    assert s.mode == 1.0 and s.X_BE_start is None  # waiting
+    X = dut.GetOutputPort("X_WE_desired").Eval(context)
+    np.testing.assert_allclose(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4())
+    simulator.AdvanceTo(1.6)
+    s = dut.program_state(context)
+    assert s.mode == 2.0 and 1.5 <= s.t0 <= 1.508 + 1e-9  # the program starts late, from 0
+
+
+def test_no_healthy_estimate_before_the_timeout_aborts_at_home():
+    dut, context, simulator, _ = _safe_dut(lambda t: False, go_timeout_s=1.0)
+    simulator.AdvanceTo(2.5)
+    s = dut.program_state(context)
+    assert s.mode == 4.0 and 2.0 <= s.t_abort <= 2.016 and np.isnan(s.t0)
+    assert dut.GetOutputPort("status").Eval(context)[0] == 4.0
+    X = dut.GetOutputPort("X_WE_desired").Eval(context)
+    np.testing.assert_allclose(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4())
+
+
+def test_an_abort_in_step_4_retraces_the_way_in_then_goes_home():
+    # Healthy until 5.5 s: tracking from 1 s, approach 4 s, insertion 5-7 s (s = 0.25 at 5.5).
+    dut, context, simulator, setup = _safe_dut(lambda t: t < 5.5)
+    simulator.AdvanceTo(5.49)
+    assert dut.in_step4(context, 5.49)
+    simulator.AdvanceTo(5.52)
+    s = dut.program_state(context)
+    assert s.mode == 3.0 and 5.5 <= s.t_abort <= 5.508
+    assert not dut.in_step4(context, 5.52) and dut.in_step4(context, 5.49)
+    s_abort = setup.program.s(s.tau_abort)
+    t_out = s_abort * setup.program.t_move / setup.retreat_speed_factor
+    t_back = setup.program.t_approach / setup.retreat_speed_factor
+    # Back along the insertion to T1, along the approach to X_BE_start, then home in W.
+    X_BE, home = dut.reference_X_BE(context, s.t_abort + 0.5 * t_out)
+    from drake_swing.control.trajectory import interpolate
+
+    expected = interpolate(setup.T1, setup.T2, 0.5 * s_abort, setup.steepness)
+    np.testing.assert_allclose(X_BE.GetAsMatrix4(), expected.GetAsMatrix4(), atol=1e-12)
+    assert home == 0.0
+    X_BE, _ = dut.reference_X_BE(context, s.t_abort + t_out + 1e-9)
+    np.testing.assert_allclose(X_BE.translation(), setup.T1.translation(), atol=1e-6)
+    X_BE, home = dut.reference_X_BE(context, s.t_abort + t_out + t_back + 1e-9)
+    np.testing.assert_allclose(X_BE.GetAsMatrix4(), s.X_BE_start.GetAsMatrix4(), atol=1e-6)
+    assert home < 0.01
+    # Deeper than the tip of the hook the retreat moves only along the hook's axis.
+    axis = setup.T1.rotation().matrix()[:, 2]
+    for r in np.linspace(0.0, t_out, 7):
+        p = dut.reference_X_BE(context, s.t_abort + r)[0].translation() - setup.T1.translation()
+        assert np.linalg.norm(p - (p @ axis) * axis) < 1e-9
+    simulator.AdvanceTo(s.t_abort + t_out + t_back + setup.blend_s + 0.1)
+    assert dut.program_state(context).mode == 4.0
+    X = dut.GetOutputPort("X_WE_desired").Eval(context)
+    np.testing.assert_allclose(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4(), atol=1e-12)
+
+
+def test_tracking_starts_at_rest_with_the_blend():
+    """With the blend the reference leaves home at zero velocity; without, it jumps to the
+    trolley's (the transient the UR5 controller refused)."""
+    from dataclasses import replace
+
+    x = np.array([0.02, 0.05, 0.0, 0.1, -0.05, 0.0])  # swinging
+    speeds = {}
+    for blend in (0.0, 1.0):
+        dut = TrajectorySource(replace(_setup(), blend_s=blend), 0.008, LOOKAHEAD)
+        context = dut.CreateDefaultContext()
+        dut.GetInputPort("x_predicted").FixValue(context, x)
+        dut.GetInputPort("theta").FixValue(context, THETA)
+        _start(dut, context, 1.0)
+        speeds[blend] = np.linalg.norm(dut.GetOutputPort("V_WE_desired").Eval(context)[3:])
+    assert speeds[0.0] > 0.05  # m/s: the trolley's motion at once
+    assert speeds[1.0] < 0.02 * speeds[0.0]

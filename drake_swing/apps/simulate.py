@@ -32,11 +32,16 @@ from drake_swing.scenario import Scenario, ScenarioError, load_scenario
 from drake_swing.stations.loading_station import LoadingStation, simulated_station
 from drake_swing.stations.simulated_world import World
 from drake_swing.stations.ur5 import TOOL_FRAME
+from drake_swing.systems.estimate_monitor import describe
+from drake_swing.systems.trajectory_source import ABORTED, RETREAT, ProgramState, blend_with_home
 
 EXPERIMENTS = {"stationary": scenario_file("stationary.yaml"),
                "moving": scenario_file("moving.yaml")}
 SETTLE_TOLERANCE = (np.radians(0.1), np.radians(0.1), 0.02)  # rad, rad, relative
 LOADING_TOLERANCE_MM = 6.0  # paper 5.3: 22 mm bore over the hook
+# Contact first (it is never acceptable), then an abort (the program or a protective stop ended
+# the run early), then whether the load made it within the tolerance.
+OUTCOMES = ("loaded", "aborted", "contact", "missed")
 
 
 @dataclass
@@ -49,8 +54,12 @@ class Metrics:
     hold_rmse_deg: list[float]  # zero-order hold of the latest estimate, same samples
     ee_error_mm: dict  # rms, max of |p_BE - p_BE_desired| during step 4
     min_clearance_mm: float  # signed distance cylinder <-> trolley during step 4
+    retreat_clearance_mm: float | None  # the same while retreating (None: no retreat)
     contact: bool  # any contact between robot and trolley during the run
-    loading_ok: bool
+    loading_ok: bool  # the whole program ran, within the tolerance, without contact
+    outcome: str  # loaded | aborted | contact | missed (OUTCOMES)
+    abort_reason: str  # why the program or the simulated controller stopped ("": it did not)
+    abort_time_s: float | None
     frames: dict  # captured, processed, dropped (images)
     estimator_ms: dict  # median, p99 of the wall-clock time per filter step
     realtime_factor: float  # simulated / wall-clock seconds
@@ -159,6 +168,7 @@ class LoadingRecorder:
         self._rows: list[np.ndarray] = []
         self._frames: list[np.ndarray] = []
         self._clearance: list[float] = []
+        self._retreat_clearance: list[float] = []
         self._touched = False
         self._last_seq = -1
         self._next = period_s
@@ -186,20 +196,22 @@ class LoadingRecorder:
             station.estimator.GetMyContextFromRoot(root_context))
         x_pred = station.predictor.GetMyContextFromRoot(
             root_context).get_continuous_state_vector().CopyToVector()
-        t_prog = t - program.start_s
-        start_pose = station.trajectory.X_BE_start(
-            station.trajectory.GetMyContextFromRoot(root_context))
-        X_BE_des = (program.program.X_BE(t_prog, start_pose, program.T1, program.T2,
-                                         program.steepness)
-                    if start_pose is not None else X_WB.inverse() @ program.X_WE_home)
-        in4 = program.program.in_step4(t_prog)
-        if in4:
-            self._clearance.append(self._contacts.clearance(
-                world.GetOutputPort("query_object").Eval(wc)))
+        tc = station.trajectory.GetMyContextFromRoot(root_context)
+        X_BE, home = station.trajectory.reference_X_BE(tc, t)
+        X_WE_des = (program.X_WE_home if X_BE is None else
+                    blend_with_home(X_WB @ X_BE, program.X_WE_home, home))
+        X_BE_des = X_WB.inverse() @ X_WE_des
+        in4 = station.trajectory.in_step4(tc, t)
+        health = station.monitor.GetOutputPort("health").Eval(
+            station.monitor.GetMyContextFromRoot(root_context))
+        retreating = station.trajectory.program_state(tc).mode == RETREAT
+        if in4 or retreating:
+            distance = self._contacts.clearance(world.GetOutputPort("query_object").Eval(wc))
+            (self._clearance if in4 else self._retreat_clearance).append(distance)
         self._touched = self._touched or self._contacts.touching(
             world.GetOutputPort("contact_results").Eval(wc))
         self._rows.append(np.r_[t, truth[:3], x_pred[:3], est.x_hat[:3], X_WB.inverse() @ p_WE,
-                                X_BE_des.translation(), float(in4)])
+                                X_BE_des.translation(), float(in4), health])
         if est.last_seq != self._last_seq and est.filter is not None:
             self._last_seq = est.last_seq
             self._frames.append(np.r_[est.t_frame, est.x_hat[:3], est.filter.theta,
@@ -211,16 +223,39 @@ class LoadingRecorder:
         stats = self._station.world.GetOutputPort("camera_stats").Eval(wc)
         est = self._station.estimator.estimator_state(
             self._station.estimator.GetMyContextFromRoot(root_context))
+        program_state = self._station.trajectory.program_state(
+            self._station.trajectory.GetMyContextFromRoot(root_context))
         return {
             "t": rows[:, 0], "phi_true": rows[:, 1:4], "phi_pred": rows[:, 4:7],
             "phi_hold": rows[:, 7:10], "p_BE": rows[:, 10:13], "p_BE_desired": rows[:, 13:16],
-            "step4": rows[:, 16].astype(bool), "t_frame": frames[:, 0],
+            "step4": rows[:, 16].astype(bool), "health": rows[:, 17:24], "t_frame": frames[:, 0],
             "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 4:7],
             "estimator_ms": frames[:, 7], "clearance": np.array(self._clearance),
+            "retreat_clearance": np.array(self._retreat_clearance),
             "contact": np.array(self._touched),
             "frames": np.array([stats[0], est.processed, stats[2]]),
             "wall_time_s": np.array(wall_time_s), "sim_time_s": np.array(sim_time_s),
+            "abort_time_s": np.array(self._abort_time(program_state, root_context)),
+            "abort_reason": np.array(self._abort_reason(program_state, root_context)),
         }
+
+    def _abort_time(self, s: ProgramState, root_context: Context) -> float:
+        stopped = self._world.servo.GetOutputPort("stopped").Eval(
+            self._world.servo.GetMyContextFromRoot(root_context))[0]
+        return float(stopped) if np.isfinite(stopped) else s.t_abort
+
+    def _abort_reason(self, s: ProgramState, root_context: Context) -> str:
+        """Why the run ended early ("" if it did not): the servo's stop or the program's abort."""
+        servo = self._world.servo
+        stop = servo.stop_reason(servo.GetMyContextFromRoot(root_context))
+        if stop is not None:
+            return stop
+        if not s.aborted:
+            return ""
+        why = describe(np.array(s.health_at_abort)) if s.health_at_abort else "unknown"
+        if s.tau_abort == 0.0 and s.mode == ABORTED and np.isnan(s.t0):
+            return f"no go: no healthy estimate within safety.go_timeout_s ({why})"
+        return f"abort and retreat: {why}"
 
 
 def _rmse_deg(error: np.ndarray) -> list[float]:
@@ -246,6 +281,12 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
     ee_rms = float(np.sqrt(np.mean(ee**2))) if ee.size else float("nan")
     ee_max = float(ee.max()) if ee.size else float("nan")
     contact = bool(log["contact"])
+    abort_reason = str(log["abort_reason"])
+    aborted = bool(abort_reason)
+    loading_ok = bool(ee.size and ee_max < LOADING_TOLERANCE_MM and not contact and not aborted)
+    outcome = ("contact" if contact else "aborted" if aborted else
+               "loaded" if loading_ok else "missed")
+    abort_time = float(log["abort_time_s"])
     clearance = log["clearance"]
     ms = log["estimator_ms"][1:]  # the first step is the search
     wall, sim = float(log["wall_time_s"]), float(log["sim_time_s"])
@@ -258,8 +299,10 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
         hold_rmse_deg=_rmse_deg(log["phi_hold"][after] - log["phi_true"][after]),
         ee_error_mm={"rms": round(ee_rms, 3), "max": round(ee_max, 3)},
         min_clearance_mm=round(float(clearance.min()) * 1e3, 3) if clearance.size else None,
-        contact=contact,
-        loading_ok=bool(ee_max < LOADING_TOLERANCE_MM and not contact),
+        retreat_clearance_mm=(round(float(log["retreat_clearance"].min()) * 1e3, 3)
+                              if log["retreat_clearance"].size else None),
+        contact=contact, loading_ok=loading_ok, outcome=outcome, abort_reason=abort_reason,
+        abort_time_s=None if np.isnan(abort_time) else round(abort_time, 3),
         frames={"captured": frames[0], "processed": frames[1], "dropped": frames[2]},
         estimator_ms={"median": round(float(np.median(ms)), 3),
                       "p99": round(float(np.percentile(ms, 99)), 3)},
@@ -313,6 +356,8 @@ def summary_table(document: dict) -> str:
 
     def add(label, fn):
         rows.append((label, *[fn(m) for m in document["experiments"].values()]))
+    add("outcome", lambda m: m["outcome"] + (f" ({m['abort_reason']})" if m["abort_reason"]
+                                             else ""))
     add("loading_ok", lambda m: str(m["loading_ok"]))
     add("ee_error_mm rms / max", lambda m: f"{m['ee_error_mm']['rms']:.2f} / "
                                            f"{m['ee_error_mm']['max']:.2f}")

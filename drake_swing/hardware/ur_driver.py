@@ -72,16 +72,19 @@ from drake_swing.hardware.ur_client_process import (
     UrConnectionError,
     probe_controller,
 )
+from drake_swing.systems.command_limits import (
+    UR5_JOINT_SPEED_RAD_S,
+    CommandLimits,
+    check_command,
+)
 from drake_swing.systems.context_value import ContextValue
 
-JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY",
                 5: "SAFEGUARD_STOP", 6: "SYSTEM_EMERGENCY_STOP", 7: "ROBOT_EMERGENCY_STOP",
                 8: "VIOLATION", 9: "FAULT"}
 RUNTIME_STATES = {0: "STOPPING", 1: "STOPPED", 2: "PLAYING", 3: "PAUSING", 4: "PAUSED",
                   5: "RESUMING"}
 ROBOT_MODE_RUNNING = 7
-UR5_JOINT_SPEED_RAD_S = 3.15  # 180 deg/s, every joint of a UR5
 
 # status output layout
 STATUS_NAMES = ("connected", "protective_stop", "watchdog_tripped", "commands_sent", "stopped",
@@ -134,6 +137,11 @@ class UrDriverConfig:
     supported_versions: tuple[tuple[int, int], tuple[int, int]] = ((3, 10), (3, 99))
     expected_model: str | None = "UR5"
     raise_on_stop: bool = True
+
+    def command_limits(self) -> CommandLimits:
+        """The checks of drake_swing.systems.command_limits with this driver's limits."""
+        return CommandLimits(self.period_s, self.q_min, self.q_max, self.velocity_limit_rad_s,
+                             self.acceleration_limit_rad_s2, self.start_tolerance_rad)
 
 
 @dataclass(frozen=True)
@@ -223,49 +231,6 @@ def check_version(info: ControllerInfo, config: UrDriverConfig) -> None:
         raise UrConnectionError(
             f"UR robot at {info.host} is in robot mode {info.robot_mode}: power it on and "
             f"release the brakes (robot mode RUNNING) before running")
-
-
-def _joint(i: int) -> str:
-    return f"joint {i} ({JOINT_NAMES[i]})"
-
-
-def check_command(q_cmd: np.ndarray, q_prev: np.ndarray | None, v_prev: np.ndarray,
-                  q_measured: np.ndarray, config: UrDriverConfig) -> str | None:
-    """The first limit `q_cmd` violates, as a message naming joint and limit, or None."""
-    if not np.all(np.isfinite(q_cmd)):
-        i = int(np.flatnonzero(~np.isfinite(q_cmd))[0])
-        return f"non-finite command: {_joint(i)} q_desired = {q_cmd[i]}"
-    q_min, q_max = np.asarray(config.q_min), np.asarray(config.q_max)
-    outside = np.flatnonzero((q_cmd < q_min) | (q_cmd > q_max))
-    if outside.size:
-        i = int(outside[0])
-        return (f"position limit: {_joint(i)} commanded {q_cmd[i]:.4f} rad outside "
-                f"[{q_min[i]:.4f}, {q_max[i]:.4f}] rad")
-    if q_prev is None:
-        offset = np.abs(q_cmd - q_measured)
-        i = int(np.argmax(offset))
-        if offset[i] > config.start_tolerance_rad:
-            return (f"start pose: {_joint(i)} q_desired {q_cmd[i]:.4f} rad is "
-                    f"{offset[i]:.4f} rad from the measured {q_measured[i]:.4f} rad (start "
-                    f"tolerance {config.start_tolerance_rad} rad); move the robot to the start "
-                    f"pose first (drake-swing run --move-home)")
-        return None
-    T = config.period_s
-    v = (q_cmd - q_prev) / T
-    v_max = np.asarray(config.velocity_limit_rad_s)
-    over = np.flatnonzero(np.abs(v) > v_max)
-    if over.size:
-        i = int(over[0])
-        return (f"velocity limit: {_joint(i)} commanded {v[i]:.3f} rad/s "
-                f"(|dq| {abs(q_cmd[i] - q_prev[i]):.5f} rad in {T} s), limit {v_max[i]:.3f} rad/s")
-    a = (v - v_prev) / T
-    a_max = np.asarray(config.acceleration_limit_rad_s2)
-    over = np.flatnonzero(np.abs(a) > a_max)
-    if over.size:
-        i = int(over[0])
-        return (f"acceleration limit: {_joint(i)} commanded {a[i]:.2f} rad/s^2, "
-                f"limit {a_max[i]:.2f} rad/s^2")
-    return None
 
 
 def check_estimate(t: float, t_hat: float | None, spread: np.ndarray | None,
@@ -431,7 +396,7 @@ class UrDriver(LeafSystem):
         """moveJ to `q` before a run (blocking, bounded by the time the move should take)."""
         c = self.config
         q = np.asarray(q, float)
-        reason = check_command(q, q, np.zeros(6), q, c)  # position limits only
+        reason = check_command(q, q, np.zeros(6), q, c.command_limits())  # positions only
         if reason is not None:
             raise ValueError(f"move_to: {reason}")
         state = self.open()
@@ -508,7 +473,7 @@ class UrDriver(LeafSystem):
             out.set_value(self._stop(s, t, "watchdog", reason, True))
             return
         q_cmd = np.array(self.get_input_port(0).Eval(context), float)
-        reason = check_command(q_cmd, s.q_prev, s.v_prev, s.q, c)
+        reason = check_command(q_cmd, s.q_prev, s.v_prev, s.q, c.command_limits())
         if reason is not None:
             out.set_value(self._stop(s, t, "limit", reason, True))
             return

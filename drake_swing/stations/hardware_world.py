@@ -42,12 +42,13 @@ from drake_swing.hardware.cameras import (
     ReplayCameraSource,
     split_capture_specs,
 )
-from drake_swing.hardware.ur_driver import UR5_JOINT_SPEED_RAD_S, UrDriver, UrDriverConfig
+from drake_swing.hardware.ur_driver import UrDriver, UrDriverConfig
 from drake_swing.math.pinhole import PinholeCamera
 from drake_swing.math.trolley import TrolleyGeometry, load_geometry
 from drake_swing.scenario import Scenario
 from drake_swing.stations.cameras import camera_model, estimator_cameras
 from drake_swing.stations.simulated_world import World, build_world
+from drake_swing.stations.ur5 import command_limits
 
 CAMERA_SPEC_FORMS = "sim, replay:DIR or opencv:SPEC[,SPEC]"
 
@@ -63,13 +64,14 @@ def parse_camera_spec(text: str) -> tuple[str, str]:
 
 
 def make_driver_config(scenario: Scenario, **overrides: object) -> UrDriverConfig:
-    """The driver for `scenario`: period from robot.servo; v_max 1.5x the IK limit (at most the
-    UR5's); the estimate watchdog armed from program.start_s, when the robot starts following
-    the estimate."""
-    v = min(1.5 * scenario.control.differential_ik.joint_velocity_limit_rad_s,
-            UR5_JOINT_SPEED_RAD_S)
-    config = UrDriverConfig(period_s=scenario.robot.servo.period_s,
-                            velocity_limit_rad_s=(v,) * 6,
+    """The driver for `scenario`: the command limits of drake_swing.stations.ur5.command_limits
+    (the simulated robot checks the same); the estimate watchdog armed from program.start_s,
+    when the robot starts following the estimate."""
+    limits = command_limits(scenario)
+    config = UrDriverConfig(period_s=limits.period_s, q_min=limits.q_min, q_max=limits.q_max,
+                            velocity_limit_rad_s=limits.velocity_limit_rad_s,
+                            acceleration_limit_rad_s2=limits.acceleration_limit_rad_s2,
+                            start_tolerance_rad=limits.start_tolerance_rad,
                             estimate_grace_s=scenario.program.start_s)
     return replace(config, **overrides)
 

@@ -32,8 +32,9 @@ from drake_swing.math.trolley import TrolleyGeometry
 from drake_swing.scenario import Scenario
 from drake_swing.stations.cameras import estimator_cameras
 from drake_swing.stations.simulated_world import World
-from drake_swing.stations.ur5 import TOOL_FRAME, make_control_plant, tool_pose
+from drake_swing.stations.ur5 import BORE_RADIUS_M, TOOL_FRAME, make_control_plant, tool_pose
 from drake_swing.systems.cartesian_filter import CartesianFilter
+from drake_swing.systems.estimate_monitor import EstimateMonitor, HookClearance
 from drake_swing.systems.estimator import EstimatorSetup, ParticleFilterEstimator
 from drake_swing.systems.predictor import Predictor
 from drake_swing.systems.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
@@ -48,6 +49,7 @@ class LoadingStation:
     estimator: ParticleFilterEstimator
     predictor: Predictor
     trajectory: TrajectorySource
+    monitor: EstimateMonitor
     cartesian_filter: CartesianFilter
     ik: DifferentialInverseKinematicsIntegrator
     control_plant: MultibodyPlant
@@ -82,12 +84,27 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     X_WE_home = tool_pose(plant, q_home)
     p = scenario.program
     T1, T2 = hook_poses(geometry.hook(p.hook), p.standoff_m, p.insertion_m)
+    safety = scenario.safety
     program = ProgramSetup(LoadingProgram(p.t_approach_s, p.t_move_s, p.t_hold_s), p.start_s,
-                           T1, T2, p.steepness, X_WE_home, np.asarray(scenario.trolley.p_WP))
+                           T1, T2, p.steepness, X_WE_home, np.asarray(scenario.trolley.p_WP),
+                           p.blend_s, safety.enabled, safety.go_timeout_s,
+                           safety.retreat_speed_factor)
     trajectory = builder.AddNamedSystem("trajectory_source", TrajectorySource(
         program, period, c.predictor_lookahead_s))
     builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))
     builder.Connect(estimator.GetOutputPort("theta"), trajectory.GetInputPort("theta"))
+
+    hook = geometry.hook(p.hook)
+    monitor = builder.AddNamedSystem("estimate_monitor", EstimateMonitor(
+        safety, scenario.estimator.num_particles, len(cameras), period, scenario.trolley.p_WP,
+        plant, TOOL_FRAME, HookClearance(hook.q_B, (hook.p_B - hook.q_B) / hook.length,
+                                         hook.length, BORE_RADIUS_M,
+                                         geometry.bar_width / np.sqrt(2.0), p.standoff_m)))
+    for name in ("t_hat", "spread", "ess", "camera_health"):
+        builder.Connect(estimator.GetOutputPort(name), monitor.GetInputPort(name))
+    builder.Connect(predictor.GetOutputPort("x_now"), monitor.GetInputPort("x_now"))
+    builder.Connect(world.GetOutputPort("q_measured"), monitor.GetInputPort("q_measured"))
+    builder.Connect(monitor.GetOutputPort("health"), trajectory.GetInputPort("health"))
 
     cartesian = builder.AddNamedSystem("cartesian_filter", CartesianFilter(
         period, c.cartesian_filter, X_WE_home))
@@ -114,8 +131,8 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
             builder.Connect(estimator.GetOutputPort(name), world.GetInputPort(name))
     diagram = builder.Build()
     diagram.set_name("loading_station")
-    return LoadingStation(diagram, world, estimator, predictor, trajectory, cartesian, ik, plant,
-                          program)
+    return LoadingStation(diagram, world, estimator, predictor, trajectory, monitor, cartesian,
+                          ik, plant, program)
 
 
 def simulated_station(scenario: Scenario, meshcat: Meshcat | None = None

@@ -63,7 +63,7 @@ from drake_swing.math.trolley import (
 from drake_swing.resources import add_package
 from drake_swing.scenario import Scenario
 from drake_swing.stations.cameras import BACKGROUND_RGB, RENDERER, add_camera, camera_model
-from drake_swing.stations.ur5 import UR5_URL, add_ur5, robot_base_pose
+from drake_swing.stations.ur5 import UR5_URL, add_ur5, command_limits, robot_base_pose
 from drake_swing.systems.camera_source import CameraSource
 from drake_swing.systems.servo import UrServo
 
@@ -193,13 +193,15 @@ def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
 
     servo_config = scenario.robot.servo
     q_home = np.radians(scenario.robot.home_q_deg)
+    # The simulated controller checks every command as the live driver does.
     servo = builder.AddNamedSystem("ur_servo", UrServo(
-        q_home, servo_config.period_s, servo_config.delay_s, servo_config.time_constant_s))
+        q_home, servo_config.period_s, servo_config.delay_s, servo_config.time_constant_s,
+        command_limits(scenario)))
     builder.Connect(servo.GetOutputPort("x_reference"), plant.get_desired_state_input_port(robot))
 
     source = builder.AddNamedSystem("camera_source", CameraSource(
         [c.name for c in scenario.cameras], scenario.camera_timing,
-        scenario.simulation.time_step_s, scenario.random_seed))
+        scenario.simulation.time_step_s, scenario.random_seed, scenario.camera_faults))
     for config in scenario.cameras:
         sensor = add_camera(builder, scene_graph, config)
         builder.Connect(sensor.color_image_output_port(),

@@ -13,10 +13,12 @@ from pydrake.multibody.tree import ModelInstanceIndex
 
 from drake_swing.resources import add_package
 from drake_swing.scenario import Scenario
+from drake_swing.systems.command_limits import UR5_JOINT_SPEED_RAD_S, CommandLimits
 
 UR5_URL = "package://drake_swing/ur5/ur5.urdf"
 UR5_BASE = "base_link"
 TOOL_FRAME = "cylinder_mouth"  # on the bore's axis at the tube's open face
+BORE_RADIUS_M = 0.011  # the carried tube: 22 mm bore, 40 mm outer diameter (ur5.urdf)
 
 
 def robot_base_pose(scenario: Scenario) -> RigidTransform:
@@ -49,3 +51,12 @@ def tool_pose(plant: MultibodyPlant, q: np.ndarray) -> RigidTransform:
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, q)
     return plant.GetFrameByName(TOOL_FRAME).CalcPoseInWorld(context)
+
+
+def command_limits(scenario: Scenario) -> CommandLimits:
+    """The limits every joint command of `scenario` must keep, live and simulated: the servo
+    period, a UR5's joint range and acceleration limit, and 1.5x the IK's joint speed (at most
+    the UR5's)."""
+    v = min(1.5 * scenario.control.differential_ik.joint_velocity_limit_rad_s,
+            UR5_JOINT_SPEED_RAD_S)
+    return CommandLimits(period_s=scenario.robot.servo.period_s, velocity_limit_rad_s=(v,) * 6)

@@ -7,12 +7,16 @@ and each frame k goes through
     t_del[k]   = max(t_acq[k] + l_k, t_del[k-1]),  l_k ~ N(latency_mean, latency_std^2)
     image_c[k] = grey(render_c(t_acq[k])) + noise,  or dropped with probability p per camera
 
-The max keeps delivery in acquisition order (frames share one link). Both normals are truncated
-so that an interval is at least one trigger tick and a latency is >= 0. The source is polled every
-`tick_s` (the plant's time step), so acquisition and delivery times are whole ticks: the image is
-rendered from the state at exactly the time it is stamped with. Random draws for frame k come
-from a generator seeded with (random_seed, k), so a run is reproducible and the Context needs no
-random-number state.
+The max keeps delivery in acquisition order (frames share one link). Faults (`camera_faults`,
+for tests and sweeps) act on the frames acquired inside their window [start_s, start_s +
+duration_s): `blackout` delivers no image from the camera (as a drop), `freeze` delivers again
+the camera's last image acquired before the window, with the new stamps (a hung camera driver),
+and `delay` adds `delay_s` to the latency of every camera's frames (a link stall). Both normals
+are truncated so that an interval is at least one trigger tick and a latency is >= 0. The source
+is polled every `tick_s` (the plant's time step), so acquisition and delivery times are whole
+ticks: the image is rendered from the state at exactly the time it is stamped with. Random
+draws for frame k come from a generator seeded with (random_seed, k), so a run is reproducible
+and the Context needs no random-number state.
 """
 
 from dataclasses import dataclass, replace
@@ -40,6 +44,26 @@ class CameraTimingConfig:
     noise_std: float = 2.0  # additive Gaussian image noise, grey levels (0-255)
 
 
+FAULT_KINDS = ("blackout", "freeze", "delay")
+
+
+@dataclass
+class CameraFaultConfig:
+    """A camera fault during [start_s, start_s + duration_s) (module docstring)."""
+
+    camera: str = "all"  # a camera name, or "all"
+    start_s: float = 0.0
+    duration_s: float = 0.0
+    kind: str = "blackout"  # blackout | freeze | delay
+    delay_s: float = 0.0  # extra latency of kind "delay"
+
+    def active(self, t: float) -> bool:
+        return self.start_s <= t < self.start_s + self.duration_s
+
+    def hits(self, camera: str) -> bool:
+        return self.camera in ("all", camera)
+
+
 @dataclass(frozen=True)
 class CameraFrame(ContextValue):
     """One synchronised acquisition: grey images (uint8, H x W, read-only) or None if dropped."""
@@ -61,6 +85,8 @@ class _SourceState(ContextValue):
     captured: int = 0
     delivered: int = 0
     dropped_images: int = 0
+    # Each camera's last image acquired outside a freeze (what a `freeze` fault repeats).
+    last_images: tuple[np.ndarray | None, ...] = ()
 
 
 
@@ -103,16 +129,23 @@ class CameraSource(LeafSystem):
     """
 
     def __init__(self, camera_names: list[str], timing: CameraTimingConfig, tick_s: float,
-                 random_seed: int) -> None:
+                 random_seed: int, faults: list[CameraFaultConfig] | None = None) -> None:
         super().__init__()
         self._names = tuple(camera_names)
         self._timing = timing
+        self._faults = tuple(faults or ())
+        for fault in self._faults:
+            if fault.kind not in FAULT_KINDS or (fault.camera != "all" and
+                                                 fault.camera not in self._names):
+                raise ValueError(f"CameraSource: fault {fault} needs kind in {FAULT_KINDS} and "
+                                 f"camera 'all' or one of {', '.join(self._names)}")
         self._tick = tick_s
         self._seed = random_seed
         for name in self._names:
             self.DeclareAbstractInputPort(f"{name}_rgba", AbstractValue.Make(ImageRgba8U()))
         self._state = self.DeclareAbstractState(
-            AbstractValue.Make(_SourceState(0.0, 0, (), None))
+            AbstractValue.Make(_SourceState(0.0, 0, (), None,
+                                            last_images=(None,) * len(self._names)))
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(tick_s, 0.0, self._poll)
         self.DeclareAbstractOutputPort(
@@ -127,8 +160,9 @@ class CameraSource(LeafSystem):
     def _source_state(self, context: Context) -> _SourceState:
         return context.get_abstract_state(self._state).get_value()
 
-    def _acquire(self, context: Context, seq: int, t: float, t_last_delivery: float
-                 ) -> tuple[CameraFrame, float, int]:
+    def _acquire(self, context: Context, seq: int, t: float, t_last_delivery: float,
+                 last_images: tuple[np.ndarray | None, ...]
+                 ) -> tuple[CameraFrame, float, int, tuple[np.ndarray | None, ...]]:
         timing = self._timing
         rng = frame_rng(self._seed, seq)
         interval = max(1.0 / timing.rate_hz + timing.jitter_std_s * rng.standard_normal(),
@@ -143,9 +177,27 @@ class CameraSource(LeafSystem):
             image = add_noise(to_grey(rgba), timing.noise_std, rng)
             image.flags.writeable = False
             images.append(image)
+        images, latency, last_images = self._apply_faults(t, images, latency, last_images)
         t_delivered = max(t + latency, t_last_delivery)
         frame = CameraFrame(seq, t, t_delivered, self._names, tuple(images))
-        return frame, interval, sum(image is None for image in images)
+        return frame, interval, sum(image is None for image in images), last_images
+
+    def _apply_faults(self, t: float, images: list[np.ndarray | None], latency: float,
+                      last_images: tuple[np.ndarray | None, ...]
+                      ) -> tuple[list[np.ndarray | None], float, tuple[np.ndarray | None, ...]]:
+        """The frame acquired at t as the faults active then leave it (module docstring)."""
+        active = [f for f in self._faults if f.active(t)]
+        latency += sum(f.delay_s for f in active if f.kind == "delay")
+        kept = list(last_images)
+        for i, name in enumerate(self._names):
+            kinds = {f.kind for f in active if f.hits(name)}
+            if "freeze" in kinds:
+                images[i] = last_images[i]  # None if the camera had not delivered yet
+            elif "blackout" in kinds:
+                images[i] = None
+            elif images[i] is not None:
+                kept[i] = images[i]
+        return images, latency, tuple(kept)
 
     def _poll(self, context: Context, state: State) -> None:
         s = self._source_state(context)
@@ -154,10 +206,11 @@ class CameraSource(LeafSystem):
         if t >= s.next_acquisition - half_tick:
             last = s.in_flight[-1].t_delivered if s.in_flight else (
                 s.latest.t_delivered if s.latest else -np.inf)
-            frame, interval, dropped = self._acquire(context, s.next_seq, t, last)
+            frame, interval, dropped, kept = self._acquire(context, s.next_seq, t, last,
+                                                           s.last_images)
             s = replace(s, next_acquisition=t + interval, next_seq=s.next_seq + 1,
                         in_flight=s.in_flight + (frame,), captured=s.captured + 1,
-                        dropped_images=s.dropped_images + dropped)
+                        dropped_images=s.dropped_images + dropped, last_images=kept)
         arrived = [f for f in s.in_flight if f.t_delivered <= t + half_tick]
         if arrived:
             s = replace(s, in_flight=s.in_flight[len(arrived):], latest=arrived[-1],

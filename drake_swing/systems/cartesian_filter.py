@@ -40,8 +40,12 @@ class CartesianFilterConfig:
     """Limits per axis as [translation, rotation] (m/s, m/s^2, m/s^3 and rad/s, rad/s^2,
     rad/s^3) and the gain on the position error of the velocity-interface tracking."""
 
+    # The swing needs < 1 m/s^2 and < 1 rad/s^2 at a hook. These accelerations keep a transient
+    # (a retreat reversing the motion) within what the UR5 controller accepts at the joints
+    # (drake_swing.systems.command_limits), which 5 m/s^2 and 10 rad/s^2 did not (a wrist at
+    # 31.8 rad/s^2). The jerk limits set how much estimation noise passes (tests).
     max_velocity: list[float] = field(default_factory=lambda: [0.5, 1.0])
-    max_acceleration: list[float] = field(default_factory=lambda: [5.0, 10.0])
+    max_acceleration: list[float] = field(default_factory=lambda: [2.5, 4.0])
     max_jerk: list[float] = field(default_factory=lambda: [400.0, 800.0])
     position_gain: float = 5.0  # 1/s
 

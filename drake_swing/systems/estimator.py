@@ -142,6 +142,13 @@ class EstimatorState(ContextValue):
     processed: int = 0
     skipped: int = 0  # frames delivered while the estimator was busy with older ones
     compute_ms: float = np.nan  # wall-clock time of the last step (diagnostic)
+    # Per camera, for the health of the estimate (drake_swing.systems.estimate_monitor): the
+    # eq. 29 score of x_hat in the camera's own image (NaN without one), how many frames in a
+    # row delivered exactly the previous image (a real sensor's noise never repeats), and the
+    # camera's previous image.
+    camera_score: tuple[float, ...] = ()
+    camera_repeats: tuple[int, ...] = ()
+    camera_images: tuple[np.ndarray | None, ...] = ()
 
 
 
@@ -186,10 +193,33 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
         filt, info = smc.filter_step(state.filter, images, setup.model(dt),
                                      setup.rng(frame.seq + 1), cfg, ascent)
         info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
+    score, repeats = camera_health(setup, state, frame, images, info_mean)
     return replace(state, filter=filt, last_seq=frame.seq, t_frame=frame.t_acquired,
                    x_hat=info_mean, spread=np.sqrt(np.diag(info_cov)), ess=ess,
                    processed=state.processed + 1, skipped=skipped,
-                   compute_ms=1e3 * (time.perf_counter() - start))
+                   compute_ms=1e3 * (time.perf_counter() - start), camera_score=score,
+                   camera_repeats=repeats, camera_images=tuple(frame.images))
+
+
+def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFrame,
+                  prepared: tuple[np.ndarray | None, ...], x_hat: np.ndarray
+                  ) -> tuple[tuple[float, ...], tuple[int, ...]]:
+    """Each camera's score of the estimate and its count of repeated images (EstimatorState)."""
+    n = len(frame.images)
+    previous = state.camera_images or (None,) * n
+    repeats = state.camera_repeats or (0,) * n
+    scores, counts = [], []
+    for c, (image, before) in enumerate(zip(frame.images, previous, strict=True)):
+        if image is None:
+            scores.append(np.nan)
+            counts.append(repeats[c])
+            continue
+        alone = tuple(prepared[i] if i == c else None for i in range(n))
+        score, seen = setup.observation.contrast(x_hat[None, :3], alone)
+        scores.append(float(score[0]) if seen[0] > 0 else np.nan)
+        same = before is not None and (before is image or np.array_equal(before, image))
+        counts.append(repeats[c] + 1 if same else 0)
+    return tuple(scores), tuple(counts)
 
 
 class ParticleFilterEstimator(LeafSystem):
@@ -207,17 +237,20 @@ class ParticleFilterEstimator(LeafSystem):
         - ess
         - spread
         - stats
+        - camera_health
 
     ``camera_frame`` is the latest ``CameraFrame`` (or None), polled every ``poll_period_s``.
     ``x_hat`` (6) is the posterior mean (eq. 31), ``theta`` (3) = (theta1 rad, theta2 rad,
     theta3 m), ``t_hat`` (1) the acquisition time of the frame used (NaN before the first),
     ``ess`` (1), ``spread`` (6) the posterior standard deviations, ``stats`` (3) = [frames
-    processed, frames skipped, last step's wall-clock time in ms].
+    processed, frames skipped, last step's wall-clock time in ms], ``camera_health`` (2 C for C
+    cameras) = [each camera's score of x_hat (NaN: no image), each camera's repeated images].
     """
 
     def __init__(self, setup: EstimatorSetup, poll_period_s: float) -> None:
         super().__init__()
         self._setup = setup
+        self._cameras = len(setup.observation.cameras)
         # Compile (or load from numba's cache) every kernel now, not on the first live frame.
         setup.observation.warm_up()
         pendulum.warm_up()
@@ -232,8 +265,14 @@ class ParticleFilterEstimator(LeafSystem):
                 ("t_hat", 1, lambda s: [s.t_frame]),
                 ("ess", 1, lambda s: [s.ess]),
                 ("spread", 6, lambda s: s.spread),
-                ("stats", 3, lambda s: [s.processed, s.skipped, s.compute_ms])):
+                ("stats", 3, lambda s: [s.processed, s.skipped, s.compute_ms]),
+                ("camera_health", 2 * self._cameras, self._camera_health)):
             self.DeclareVectorOutputPort(name, size, self._out(fn), prerequisites_of_calc=ticket)
+
+    def _camera_health(self, s: EstimatorState) -> np.ndarray:
+        if not s.camera_score:
+            return np.r_[np.full(self._cameras, np.nan), np.zeros(self._cameras)]
+        return np.r_[s.camera_score, s.camera_repeats]
 
     def _theta(self, s: EstimatorState) -> np.ndarray:
         return self._setup.theta_initial if s.filter is None else s.filter.theta

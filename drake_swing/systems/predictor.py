@@ -51,11 +51,12 @@ class Predictor(LeafSystem):
         - x_predicted
         - X_WB
         - valid
+        - x_now
 
     ``x_hat`` (6) and ``theta`` (3) are the latest estimate and parameters, ``t_hat`` (1) the
     acquisition time of the frame behind them (NaN before the first). ``x_predicted`` (6) is the
     state at t + lookahead, ``X_WB`` the trolley pose there (origin at the pivot p_WP),
-    ``valid`` (1) is 1 once an estimate has arrived.
+    ``valid`` (1) is 1 once an estimate has arrived, ``x_now`` (6) the state at t itself.
     """
 
     def __init__(self, p_WP: np.ndarray, lookahead_s: float, check_period_s: float,
@@ -79,6 +80,8 @@ class Predictor(LeafSystem):
                                        self._calc_pose, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("valid", 1, self._calc_valid,
                                      prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("x_now", 6, self._calc_now,
+                                     prerequisites_of_calc={self.xc_ticket()})
 
     def _theta(self, context: Context) -> np.ndarray | None:
         info = context.get_discrete_state(self._info).value()
@@ -112,6 +115,9 @@ class Predictor(LeafSystem):
     def _calc_pose(self, context: Context, output: AbstractValue) -> None:
         phi = self._predicted(context)[:3]
         output.set_value(RigidTransform(RotationMatrix(rotation_xyz(phi)), self._p_WP))
+
+    def _calc_now(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
 
     def _calc_valid(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector([0.0 if self._theta(context) is None else 1.0])

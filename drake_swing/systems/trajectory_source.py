@@ -1,8 +1,11 @@
 """The trajectory source of Figure 3: the Figure 6 program, mapped through the predicted pose.
 
 Step 1 (t < start_s): the end effector holds its home pose X_WE_home while theta is estimated.
-Step 2 (t = start_s): tracking starts; the end effector's pose in the trolley frame at that
-instant, X_BE_start = X_WB(start)^-1 X_WE_home, is recorded, so the reference is continuous.
+Step 2 (t = t0 >= start_s): tracking starts; the end effector's pose in the trolley frame at
+that instant, X_BE_start = X_WB(t0)^-1 X_WE_home, is recorded, so the reference is continuous,
+and over the first `blend_s` the reference blends from X_WE_home (fixed in W) into the tracked
+one with the logistic beta of eq. 34, so it starts at rest: the paper's step from rest to the
+trolley's velocity asks the joints for more acceleration than a UR5 controller accepts.
 Steps 3-4: X_BE(t) from drake_swing.control.trajectory.LoadingProgram (eq. 33, 34, 36), and
 
     X_WE_desired(t) = X_WB(t) X_BE(t)                                            (eq. 35)
@@ -18,20 +21,32 @@ state), so they carry no estimation noise of their own.
 T1 and T2 (eq. 33) are built from a loading hook of the trolley model: the bore axis on the hook
 axis pointing from the hook's tip to its root, T1 `standoff_m` in front of the tip, T2 with the
 hook `insertion_m` deep in the bore.
+
+Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health input):
+
+- go / no-go: tracking starts at the first update at or after start_s with a healthy estimate;
+  until then the robot holds its home pose, and after `go_timeout_s` the run is aborted there;
+- abort and retreat: when the health fails while tracking (approach, insertion, hold, unload),
+  the program turns back on the update that sees it: the reference runs back along the path
+  it came, in the trolley frame, `retreat_speed_factor` times faster (out of the hook along the
+  hook's axis to the stand-off T1, then the approach back to X_BE_start), and then blends back
+  to X_WE_home in W. The path is the program's own, so it clears the bars as the way in did;
+  a retreat is not cancelled and not retried.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from drake_swing.control.trajectory import LoadingProgram
+from drake_swing.control.trajectory import LoadingProgram, beta, interpolate
 from drake_swing.estimation import pendulum
 from drake_swing.math.euler import rotation_xyz
-from drake_swing.math.so3 import so3_log
+from drake_swing.math.so3 import so3_exp, so3_log
 from drake_swing.math.trolley import Bar
+from drake_swing.systems.context_value import ContextValue
 
 _H = 0.002  # s, the central-difference step of the feed-forward
 
@@ -48,6 +63,7 @@ class ProgramConfig:
     t_move_s: float = 5.0  # eq. 36 (paper: 5 s)
     t_hold_s: float = 5.0  # eq. 36 (paper: 5 s)
     steepness: float = 10.0  # k of the logistic beta (eq. 34)
+    blend_s: float = 1.0  # step 2: from rest into tracking (0: the paper's step)
 
 
 def hook_poses(hook: Bar, standoff_m: float, insertion_m: float
@@ -72,6 +88,30 @@ class ProgramSetup:
     steepness: float
     X_WE_home: RigidTransform
     p_WP: np.ndarray
+    blend_s: float = 0.0
+    safety: bool = False  # go / no-go and abort on the health input (module docstring)
+    go_timeout_s: float = np.inf
+    retreat_speed_factor: float = 1.0
+
+
+# Program modes (the `status` output).
+WAIT, TRACK, RETREAT, ABORTED = 1.0, 2.0, 3.0, 4.0
+
+
+@dataclass(frozen=True)
+class ProgramState(ContextValue):
+    """Where the program is: its mode, when tracking started, and an abort if any."""
+
+    mode: float = WAIT
+    t0: float = np.nan  # tracking start (program time 0)
+    X_BE_start: RigidTransform | None = None
+    t_abort: float = np.nan
+    tau_abort: float = np.nan  # program time of the abort
+    health_at_abort: tuple[float, ...] = ()  # the monitor's health vector then
+
+    @property
+    def aborted(self) -> bool:
+        return not np.isnan(self.t_abort)
 
 
 class TrajectorySource(LeafSystem):
@@ -83,27 +123,33 @@ class TrajectorySource(LeafSystem):
         input_ports:
         - x_predicted
         - theta
+        - health
         output_ports:
         - X_WE_desired
         - V_WE_desired
         - A_WE_desired
         - program
+        - status
 
-    ``x_predicted`` (6) and ``theta`` (3) come from the predictor and the estimator.
+    ``x_predicted`` (6) and ``theta`` (3) come from the predictor and the estimator, ``health``
+    (7) from the EstimateMonitor (only its first entry, healthy, is read; unconnected: healthy).
     ``V_WE_desired`` = [omega, v] and ``A_WE_desired`` = [alpha, a] (6) are in W. ``program``
-    (3) = [step (1-4, 5 after the program), s of eq. 36, 1 while in step 4].
+    (3) = [step (1-4, 5 after the program), s of eq. 36, 1 while in step 4]. ``status`` (3) =
+    [mode (1 wait, 2 track, 3 retreat, 4 aborted at home), tracking start t0, abort time].
     """
 
     def __init__(self, setup: ProgramSetup, period_s: float, lookahead_s: float) -> None:
         super().__init__()
         self._setup = setup
         self._lookahead = lookahead_s
+        self._period = period_s
         self.DeclareVectorInputPort("x_predicted", 6)
         self.DeclareVectorInputPort("theta", 3)
-        # X_BE_start as [R (9), p (3)], NaN until tracking starts.
-        self._start = self.DeclareDiscreteState(np.full(12, np.nan))
-        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
-        deps = {self.xd_ticket(), self.time_ticket(), self.all_input_ports_ticket()}
+        self.DeclareVectorInputPort("health", 7)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(ProgramState()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        deps = {self.abstract_state_ticket(self._state), self.time_ticket(),
+                self.all_input_ports_ticket()}
         self.DeclareAbstractOutputPort(
             "X_WE_desired", lambda: AbstractValue.Make(RigidTransform()),
             lambda c, o: o.set_value(self._poses(c)[1]), prerequisites_of_calc=deps)
@@ -111,8 +157,14 @@ class TrajectorySource(LeafSystem):
                                      prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("A_WE_desired", 6, self._calc_acceleration,
                                      prerequisites_of_calc=deps)
+        state_deps = {self.abstract_state_ticket(self._state), self.time_ticket()}
         self.DeclareVectorOutputPort("program", 3, self._calc_program,
-                                     prerequisites_of_calc={self.time_ticket()})
+                                     prerequisites_of_calc=state_deps)
+        self.DeclareVectorOutputPort("status", 3, self._calc_status,
+                                     prerequisites_of_calc=state_deps)
+
+    def program_state(self, context: Context) -> ProgramState:
+        return context.get_abstract_state(self._state).get_value()
 
     def _X_WB(self, context: Context, tau: float) -> RigidTransform:
         x = self.get_input_port(0).Eval(context)
@@ -123,27 +175,97 @@ class TrajectorySource(LeafSystem):
 
     def X_BE_start(self, context: Context) -> RigidTransform | None:
         """The end effector's pose in B recorded when tracking started (None before)."""
-        v = context.get_discrete_state(self._start).value()
-        if np.isnan(v[0]):
-            return None
-        return RigidTransform(RotationMatrix(v[:9].reshape(3, 3)), v[9:])
+        return self.program_state(context).X_BE_start
 
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        if self.X_BE_start(context) is None and context.get_time() >= self._setup.start_s:
-            X_BE = self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
-            discrete_state.set_value(np.r_[X_BE.rotation().matrix().ravel(), X_BE.translation()])
+    def _healthy(self, context: Context) -> bool:
+        port = self.get_input_port(2)
+        return not port.HasValue(context) or bool(port.Eval(context)[0] > 0.5)
+
+    def _update(self, context: Context, state: State) -> None:
+        s, setup, t = self.program_state(context), self._setup, context.get_time()
+        new = s
+        if s.mode == WAIT and t >= setup.start_s:
+            if not setup.safety or self._healthy(context):
+                X_BE = self._X_WB(context, 0.0).inverse() @ setup.X_WE_home
+                # Program time 0 is start_s when tracking starts on time (the paper's).
+                t0 = setup.start_s if t - setup.start_s < self._period else t
+                new = replace(s, mode=TRACK, t0=t0, X_BE_start=X_BE)
+            elif t - setup.start_s > setup.go_timeout_s:
+                new = replace(s, mode=ABORTED, t_abort=t, tau_abort=0.0,
+                              health_at_abort=self._health(context))
+        elif s.mode == TRACK and setup.safety and not self._healthy(context):
+            tau = t - s.t0
+            if tau < setup.program.t_end:
+                new = replace(s, mode=RETREAT, t_abort=t, tau_abort=tau,
+                              health_at_abort=self._health(context))
+        elif s.mode == RETREAT and t - s.t_abort >= self._retreat_duration(s.tau_abort):
+            new = replace(s, mode=ABORTED)
+        if new is not s:
+            state.get_mutable_abstract_state(self._state).set_value(new)
+
+    def _health(self, context: Context) -> tuple[float, ...]:
+        port = self.get_input_port(2)
+        return tuple(port.Eval(context)) if port.HasValue(context) else ()
+
+    # The retreat (module docstring): out of the hook, back along the approach, then home.
+    def _retreat_phases(self, tau_abort: float) -> tuple[float, float, float, float, float]:
+        """(s at the abort, out-of-hook time, u at the abort, approach-back time, blend time)."""
+        p, f = self._setup.program, self._setup.retreat_speed_factor
+        s_abort = p.s(tau_abort) if p.in_step4(tau_abort) else 0.0
+        u_abort = min(1.0, max(0.0, tau_abort / p.t_approach))
+        return (s_abort, s_abort * p.t_move / f, u_abort, u_abort * p.t_approach / f,
+                max(self._setup.blend_s, 1e-3))
+
+    def _retreat_duration(self, tau_abort: float) -> float:
+        _, t_out, _, t_back, t_home = self._retreat_phases(tau_abort)
+        return t_out + t_back + t_home
+
+    def _retreat_X_BE(self, s: ProgramState, t: float) -> tuple[RigidTransform, float]:
+        """The retreat's reference in B at t, and the weight of W's home pose (0 until home)."""
+        setup = self._setup
+        s_abort, t_out, u_abort, t_back, t_home = self._retreat_phases(s.tau_abort)
+        r = t - s.t_abort
+        if r < t_out:
+            return interpolate(setup.T1, setup.T2, s_abort * (1.0 - r / t_out),
+                               setup.steepness), 0.0
+        r -= t_out
+        if r < t_back:
+            return interpolate(s.X_BE_start, setup.T1, u_abort * (1.0 - r / t_back),
+                               setup.steepness), 0.0
+        r -= t_back
+        return s.X_BE_start, float(beta(min(1.0, r / t_home), setup.steepness))
+
+    def reference_X_BE(self, context: Context, t: float) -> tuple[RigidTransform | None, float]:
+        """The program's reference of E in B at time t (None while it is W's home pose), and
+        the weight of the home pose blended in (1: at home)."""
+        s, setup = self.program_state(context), self._setup
+        if s.mode in (WAIT, ABORTED) and s.X_BE_start is None:
+            return None, 1.0
+        if s.mode == ABORTED or (s.mode == RETREAT and t >= s.t_abort):
+            if s.mode == ABORTED and t >= s.t_abort + self._retreat_duration(s.tau_abort):
+                return s.X_BE_start, 1.0
+            return self._retreat_X_BE(s, t)
+        tau = t - s.t0
+        X_BE = setup.program.X_BE(tau, s.X_BE_start, setup.T1, setup.T2, setup.steepness)
+        if setup.blend_s > 0 and tau < setup.blend_s:
+            return X_BE, 1.0 - float(beta(max(tau, 0.0) / setup.blend_s, setup.steepness))
+        return X_BE, 0.0
+
+    def _pose(self, context: Context, t: float, tau: float) -> RigidTransform:
+        X_BE, home = self.reference_X_BE(context, t)
+        if X_BE is None or home >= 1.0:
+            return self._setup.X_WE_home
+        X_WE = self._X_WB(context, tau) @ X_BE
+        if home <= 0.0:
+            return X_WE
+        # Blend in W between the home pose and the tracked one (eq. 33's form, weight given).
+        return blend_with_home(X_WE, self._setup.X_WE_home, home)
 
     def _poses(self, context: Context) -> list[RigidTransform]:
         """X_WE_desired at t - h, t, t + h."""
-        s = self._setup
-        start = self.X_BE_start(context)
         # The predicted trolley state is for t + lookahead; so is the program's reference.
-        t = context.get_time() + self._lookahead - s.start_s
-        if start is None:
-            return [s.X_WE_home] * 3
-        return [self._X_WB(context, tau) @ s.program.X_BE(t + tau, start, s.T1, s.T2,
-                                                           s.steepness)
-                for tau in (-_H, 0.0, _H)]
+        t = context.get_time() + self._lookahead
+        return [self._pose(context, t + tau, tau) for tau in (-_H, 0.0, _H)]
 
     def _calc_velocity(self, context: Context, output: BasicVector) -> None:
         before, _, after = self._poses(context)
@@ -157,15 +279,30 @@ class TrajectorySource(LeafSystem):
         a = (after.translation() - 2 * now.translation() + before.translation()) / _H**2
         output.SetFromVector(np.r_[(w_after - w_before) / _H**2, a])
 
+    def in_step4(self, context: Context, t: float) -> bool:
+        """Whether t is in step 4 of a program that is tracking (not retreating)."""
+        s = self.program_state(context)
+        if s.mode != TRACK and not (s.aborted and t < s.t_abort):
+            return False
+        return not np.isnan(s.t0) and self._setup.program.in_step4(t - s.t0)
+
     def _calc_program(self, context: Context, output: BasicVector) -> None:
-        s = self._setup
-        t = context.get_time() - s.start_s
-        if t < 0:
-            step = 1
-        elif t < s.program.t_approach:
-            step = 3
-        elif s.program.in_step4(t):
-            step = 4
-        else:
-            step = 5
-        output.SetFromVector([step, s.program.s(t), float(s.program.in_step4(t))])
+        s, p = self.program_state(context), self._setup.program
+        if np.isnan(s.t0):
+            output.SetFromVector([1.0, 0.0, 0.0])
+            return
+        t = context.get_time() - s.t0
+        step = 3 if t < p.t_approach else (4 if p.in_step4(t) else 5)
+        output.SetFromVector([step, p.s(t), float(p.in_step4(t))])
+
+    def _calc_status(self, context: Context, output: BasicVector) -> None:
+        s = self.program_state(context)
+        output.SetFromVector([s.mode, s.t0, s.t_abort])
+
+
+def blend_with_home(X_WE: RigidTransform, X_WE_home: RigidTransform, home: float) -> RigidTransform:
+    """(1 - home) X_WE + home X_WE_home, by eq. 33's interpolation with a given weight."""
+    R = X_WE.rotation() @ so3_exp(home * so3_log(X_WE.rotation().inverse()
+                                                 @ X_WE_home.rotation()))
+    p = (1.0 - home) * X_WE.translation() + home * X_WE_home.translation()
+    return RigidTransform(R, p)

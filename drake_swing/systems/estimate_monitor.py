@@ -1,0 +1,204 @@
+"""The health of the estimate: may the robot act on it, or must it back off?
+
+Checked at the robot rate from what the filter knows (the estimator's outputs) and, for the
+clearance, from the measured robot and the model's current trolley state (the predictor's):
+
+1. age: the newest frame behind the estimate was acquired at most `max_estimate_age_s` ago;
+2. spread: every angle's posterior std is at most `max_angle_std_deg`;
+3. ESS: the effective sample size is at least `min_ess_fraction` of the particles;
+4. each camera's image: it delivered an image within `max_camera_gap_s`; its last
+   `max_repeated_frames` images were not byte-identical (a sensor's noise never repeats: a
+   repeated image is a frozen camera); and the eq. 29 score of the estimate in its image is at
+   least `min_score_ratio` of its own running level (a slow average of its healthy scores, over
+   `score_level_time_s`), so a camera whose view no longer matches the estimate, or that
+   disagrees with the other, is caught even while the filter stays confident;
+5. clearance: while the hook is in or at the bore (step 4), the bore wall must clear the hook by
+   at least `min_clearance_mm`, from the measured tube mouth in the trolley frame of the model:
+   clearance = bore radius - the hook's half diagonal - the mouth's distance from the hook axis.
+
+A failed check is reported by the reason code of the first that fails (`REASONS`); the program
+(drake_swing.systems.trajectory_source) holds, aborts and retreats on it.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from drake_swing.math.euler import rotation_xyz
+
+REASONS = ("ok", "no estimate or a stale one", "posterior spread", "effective sample size",
+           "a camera delivers no image", "a camera repeats its image", "a camera's image "
+           "disagrees with the estimate", "predicted clearance to the hook")
+_OK, _STALE, _SPREAD, _ESS, _GAP, _REPEAT, _SCORE, _CLEARANCE = range(len(REASONS))
+
+
+@dataclass
+class SafetyConfig:
+    """Thresholds of the estimate's health (module docstring) and of the program's reaction."""
+
+    enabled: bool = True  # false: the paper's program, no go/no-go and no abort
+    max_estimate_age_s: float = 0.15  # ~5 frames at 35 Hz
+    max_angle_std_deg: float = 0.5  # converged on 1024 x 768 images: 0.05-0.15 deg
+    min_ess_fraction: float = 0.005
+    max_camera_gap_s: float = 0.15
+    max_repeated_frames: int = 2
+    min_score_ratio: float = 0.5
+    score_level_time_s: float = 2.0
+    min_clearance_mm: float = 3.0
+    go_timeout_s: float = 10.0  # no healthy estimate this long after program.start_s: abort
+    retreat_speed_factor: float = 1.0  # retreat this much faster than the program came in
+
+    def validate(self) -> None:
+        """Raises ValueError starting with the name of the first bad field."""
+        for name in ("max_estimate_age_s", "max_angle_std_deg", "max_camera_gap_s",
+                     "score_level_time_s", "go_timeout_s", "retreat_speed_factor"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} = {value!r}: must be > 0")
+        for name in ("min_ess_fraction", "min_score_ratio"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and 0 <= value < 1):
+                raise ValueError(f"{name} = {value!r}: must be in [0, 1)")
+        if not (np.isfinite(self.min_clearance_mm) and self.min_clearance_mm >= 0):
+            raise ValueError(f"min_clearance_mm = {self.min_clearance_mm!r}: must be >= 0 mm")
+        if isinstance(self.max_repeated_frames, bool) or self.max_repeated_frames < 1:
+            raise ValueError(f"max_repeated_frames = {self.max_repeated_frames!r}: must be an "
+                             "integer >= 1")
+
+
+@dataclass(frozen=True)
+class HookClearance:
+    """What the clearance check needs: the hook in B and the bore around it."""
+
+    q_B: np.ndarray  # hook tip in B
+    z_B: np.ndarray  # unit axis from the tip to the root (the bore's axis when loading)
+    length_m: float
+    bore_radius_m: float
+    hook_half_diagonal_m: float
+    standoff_m: float  # the mouth is "at the hook" from this far in front of the tip
+
+
+class EstimateMonitor(LeafSystem):
+    """Health of the estimate at the robot rate (module docstring).
+
+    .. pydrake_system::
+
+        name: EstimateMonitor
+        input_ports:
+        - t_hat
+        - spread
+        - ess
+        - camera_health
+        - x_now
+        - q_measured
+        output_ports:
+        - health
+
+    ``t_hat``, ``spread``, ``ess`` and ``camera_health`` are the estimator's outputs, ``x_now``
+    the predictor's current trolley state, ``q_measured`` (6) the robot's joints. ``health``
+    (7) = [healthy (1/0), reason code (`REASONS`), estimate age s, largest angle std deg, ESS
+    fraction, lowest camera score ratio, clearance mm (inf: hook not at the bore)].
+    """
+
+    def __init__(self, config: SafetyConfig, num_particles: int, num_cameras: int,
+                 period_s: float, p_WP: np.ndarray, control_plant: MultibodyPlant,
+                 tool_frame: str, hook: HookClearance) -> None:
+        super().__init__()
+        self._config, self._n, self._cameras = config, num_particles, num_cameras
+        self._period, self._p_WP, self._hook = period_s, np.asarray(p_WP, float), hook
+        self._plant = control_plant
+        self._plant_context = control_plant.CreateDefaultContext()
+        self._tool = control_plant.GetFrameByName(tool_frame)
+        for name, size in (("t_hat", 1), ("spread", 6), ("ess", 1),
+                           ("camera_health", 2 * num_cameras), ("x_now", 6),
+                           ("q_measured", 6)):
+            self.DeclareVectorInputPort(name, size)
+        # [running score level per camera (NaN: none yet), last image time per camera, t_hat
+        # of the last frame taken in, health (7)].
+        c = num_cameras
+        self._state = self.DeclareDiscreteState(
+            np.r_[np.full(c, np.nan), np.full(c, np.nan), np.nan, 0.0, _STALE, np.full(5, np.nan)])
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort("health", 7, self._calc_health,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _split(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        c = self._cameras
+        return s[:c], s[c:2 * c], float(s[2 * c]), s[2 * c + 1:]
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        level, last_image, t_seen, _ = self._split(context.get_discrete_state(0).value())
+        level, last_image = level.copy(), last_image.copy()
+        t = context.get_time()
+        t_hat = float(self.get_input_port(0).Eval(context)[0])
+        camera = self.get_input_port(3).Eval(context)
+        score, repeats = camera[:self._cameras], camera[self._cameras:]
+        new_frame = np.isfinite(t_hat) and not t_hat == t_seen
+        ratio = np.where(level > 0, score / np.where(level > 0, level, 1.0), np.nan)
+        if new_frame:
+            seen = np.isfinite(score)
+            last_image[seen] = t_hat
+        health = self._check(context, t, t_hat, ratio, repeats, last_image)
+        if new_frame and health[0]:
+            # The running level follows the healthy frames only, so a fault cannot become
+            # the new normal.
+            a = min(1.0, (t_hat - (t_seen if np.isfinite(t_seen) else t_hat) + 1e-3)
+                    / self._config.score_level_time_s)
+            seen = np.isfinite(score)
+            level[seen] = np.where(np.isnan(level[seen]), score[seen],
+                                   level[seen] + a * (score[seen] - level[seen]))
+        if new_frame:
+            t_seen = t_hat
+        discrete_state.set_value(0, np.r_[level, last_image, t_seen, health])
+
+    def _check(self, context: Context, t: float, t_hat: float, ratio: np.ndarray,
+               repeats: np.ndarray, last_image: np.ndarray) -> np.ndarray:
+        c = self._config
+        age = t - t_hat if np.isfinite(t_hat) else np.inf
+        spread = self.get_input_port(1).Eval(context)
+        std_deg = float(np.degrees(np.max(spread[:3]))) if np.all(np.isfinite(spread[:3])) \
+            else np.inf
+        ess = float(self.get_input_port(2).Eval(context)[0]) / self._n
+        lowest = float(np.nanmin(ratio)) if np.any(np.isfinite(ratio)) else np.nan
+        clearance = self._clearance_mm(context)
+        gap = np.max(t - np.where(np.isnan(last_image), -np.inf, last_image))
+        values = [age, std_deg, ess, lowest, clearance]
+        checks = [(age <= c.max_estimate_age_s, _STALE),
+                  (std_deg <= c.max_angle_std_deg, _SPREAD),
+                  (not ess < c.min_ess_fraction, _ESS),
+                  (gap <= c.max_camera_gap_s, _GAP),
+                  (np.all(repeats < c.max_repeated_frames), _REPEAT),
+                  (not lowest < c.min_score_ratio, _SCORE),
+                  (not clearance < c.min_clearance_mm, _CLEARANCE)]
+        failed = next((code for ok, code in checks if not ok), _OK)
+        return np.r_[float(failed == _OK), failed, values]
+
+    def _clearance_mm(self, context: Context) -> float:
+        """Bore wall to hook, mm, from the measured mouth in the model's trolley frame."""
+        h = self._hook
+        self._plant.SetPositions(self._plant_context, self.get_input_port(5).Eval(context))
+        p_WE = self._tool.CalcPoseInWorld(self._plant_context).translation()
+        phi = self.get_input_port(4).Eval(context)[:3]
+        p_BE = rotation_xyz(phi).T @ (p_WE - self._p_WP)
+        d = p_BE - h.q_B
+        axial = float(d @ h.z_B)
+        if axial < -0.5 * h.standoff_m or axial > h.length_m:
+            return np.inf  # the mouth is not at the hook
+        lateral = float(np.linalg.norm(d - axial * h.z_B))
+        return 1e3 * (h.bore_radius_m - h.hook_half_diagonal_m - lateral)
+
+    def _calc_health(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._split(context.get_discrete_state(0).value())[3])
+
+
+def describe(health: np.ndarray) -> str:
+    """A one-line account of a `health` vector, e.g. for an abort reason."""
+    code = int(health[1])
+    age, std_deg, ess, ratio, clearance = health[2:]
+    detail = {_STALE: f"estimate age {age:.3f} s", _SPREAD: f"angle std {std_deg:.3f} deg",
+              _ESS: f"ESS {100 * ess:.2f} % of the particles",
+              _SCORE: f"camera score ratio {ratio:.2f}",
+              _CLEARANCE: f"clearance {clearance:.2f} mm"}.get(code, "")
+    return REASONS[code] + (f" ({detail})" if detail else "")

@@ -1,0 +1,147 @@
+"""The health of the estimate: each check fails on its own fault and passes a healthy stream."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+
+from drake_swing.math.trolley import load_geometry
+from drake_swing.scenario import load_scenario
+from drake_swing.stations.ur5 import BORE_RADIUS_M, TOOL_FRAME, make_control_plant
+from drake_swing.systems.estimate_monitor import (
+    REASONS,
+    EstimateMonitor,
+    HookClearance,
+    SafetyConfig,
+    describe,
+)
+
+T = 0.008
+N = 1000
+
+
+class _Estimate(LeafSystem):
+    """A synthetic estimator stream: 35 Hz frames whose fields `faults(t)` may spoil."""
+
+    def __init__(self, faults):
+        super().__init__()
+        self._faults = faults
+        for name, size, fn in (("t_hat", 1, self._t_hat), ("spread", 6, self._spread),
+                               ("ess", 1, self._ess), ("camera_health", 4, self._cameras)):
+            self.DeclareVectorOutputPort(name, size, fn)
+
+    def _f(self, context):
+        return self._faults(context.get_time())
+
+    def _t_hat(self, context, output: BasicVector):
+        t = context.get_time()
+        stale = self._f(context).get("stale_since")
+        t = min(t, stale) if stale is not None else t
+        output.SetFromVector([np.floor(t * 35.0) / 35.0 - 0.025])
+
+    def _spread(self, context, output):
+        output.SetFromVector(np.radians([self._f(context).get("std_deg", 0.1)] * 3 + [1.0] * 3))
+
+    def _ess(self, context, output):
+        output.SetFromVector([self._f(context).get("ess", 0.3) * N])
+
+    def _cameras(self, context, output):
+        f = self._f(context)
+        # A frame-to-frame wobble, as real scores have.
+        score = 1000.0 * (1 + 0.02 * np.sin(context.get_time() * 35.0))
+        scores = [score * f.get("ratio_left", 1.0), np.nan if f.get("blackout") else score]
+        output.SetFromVector(np.r_[scores, [f.get("repeats", 0), 0]])
+
+
+def _run(faults, duration=3.0, config=None, q=None):
+    config = SafetyConfig() if config is None else config
+    scenario = load_scenario()
+    geometry = load_geometry()
+    plant = make_control_plant(scenario)
+    hook = geometry.hook(scenario.program.hook)
+    clearance = HookClearance(hook.q_B, (hook.p_B - hook.q_B) / hook.length, hook.length,
+                              BORE_RADIUS_M, geometry.bar_width / np.sqrt(2.0),
+                              scenario.program.standoff_m)
+    builder = DiagramBuilder()
+    dut = builder.AddNamedSystem("dut", EstimateMonitor(config, N, 2, T, scenario.trolley.p_WP,
+                                                        plant, TOOL_FRAME, clearance))
+    source = builder.AddSystem(_Estimate(faults))
+    for name in ("t_hat", "spread", "ess", "camera_health"):
+        builder.Connect(source.GetOutputPort(name), dut.GetInputPort(name))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = dut.GetMyContextFromRoot(simulator.get_mutable_context())
+    dut.GetInputPort("x_now").FixValue(context, np.zeros(6))  # the trolley at phi = 0
+    dut.GetInputPort("q_measured").FixValue(
+        context, np.radians(scenario.robot.home_q_deg) if q is None else q)
+    rows = []
+    for t in np.arange(T, duration, T):
+        simulator.AdvanceTo(t)
+        rows.append(np.r_[t, dut.GetOutputPort("health").Eval(context)])
+    return np.array(rows)
+
+
+def test_a_healthy_stream_stays_healthy():
+    rows = _run(lambda t: {})
+    assert np.all(rows[20:, 1] == 1.0), rows[~(rows[:, 1] == 1.0)][:3]
+    assert np.all(np.isinf(rows[20:, 7]))  # the tool is at home, not at the hook
+
+
+@pytest.mark.parametrize("fault, code", [
+    ({"stale_since": 1.0}, 1), ({"std_deg": 0.8}, 2), ({"ess": 0.001}, 3),
+    ({"blackout": True}, 4), ({"repeats": 3}, 5), ({"ratio_left": 0.3}, 6)])
+def test_each_fault_fails_its_check_within_its_threshold(fault, code):
+    rows = _run(lambda t: fault if t >= 1.0 else {})
+    before, after = rows[(rows[:, 0] > 0.3) & (rows[:, 0] < 1.0)], rows[rows[:, 0] >= 1.3]
+    assert np.all(before[:, 1] == 1.0)
+    assert np.all(after[:, 1] == 0.0) and np.all(after[:, 2] == code), REASONS[code]
+    first = rows[np.argmax((rows[:, 0] >= 1.0) & (rows[:, 1] == 0.0)), 0]
+    # Caught on the first update past its threshold (0.15 s for an age or a camera gap).
+    assert first - 1.0 <= 0.15 + 1.0 / 35.0 + T, first
+    assert REASONS[code] in describe(after[-1, 1:])
+
+
+def test_a_slowly_falling_score_is_judged_against_the_healthy_level():
+    # The running level only follows healthy frames, so a score that halves is still caught.
+    rows = _run(lambda t: {"ratio_left": 1.0 if t < 1.0 else max(0.3, 1.0 - (t - 1.0))})
+    assert rows[rows[:, 0] > 2.5, 2].tolist() == [6.0] * int((rows[:, 0] > 2.5).sum())
+
+
+def test_the_clearance_check_watches_the_tube_around_the_hook():
+    scenario = load_scenario()
+    geometry = load_geometry()
+    hook = geometry.hook(scenario.program.hook)
+    plant = make_control_plant(scenario)
+    from drake_swing.systems.trajectory_source import hook_poses
+
+    # The tube on the hook axis, half-way in: 11 - 5.66 mm of clearance; 3 mm off: 2.34 mm.
+    _, T2 = hook_poses(hook, scenario.program.standoff_m, 0.02)
+    from pydrake.multibody.inverse_kinematics import InverseKinematics
+    from pydrake.solvers import Solve
+
+    results = []
+    for offset_mm in (0.0, 3.0):
+        X_WE = T2.translation() + np.asarray(scenario.trolley.p_WP)
+        X_WE = X_WE + np.array([offset_mm * 1e-3, 0.0, 0.0])
+        ik = InverseKinematics(plant)
+        ik.AddPositionConstraint(plant.GetFrameByName(TOOL_FRAME), np.zeros(3),
+                                 plant.world_frame(), X_WE - 1e-5, X_WE + 1e-5)
+        prog = ik.get_mutable_prog()
+        prog.SetInitialGuess(ik.q(), np.radians(scenario.robot.home_q_deg))
+        result = Solve(prog)
+        assert result.is_success()
+        rows = _run(lambda t: {}, duration=0.5, q=result.GetSolution(ik.q()))
+        results.append(rows[-1, 7])
+    half_diagonal = 1e3 * geometry.bar_width / np.sqrt(2.0)
+    assert results[0] == pytest.approx(11.0 - half_diagonal, abs=0.05)
+    assert results[1] == pytest.approx(11.0 - half_diagonal - 3.0, abs=0.05)
+    rows = _run(lambda t: {}, duration=0.5, q=result.GetSolution(ik.q()),
+                config=SafetyConfig(min_clearance_mm=3.0))
+    assert rows[-1, 1] == 0.0 and rows[-1, 2] == 7
+
+
+def test_bad_configuration_names_the_field():
+    with pytest.raises(ValueError, match="min_score_ratio"):
+        SafetyConfig(min_score_ratio=1.5).validate()
+    with pytest.raises(ValueError, match="max_repeated_frames"):
+        SafetyConfig(max_repeated_frames=0).validate()

@@ -1,0 +1,82 @@
+"""Faults in the closed loop end `loaded` or `aborted`, never in contact, on short runs.
+
+The paper's moving experiment on 256 x 192 images with a short program (tracking from 3 s,
+approach 3 s, insertion 6-9 s, hold 1 s, unload 10-13 s). Small images track a few millimetres
+worse than the paper's, so the clearance margin of the health check is 1 mm here.
+"""
+
+import numpy as np
+import pytest
+
+from drake_swing.apps.simulate import EXPERIMENTS, run_experiment
+from drake_swing.scenario import load_scenario
+from drake_swing.systems.command_limits import CommandLimits
+from drake_swing.testing.support import small_cameras
+
+pytestmark = pytest.mark.slow  # closed-loop runs
+
+SHORT = small_cameras(256, 192) + """
+estimator: {cutoff_s: 3.0, num_particles: 500}
+program: {start_s: 3.0, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}
+safety: {min_clearance_mm: 1.0}
+"""
+FAULTS = {
+    "blackout_during_insertion":
+        "camera_faults: [{camera: all, start_s: 7.0, duration_s: 2.0, kind: blackout}]",
+    "one_camera_frozen_2s":
+        "camera_faults: [{camera: camera_left, start_s: 5.0, duration_s: 2.0, kind: freeze}]",
+    "no_images_before_the_go":
+        "camera_faults: [{camera: all, start_s: 0.0, duration_s: 20.0, kind: blackout}]\n"
+        "safety: {min_clearance_mm: 1.0, go_timeout_s: 2.0}",
+}
+
+
+@pytest.fixture(scope="module", params=sorted(FAULTS))
+def faulty_run(request):
+    scenario = load_scenario(EXPERIMENTS["moving"], SHORT + FAULTS[request.param])
+    metrics, log = run_experiment("moving", scenario, None, progress=False,
+                                  record_meshcat=False)
+    return request.param, metrics, log
+
+
+def test_a_fault_never_ends_in_contact_or_a_refused_command(faulty_run):
+    name, m, log = faulty_run
+    print(f"{name}: {m.outcome} at {m.abort_time_s} s ({m.abort_reason}); retreat clearance "
+          f"{m.retreat_clearance_mm} mm")
+    assert not m.contact
+    assert m.outcome in ("loaded", "aborted")
+    assert "protective stop" not in m.abort_reason  # no command the UR5 would refuse
+
+
+def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
+    name, m, log = faulty_run
+    health = log["health"]
+    if name == "blackout_during_insertion":
+        assert m.outcome == "aborted" and "no image" in m.abort_reason
+        # The health fails 0.15 s into the blackout; the program turns on the next update.
+        failed = log["t"][np.argmax((log["t"] >= 7.0) & (health[:, 0] == 0.0))]
+        assert m.abort_time_s - failed <= 1.0 / 35.0
+        assert m.abort_time_s - 7.0 <= 0.15 + 2 * 0.008 + 1e-9
+        # Out of the hook along its axis: the tube clears every bar by at least 3 mm.
+        assert m.retreat_clearance_mm is not None and m.retreat_clearance_mm >= 3.0
+    elif name == "one_camera_frozen_2s":
+        assert m.outcome == "aborted" and "repeats its image" in m.abort_reason
+        assert 5.0 < m.abort_time_s < 5.0 + 3.0 / 35.0 + 0.01  # two repeats, then the update
+    else:
+        assert m.outcome == "aborted" and m.abort_reason.startswith("no go")
+        assert 5.0 <= m.abort_time_s <= 5.0 + 0.016
+        # The robot never left home: no step 4, no retreat.
+        assert not log["step4"].any() and m.retreat_clearance_mm is None
+
+
+def test_the_simulated_controller_checks_what_the_live_driver_checks():
+    """The same run with a controller that accepts only 5 rad/s^2: a protective stop, named."""
+    from drake_swing.stations.loading_station import simulated_station
+
+    scenario = load_scenario(EXPERIMENTS["moving"], SHORT)
+    world, station, simulator = simulated_station(scenario)
+    servo = world.servo
+    servo._limits = CommandLimits(acceleration_limit_rad_s2=(5.0,) * 6)  # a stricter robot
+    simulator.AdvanceTo(5.0)
+    reason = servo.stop_reason(servo.GetMyContextFromRoot(simulator.get_context()))
+    assert reason is not None and "acceleration limit" in reason
