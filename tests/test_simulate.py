@@ -45,7 +45,10 @@ def test_outputs_exist_and_agree(tiny_run):
         assert step4.any()
         error = np.linalg.norm(log["p_BE"][step4] - log["p_BE_desired"][step4], axis=1) * 1e3
         assert m["ee_error_mm"]["max"] == pytest.approx(error.max(), abs=1e-3)
-        assert m["loading_ok"] == (m["ee_error_mm"]["max"] < 6.0 and not m["contact"])
+        assert m["loading_ok"] == (m["ee_error_mm"]["max"] < 6.0 and not m["contact"]
+                                   and not m["abort_reason"])
+        assert m["outcome"] == ("contact" if m["contact"] else "aborted" if m["abort_reason"]
+                                else "loaded" if m["loading_ok"] else "missed")
         assert m["frames"]["processed"] == len(log["t_frame"])
         assert len(log["t"]) == len(log["phi_true"]) == len(log["p_BE"])
         at_cutoff = log["theta_hat"][log["t_frame"] <= 2.0][-1]  # cutoff_s of TINY

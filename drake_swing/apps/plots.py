@@ -72,7 +72,7 @@ def _figure8(name: str, log: dict, metrics: dict, scenario: Scenario, output: Pa
     ax.set_ylabel("tool error in B [mm]")
     ax.set_xlabel("t [s]")
     ax.grid(True, alpha=0.3)
-    fig.suptitle(f"{name}: loading_ok={metrics['loading_ok']}, "
+    fig.suptitle(f"{name}: {metrics['outcome']}, "
                  f"max error {metrics['ee_error_mm']['max']:.2f} mm (Figure 8)")
     path = output / f"{name}_fig8.png"
     fig.tight_layout()

@@ -1,9 +1,8 @@
 """Camera calibration from chessboard images: intrinsics and the poses of fixed cameras.
 
 Paper 5.1: a chessboard on the robot's end effector, 26 pictures per camera, intrinsics by
-OpenCV, camera poses by Park and Martin's AX = XB method. `run()` (`drake-swing calibrate`) does
-both from a directory of images and robot poses and writes a camera file; `cameras_from_file()`
-turns that file into the `PinholeCamera` calibration the estimator takes.
+OpenCV, camera poses by Park and Martin's AX = XB method. `calibrate_to_file()` (`drake-swing
+calibrate`) does both from a directory of images and robot poses and writes a camera file.
 
 The maths
 ---------
@@ -80,21 +79,8 @@ Input directory
 
 Camera file
 -----------
-Written by `run`, read by `load_camera_file` / `cameras_from_file`, YAML:
-
-    cameras:
-    - name: camera_left
-      width: 1024
-      height: 768
-      focal_px: [fx, fy]
-      principal_point_px: [cx, cy]      # OpenCV's convention: pixel centres at integers
-      distortion: [k1, k2, p1, p2, k3]  # optional, default zeros
-      p_WC: [x, y, z]                   # optical centre in W, m
-      R_WC: [[...], [...], [...]]       # or rpy_WC_deg: [r, p, y] (Drake's RollPitchYaw)
-      diagnostics: {...}                # optional, ignored when read
-
-A scenario uses it through `cameras_from_file(path, scenario)`, which returns the cameras in
-`scenario.cameras` order for the estimator, in place of the ideal `station.camera_model`s.
+`calibrate_to_file` writes the camera file of drake_swing.calibration.camera_file (its docstring
+has the format), which the estimator reads through `estimator.camera_file`.
 
 Every problem with the inputs raises ValueError naming the file and field and the fix.
 """
