@@ -1,5 +1,15 @@
-"""Fixtures shared by the hardware-path tests (the project's UR controller emulator)."""
+"""Fixtures shared by the hardware-path tests (the project's UR controller emulator).
 
+DRAKE_SWING_BUSY_CORES=N keeps N cores busy with a plain spin loop in other processes for the
+whole session (each bounded to an hour, so it stops by itself), to test that the live path
+keeps real time on a loaded machine (README "Failing safe"):
+
+    DRAKE_SWING_BUSY_CORES=1 .venv/bin/python -m pytest tests/test_run.py tests/test_ur_driver.py
+"""
+
+import os
+import subprocess
+import sys
 from collections.abc import Iterator
 
 import pytest
@@ -8,11 +18,31 @@ from drake_swing.testing.support import HOME, HOST
 from drake_swing.testing.ur_emulator import DEFAULT_VERSION
 from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
 
+# A controller is a real-time machine of its own; on a busy test machine its emulator asks for
+# SCHED_FIFO above the client (80) and the control loop (70), where the OS permits.
+EMULATOR_RT_PRIORITY = 90
+_SPIN = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def busy_cores() -> Iterator[int]:
+    """N spinning processes (DRAKE_SWING_BUSY_CORES, default 0) for the whole session."""
+    n = int(os.environ.get("DRAKE_SWING_BUSY_CORES", "0") or 0)
+    spinners = [subprocess.Popen([sys.executable, "-c", _SPIN.format(seconds=3600)])
+                for _ in range(n)]
+    try:
+        yield n
+    finally:
+        for p in spinners:
+            p.kill()
+            p.wait()
+
 
 @pytest.fixture(scope="module")
 def emulator() -> Iterator[UrEmulatorProcess]:
     """One emulator per test module on the default ports (modules never run concurrently)."""
-    with UrEmulatorProcess(host=HOST, q_initial=tuple(HOME)) as emu:
+    with UrEmulatorProcess(host=HOST, q_initial=tuple(HOME), rt_priority=EMULATOR_RT_PRIORITY
+                           ) as emu:
         yield emu
 
 
@@ -21,6 +51,7 @@ def emu(emulator: UrEmulatorProcess) -> Iterator[UrEmulatorProcess]:
     """The module's emulator, reset to a healthy controller at the home pose."""
     emulator.resume_listening()
     emulator.clear_protective_stop()
+    emulator.clear_emergency_stop()
     emulator.freeze_clock(False)
     emulator.set_controller_version(*DEFAULT_VERSION)
     emulator.call("set_q", tuple(HOME))

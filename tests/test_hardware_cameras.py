@@ -22,6 +22,7 @@ from drake_swing.hardware.cameras import (
 from drake_swing.scenario import load_scenario
 from drake_swing.stations.hardware_world import build_hardware_world, parse_camera_spec
 from drake_swing.stations.simulated_world import build_world
+from drake_swing.systems.camera_source import CameraFrame
 from drake_swing.testing.support import small_cameras
 
 SMALL = small_cameras(128, 96) + "camera_timing: {drop_probability: 0.1}\n"
@@ -153,6 +154,18 @@ def _other_size(target: Path, manifest: dict) -> None:
     manifest["image_sizes"] = [[64, 48], [64, 48]]
 
 
+def _acquired_out_of_order(target: Path, manifest: dict) -> None:
+    manifest["frames"][6]["t_acquired"] = manifest["frames"][5]["t_acquired"]
+
+
+def _repeated_seq(target: Path, manifest: dict) -> None:
+    manifest["frames"][4]["seq"] = manifest["frames"][3]["seq"]
+
+
+def _bad_sizes(target: Path, manifest: dict) -> None:
+    manifest["image_sizes"] = [[128]]
+
+
 @pytest.mark.parametrize("edit, message", [
     (_drop_manifest, "has no manifest.json: replay a directory written by FrameRecorder"),
     (_bad_json, "manifest.json is not valid JSON"),
@@ -162,12 +175,58 @@ def _other_size(target: Path, manifest: dict) -> None:
     (_out_of_order, r"frames\[5\]: t_delivered .* is before the previous frame's"),
     (_lacks_times, r"frames\[2\] lacks t_acquired"),
     (_other_size, "camera_left was recorded at 64x48 but the scenario's calibration is 128x96"),
+    (_acquired_out_of_order, r"frames\[6\]: t_acquired .* is not after the previous frame's"),
+    (_repeated_seq, r"frames\[4\].seq \d+ is not after the previous frame's \d+"),
+    (_bad_sizes, r"'image_sizes' must list \[width, height\] .* for each of the 2 cameras"),
 ], ids=["no-manifest", "bad-json", "format", "names", "missing-image", "order", "fields",
-        "size"])
+        "size", "acquired-order", "repeated-seq", "bad-sizes"])
 def test_malformed_recording_says_what_to_fix(recording, tmp_path, edit, message) -> None:
     target = _corrupt(recording[0], tmp_path, edit)
     with pytest.raises(RecordingError, match=message):
         ReplayCameraSource(target, NAMES, TICK, SIZES)
+
+
+def _cut_short(directory: Path, tmp_path: Path, frames: int, torn: bool) -> Path:
+    """The recording as a crash after `frames` saved frames would leave it: the start
+    manifest (complete false), the index up to there, maybe half a line more."""
+    target = tmp_path / "crashed"
+    shutil.copytree(directory, target)
+    manifest = json.loads((target / "manifest.json").read_text())
+    lines = (target / "frames.jsonl").read_text().splitlines(keepends=True)
+    assert len(lines) == len(manifest["frames"])  # the index has every frame, in order
+    text = "".join(lines[:frames]) + (lines[frames][:17] if torn else "")
+    (target / "frames.jsonl").write_text(text)
+    manifest.update(complete=False, frames=[])
+    (target / "manifest.json").write_text(json.dumps(manifest))
+    (target / "robot_states.npz").unlink()
+    return target
+
+
+@pytest.mark.parametrize("torn", [False, True], ids=["whole-lines", "torn-last-line"])
+def test_recording_cut_short_replays_up_to_the_crash(recording, tmp_path, torn) -> None:
+    directory, recorded = recording
+    target = _cut_short(directory, tmp_path, 9, torn)
+    replayed = replay(target, 0.6)
+    assert [f[1:4] for f in replayed] == [f[1:4] for f in recorded[:9]]
+
+
+def test_recorder_writes_a_start_manifest_and_the_index_as_it_goes(tmp_path) -> None:
+    recorder = FrameRecorder(tmp_path, ["a"], TICK, 0.008)
+    context = recorder.CreateDefaultContext()
+    recorder.get_input_port(1).FixValue(context, np.zeros(6))
+    image = np.zeros((16, 16), np.uint8)
+    for seq in range(3):
+        frame = CameraFrame(seq, 0.01 * seq, 0.01 * seq + 0.005, ("a",), (image,))
+        recorder.get_input_port(0).FixValue(context, frame)
+        recorder._record_frame(context)  # what its periodic publish event runs
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["complete"] is False and manifest["frames"] == []
+    assert manifest["image_sizes"] == [[16, 16]]
+    recorder.close()
+    lines = (tmp_path / "frames.jsonl").read_text().splitlines()
+    assert [json.loads(line)["seq"] for line in lines] == [0, 1, 2]
+    final = json.loads((tmp_path / "manifest.json").read_text())
+    assert final["complete"] is True and [f["seq"] for f in final["frames"]] == [0, 1, 2]
 
 
 def test_missing_replay_directory_is_named(tmp_path) -> None:

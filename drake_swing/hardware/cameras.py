@@ -17,12 +17,18 @@ one frame when their stamps are within `max_skew_s`; a camera that has nothing t
 rate, as a live camera would deliver it. captured counts grabs of the busiest camera.
 
 `FrameRecorder` writes a run to a directory: ``frames/<seq>_<camera>.png`` (lossless grey),
-``robot_states.npz`` (t, q_measured at the robot rate) and ``manifest.json``::
+``robot_states.npz`` (t, q_measured at the robot rate), ``frames.jsonl`` (one frame object a
+line, appended once its images are saved) and ``manifest.json``::
 
     {"format": "drake-swing recording", "version": 1, "camera_names": [...],
-     "image_sizes": [[w, h], ...], "robot_states": "robot_states.npz",
+     "image_sizes": [[w, h] | null, ...], "robot_states": "robot_states.npz",
+     "frames_index": "frames.jsonl", "complete": true,
      "frames": [{"seq", "t_acquired", "t_delivered", "images": [path | null, ...],
                  "q_measured": [6 floats]}, ...]}
+
+The manifest is first written at the first frame with ``"complete": false`` and no frames;
+a recording cut short (crash, SIGKILL, power) is read from frames.jsonl, up to its last whole
+line. Frames must have increasing seq and increasing acquisition and delivery times.
 
 `ReplayCameraSource` delivers such a recording: each frame at its recorded t_delivered (to the
 polling tick), with its recorded seq and times, so replaying is deterministic; a directory or
@@ -35,6 +41,7 @@ system sees is in the Context.
 
 import json
 import math
+import os
 import queue
 import re
 import threading
@@ -53,6 +60,7 @@ from drake_swing.systems.context_value import ContextValue
 RECORDING_FORMAT = "drake-swing recording"
 RECORDING_VERSION = 1
 MANIFEST = "manifest.json"
+FRAMES_INDEX = "frames.jsonl"  # one frame per line, appended as the frames are saved
 ROBOT_STATES = "robot_states.npz"
 
 
@@ -318,9 +326,12 @@ class FrameRecorder(LeafSystem):
         - q_measured
 
     Frames are looked for every `frame_poll_s` (the camera source's tick, so none is missed)
-    and written by a background thread; q_measured is logged every `robot_period_s`. `close()`
-    waits for the writer and writes robot_states.npz and manifest.json. The rows and the writer
-    live on the recorder: use one recorder per run.
+    and written by a background thread; q_measured is logged every `robot_period_s`.
+    Replayable up to a crash: at the first frame manifest.json is written with
+    ``"complete": false`` and ``"frames_index": "frames.jsonl"``, and the writer appends a
+    frame's line to frames.jsonl (flushed) only after its images are on disk. `close()` waits
+    for the writer and writes robot_states.npz and the complete manifest (frames inline). The
+    rows and the writer live on the recorder: use one recorder per run.
     """
 
     def __init__(self, directory: Path, camera_names: list[str], frame_poll_s: float,
@@ -337,44 +348,70 @@ class FrameRecorder(LeafSystem):
         self._robot_t: list[float] = []
         self._robot_q: list[np.ndarray] = []
         self._last_seq: int | None = None
-        self._queue: queue.Queue[tuple[Path, np.ndarray] | None] = queue.Queue()
+        self._queue: queue.Queue[tuple[dict, list[tuple[Path, np.ndarray]]] | None] = \
+            queue.Queue()
         self._writer: threading.Thread | None = None
         self._error: Exception | None = None
         self._closed = False
 
-    def _write_images(self) -> None:
-        while (item := self._queue.get()) is not None:
-            path, image = item
-            try:
-                if not cv2.imwrite(str(path), image):
-                    raise OSError(f"cv2.imwrite failed for {path}")
-            except Exception as e:  # reported by close()
-                self._error = e
+    def _manifest(self, complete: bool) -> dict:
+        manifest = {"format": RECORDING_FORMAT, "version": RECORDING_VERSION,
+                    "camera_names": list(self._names), "image_sizes": self._sizes,
+                    "robot_states": ROBOT_STATES, "frames_index": FRAMES_INDEX,
+                    "complete": complete}
+        manifest["frames"] = self._frames if complete else []
+        return manifest
+
+    def _start(self) -> None:
+        (self.directory / "frames").mkdir(parents=True, exist_ok=True)
+        _replace_json(self.directory / MANIFEST, self._manifest(complete=False))
+        self._writer = threading.Thread(target=self._write, name="frame-recorder",
+                                        daemon=True)
+        self._writer.start()
+
+    def _write(self) -> None:
+        # Compressing PNGs is no control-loop work: back to normal scheduling if the run
+        # gave its threads real-time priority (drake_swing.apps.run).
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
+        with open(self.directory / FRAMES_INDEX, "a") as index:
+            while (item := self._queue.get()) is not None:
+                row, images = item
+                try:
+                    for path, image in images:
+                        if not cv2.imwrite(str(path), image):
+                            raise OSError(f"cv2.imwrite failed for {path}")
+                    index.write(json.dumps(row) + "\n")
+                    index.flush()
+                except Exception as e:  # reported by close()
+                    self._error = self._error or e
 
     def _record_frame(self, context: Context) -> None:
         frame: CameraFrame | None = self.get_input_port(0).Eval(context)
-        if frame is None or frame.seq == self._last_seq:
+        if frame is None or frame.seq == self._last_seq or self._closed:
             return
-        if self._writer is None:
-            (self.directory / "frames").mkdir(parents=True, exist_ok=True)
-            self._writer = threading.Thread(target=self._write_images, name="frame-recorder",
-                                            daemon=True)
-            self._writer.start()
         self._last_seq = frame.seq
         paths: list[str | None] = []
+        images: list[tuple[Path, np.ndarray]] = []
         for i, (name, image) in enumerate(zip(self._names, frame.images, strict=True)):
             if image is None:
                 paths.append(None)
                 continue
             relative = f"frames/{frame.seq:06d}_{name}.png"
-            self._queue.put((self.directory / relative, image))
+            images.append((self.directory / relative, image))
             self._sizes[i] = [int(image.shape[1]), int(image.shape[0])]
             paths.append(relative)
         q = self.get_input_port(1).Eval(context) if self.get_input_port(1).HasValue(context) \
             else np.full(6, np.nan)
-        self._frames.append({"seq": int(frame.seq), "t_acquired": float(frame.t_acquired),
-                             "t_delivered": float(frame.t_delivered), "images": paths,
-                             "q_measured": [float(v) for v in q]})
+        row = {"seq": int(frame.seq), "t_acquired": float(frame.t_acquired),
+               "t_delivered": float(frame.t_delivered), "images": paths,
+               "q_measured": [float(v) for v in q]}
+        self._frames.append(row)
+        if self._writer is None:
+            self._start()  # after the sizes of the first frame are known
+        self._queue.put((row, images))
 
     def _record_robot(self, context: Context) -> None:
         if self.get_input_port(1).HasValue(context):
@@ -382,7 +419,7 @@ class FrameRecorder(LeafSystem):
             self._robot_q.append(np.array(self.get_input_port(1).Eval(context)))
 
     def close(self) -> Path:
-        """Finishes the images and writes the manifest; returns the manifest's path."""
+        """Finishes the images and writes the complete manifest; returns the manifest's path."""
         path = self.directory / MANIFEST
         if self._closed:
             return path
@@ -395,11 +432,15 @@ class FrameRecorder(LeafSystem):
         self.directory.mkdir(parents=True, exist_ok=True)
         np.savez(self.directory / ROBOT_STATES, t=np.array(self._robot_t),
                  q=np.array(self._robot_q).reshape(-1, 6))
-        manifest = {"format": RECORDING_FORMAT, "version": RECORDING_VERSION,
-                    "camera_names": list(self._names), "image_sizes": self._sizes,
-                    "robot_states": ROBOT_STATES, "frames": self._frames}
-        path.write_text(json.dumps(manifest, indent=1))
+        _replace_json(path, self._manifest(complete=True))
         return path
+
+
+def _replace_json(path: Path, document: dict) -> None:
+    """Writes through a temporary file and a rename, so a crash never leaves half a file."""
+    temporary = path.with_name(f".{path.name}.partial")
+    temporary.write_text(json.dumps(document, indent=1))
+    os.replace(temporary, path)
 
 
 # ---------------------------------------------------------------------------- replay
@@ -445,17 +486,27 @@ def load_recording(directory: Path, camera_names: list[str],
                              f"cameras {list(camera_names)!r}: replay with the scenario the "
                              f"recording was made with")
     sizes = manifest.get("image_sizes")
-    if image_sizes is not None and isinstance(sizes, list) and len(sizes) == len(names):
+    if not (isinstance(sizes, list) and len(sizes) == len(names) and all(
+            size is None or (isinstance(size, list) and len(size) == 2 and all(
+                isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size))
+            for size in sizes)):
+        raise RecordingError(f"{path}: 'image_sizes' must list [width, height] (positive "
+                             f"integers) or null for each of the {len(names)} cameras, got "
+                             f"{sizes!r}: re-record, or fix it from the PNG sizes")
+    if image_sizes is not None:
         for name, recorded, expected in zip(names, sizes, image_sizes, strict=True):
             if recorded is not None and list(recorded) != list(expected):
                 raise RecordingError(f"{path}: {name} was recorded at {recorded[0]}x"
                                      f"{recorded[1]} but the scenario's calibration is "
                                      f"{expected[0]}x{expected[1]}")
     rows = manifest.get("frames")
+    if manifest.get("complete") is False and isinstance(manifest.get("frames_index"), str):
+        rows = _read_index(directory, manifest["frames_index"])  # cut short: the index
     if not isinstance(rows, list):
         raise RecordingError(f"{path}: 'frames' must be a list of frames")
     frames: list[RecordedFrame] = []
-    last_delivered = -math.inf
+    last_delivered = last_acquired = -math.inf
+    last_seq: int | None = None
     for k, row in enumerate(rows):
         where = f"{path}: frames[{k}]"
         if not isinstance(row, dict):
@@ -472,6 +523,11 @@ def load_recording(directory: Path, camera_names: list[str],
             raise RecordingError(f"{where}: t_delivered {t_delivered} is before the previous "
                                  f"frame's {last_delivered}; frames must be in delivery order")
         last_delivered = t_delivered
+        if not t_acquired > last_acquired:
+            raise RecordingError(f"{where}: t_acquired {t_acquired} is not after the previous "
+                                 f"frame's {last_acquired}; acquisition stamps must increase "
+                                 f"(remove or re-stamp the frame)")
+        last_acquired = t_acquired
         images = row["images"]
         if not isinstance(images, list) or len(images) != len(names):
             raise RecordingError(f"{where}.images must list one file (or null) per camera "
@@ -489,8 +545,36 @@ def load_recording(directory: Path, camera_names: list[str],
             files.append(file)
         if isinstance(row["seq"], bool) or not isinstance(row["seq"], int):
             raise RecordingError(f"{where}.seq must be an integer")
+        if last_seq is not None and row["seq"] <= last_seq:
+            raise RecordingError(f"{where}.seq {row['seq']} is not after the previous frame's "
+                                 f"{last_seq}: each frame needs a new, increasing seq (the "
+                                 f"estimator skips repeated ones)")
+        last_seq = row["seq"]
         frames.append(RecordedFrame(row["seq"], t_acquired, t_delivered, tuple(files)))
     return frames
+
+
+def _read_index(directory: Path, name: str) -> list:
+    """The frames of an index file; a last line cut short by a crash is left out."""
+    index = directory / name
+    if not index.is_file():
+        return []  # the run ended before its first frame was saved
+    try:
+        lines = index.read_text().split("\n")
+    except UnicodeDecodeError as e:
+        raise RecordingError(f"{index} is not UTF-8 text ({e}): re-record") from e
+    rows = []
+    for k, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            if k == len(lines) - 1:  # no newline after it: the write was cut short
+                break
+            raise RecordingError(f"{index}: line {k + 1} is not valid JSON ({e}): remove "
+                                 f"that line") from e
+    return rows
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,10 @@ An unreachable controller fails in about a second with a message naming the addr
 ur_rtde is involved (its own error for an old controller lists missing RTDE variables).
 """
 
+import logging
 import os
 import pickle
+import signal
 import socket
 import struct
 import subprocess
@@ -40,6 +42,8 @@ from pathlib import Path
 from typing import Any
 
 from drake_swing.hardware import rtde_protocol as rtde
+
+LOG = logging.getLogger(__name__)
 
 RTDE_PORT = 30004  # ur_rtde 1.6.5 always connects to these two
 DASHBOARD_PORT = 29999
@@ -174,19 +178,26 @@ class _Server:
             runtime_state=int(r.getRuntimeState()),
             program_running=bool(status & _PROGRAM_RUNNING_BIT))
 
-    def connect(self, host: str, frequency: float, watchdog_hz: float) -> RobotState:
+    def connect(self, host: str, frequency: float, watchdog_hz: float, rt_priority: int = 0
+                ) -> tuple[RobotState, str]:
+        """Connects; returns the first state and how this process is scheduled."""
         import rtde_control
         import rtde_receive
 
+        scheduling = set_realtime_priority(rt_priority)
+        # ur_rtde's own threads get SCHED_FIFO at rt_priority only when the OS permits it.
+        threads_priority = rt_priority if scheduling.startswith("SCHED_FIFO") else 0
         try:
-            self.receive = rtde_receive.RTDEReceiveInterface(host, frequency,
-                                                             list(RECEIVE_VARIABLES))
-            self.control = rtde_control.RTDEControlInterface(host, frequency)
+            self.receive = rtde_receive.RTDEReceiveInterface(
+                host, frequency, list(RECEIVE_VARIABLES), False, False, threads_priority)
+            self.control = rtde_control.RTDEControlInterface(
+                host, frequency, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT, 50002,
+                threads_priority)
         except RuntimeError as e:
             raise UrConnectionError(f"ur_rtde could not connect to {host}: {e}") from e
         if watchdog_hz > 0 and not self.control.setWatchdog(watchdog_hz):
             raise UrConnectionError(f"the controller at {host} refused setWatchdog({watchdog_hz})")
-        return self.read()
+        return self.read(), scheduling
 
     def cycle(self, q: list[float] | None, servo: ServoParameters) -> RobotState:
         state = self.read()
@@ -236,8 +247,47 @@ class _Server:
         self.control.stopScript()
 
 
+def _threads(all_threads: bool) -> list[int]:
+    if all_threads and Path("/proc/self/task").is_dir():
+        return [int(tid) for tid in os.listdir("/proc/self/task")]
+    return [0]  # Linux: the calling thread
+
+
+def set_realtime_priority(priority: int, all_threads: bool = False) -> str:
+    """SCHED_FIFO at `priority` for the calling thread (or every thread of the process: the
+    numba workers of a filter step must not wait behind a busy core) where the OS permits it
+    (Linux, root or CAP_SYS_NICE), else nice -10 if permitted; returns what was set.
+
+    Never raises: a machine without real-time rights still runs, the reason is logged."""
+    if priority <= 0:
+        return "normal scheduling (real-time priority not requested)"
+    threads = _threads(all_threads)
+    try:
+        for tid in threads:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                pass  # a thread that ended meanwhile
+        return f"SCHED_FIFO priority {priority}"
+    except (AttributeError, OSError) as e:
+        reason = getattr(e, "strerror", None) or type(e).__name__
+    try:
+        for tid in threads:
+            os.setpriority(os.PRIO_PROCESS, tid, -10)  # Linux: per thread
+        how = "nice -10"
+    except (AttributeError, OSError):
+        how = "normal scheduling"
+    LOG.warning("real-time scheduling not permitted (%s): running at %s; see README "
+                "'Failing safe'", reason, how)
+    return f"{how} (SCHED_FIFO not permitted: {reason})"
+
+
 def _child_main(fd: int) -> None:
     os.dup2(2, 1)
+    # The parent decides when the robot stops: a terminal's Ctrl-C (SIGINT to the foreground
+    # process group) must not kill this process before the parent has sent servoStop. The
+    # child also runs in its own session (UrClient.start); this covers a signal to the session.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = Connection(fd)
     server = _Server()
     handlers = {"connect": server.connect, "cycle": server.cycle, "read": server.read,
@@ -282,6 +332,7 @@ class UrClient:
         self._conn: Connection | None = None
         self._seq = 0
         self.healthy = False  # the last request was answered in time by a live child
+        self.scheduling = ""  # the child's scheduling policy, set by connect
 
     @property
     def alive(self) -> bool:
@@ -303,7 +354,8 @@ class UrClient:
             self._process = subprocess.Popen(
                 [sys.executable, "-m", "drake_swing.hardware.ur_client_process",
                  str(child_sock.fileno())],
-                pass_fds=(child_sock.fileno(),), stdin=subprocess.DEVNULL, env=env)
+                pass_fds=(child_sock.fileno(),), stdin=subprocess.DEVNULL, env=env,
+                start_new_session=True)  # no terminal signal reaches it (_child_main)
         finally:
             child_sock.close()
         self._conn = Connection(parent_sock.detach())
@@ -346,9 +398,20 @@ class UrClient:
                f"killed by signal {-code}" if code < 0 else f"exit code {code}")
         return UrClientDiedError(f"the ur_rtde client process died during {op} ({how})")
 
-    def connect(self, frequency: float, watchdog_hz: float, timeout_s: float) -> RobotState:
+    def connect(self, frequency: float, watchdog_hz: float, timeout_s: float,
+                rt_priority: int = 0) -> RobotState:
+        """Connects the child's ur_rtde interfaces; `scheduling` says how the child runs."""
         self.start()
-        return self.request("connect", self.host, frequency, watchdog_hz, timeout_s=timeout_s)
+        state, self.scheduling = self.request("connect", self.host, frequency, watchdog_hz,
+                                              rt_priority, timeout_s=timeout_s)
+        return state
+
+    def kill(self) -> None:
+        """SIGKILL the child now (after a loss): no ur_rtde code runs in it any more, so its
+        own reconnect threads cannot re-upload the script or send anything."""
+        self.healthy = False
+        if self._process is not None and self._process.poll() is None:
+            self._process.kill()
 
     def close(self, graceful: bool, timeout_s: float = 2.0) -> None:
         process, conn = self._process, self._conn

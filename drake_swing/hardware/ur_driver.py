@@ -35,7 +35,9 @@ Stops. Any of the following stops the robot and is reported by name (``stop_caus
   script not running, robot mode not RUNNING, servoJ refused.
 
 On a stop the driver sends servoStop, but only while the link is known good (a limit or the
-watchdog); after a loss it sends nothing, since any ur_rtde call may block or reconnect. The
+watchdog); after a loss it sends nothing, since any ur_rtde call may block or reconnect, and
+it kills the client process in the cycle that detects the loss, so ur_rtde's own reconnect
+threads cannot re-upload the script either. The
 controller-side RTDE watchdog (`controller_watchdog_hz`, set at connect) stops the control
 script when commands stop arriving, which covers a lost link and a dead diagram. Then the
 driver holds: it sends nothing more. Raising vs holding: with `raise_on_stop` (default) the
@@ -129,6 +131,9 @@ class UrDriverConfig:
     connect_timeout_s: float = 15.0
     probe_timeout_s: float = 1.0
     controller_watchdog_hz: float = 4.0  # 0: none
+    # SCHED_FIFO priority of the ur_rtde client process and its threads where the OS permits
+    # (ur_rtde's rt_priority); 0: normal scheduling. See set_realtime_priority.
+    client_rt_priority: int = 80
     rtde_frequency_hz: float = -1.0  # ur_rtde default: the controller's rate
     # CB3 with PolyScope 3.10 or later: the servo model (delay, lag, 125 Hz) is a CB3's.
     supported_versions: tuple[tuple[int, int], tuple[int, int]] = ((3, 10), (3, 99))
@@ -383,7 +388,7 @@ class UrDriver(LeafSystem):
         self._finalizer = weakref.finalize(self, _close_client, client, True)
         try:
             return client.connect(c.rtde_frequency_hz, c.controller_watchdog_hz,
-                                  c.connect_timeout_s)
+                                  c.connect_timeout_s, c.client_rt_priority)
         except (UrClientTimeoutError, UrClientDiedError) as e:
             self.close(graceful=False)
             raise UrConnectionError(f"connecting to the UR controller at {self.robot_ip}: {e}"
@@ -403,6 +408,11 @@ class UrDriver(LeafSystem):
             self._finalizer = None
         if client is not None:
             client.close(graceful=graceful)
+
+    @property
+    def client_scheduling(self) -> str:
+        """How the ur_rtde client process is scheduled (set at connect), for the log."""
+        return self._client.scheduling if self._client is not None else ""
 
     @property
     def client_pid(self) -> int | None:
@@ -477,7 +487,9 @@ class UrDriver(LeafSystem):
     def _stop(self, s: _DriverState, t: float, kind: str, cause: str, send_servo_stop: bool
               ) -> _DriverState:
         if kind in ("link", "client") and self._client is not None:
-            self._client.healthy = False  # after a loss the client is only ever killed
+            # After a loss the client is killed in this cycle: ur_rtde would otherwise
+            # reconnect on its own (within ~50 ms) and re-upload its script.
+            self._client.kill()
         elif send_servo_stop and not self.servo_stop():
             cause += "; servoStop was not acknowledged"
         return replace(s, kind=kind, cause=cause, stopped_at=t)

@@ -29,9 +29,12 @@ the cycle period; `target_q` is the commanded goal.
 
 Fault injection (thread-safe): `drop_connections` (abortive close, RST by default, of every
 client socket; optionally the listeners close too, until `resume_listening`), `protective_stop`
-(safety mode PROTECTIVE_STOP, arm halts at once, program stops), `freeze_clock` (timestamp stops
+(safety mode PROTECTIVE_STOP, arm halts at once, program stops), `emergency_stop` (safety mode
+ROBOT_EMERGENCY_STOP, the same and robot mode POWER_OFF), `freeze_clock` (timestamp stops
 advancing while packages keep coming) and `set_controller_version` (what RTDE 'v' and the
-dashboard report, and which variables exist; the cycle rate stays `control_period`).
+dashboard report, and which variables exist; the cycle rate stays `control_period`). Each
+fault (or `mark_fault`) snapshots the command counts: `since_fault` tells what the client sent
+after it, e.g. how many servoJ got through.
 
 ur_rtde's bindings hold the GIL while waiting for the controller, so a client in the same
 interpreter as the emulator deadlocks: run one of them in another process (`UrEmulatorProcess`
@@ -431,6 +434,9 @@ class UrEmulator:
         # control-script command id -> times executed (realtime ones count once per cycle)
         self.command_counts: dict[int, int] = {}
         self.dashboard_log: list[str] = []  # dashboard commands received
+        self._fault_counts: dict[int, int] = {}  # command_counts when the last fault began
+        self._fault_programs = 0
+        self._fault_time = time.monotonic()
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -546,6 +552,8 @@ class UrEmulator:
         With `keep_listening` False the listeners close too, so reconnects are refused until
         `resume_listening()`. The running program keeps running, as on a real controller.
         """
+        with self._lock:
+            self._mark_fault()
         if not keep_listening:
             self._close_listeners()
         self._abort_all(reset=reset)
@@ -558,10 +566,50 @@ class UrEmulator:
     def protective_stop(self) -> None:
         """Enters PROTECTIVE_STOP: the arm halts at once and the program stops."""
         with self._lock:
+            self._mark_fault()
             self._safety_mode = SafetyMode.PROTECTIVE_STOP
             self._protective_stop_time = time.monotonic()
             self._halt()
             self._stop_program("protective stop")
+
+    def emergency_stop(self) -> None:
+        """An emergency stop (ROBOT_EMERGENCY_STOP): the arm halts at once, the program stops
+        and the robot powers off (robot mode POWER_OFF), as a pressed e-stop button does."""
+        with self._lock:
+            self._mark_fault()
+            self._safety_mode = SafetyMode.ROBOT_EMERGENCY_STOP
+            self._halt()
+            self._stop_program("emergency stop")
+            self._robot_mode = RobotMode.POWER_OFF
+
+    def clear_emergency_stop(self) -> None:
+        """Released e-stop, powered on and brakes released: NORMAL and RUNNING again."""
+        with self._lock:
+            if self._safety_mode in (SafetyMode.ROBOT_EMERGENCY_STOP,
+                                     SafetyMode.SYSTEM_EMERGENCY_STOP):
+                self._safety_mode = SafetyMode.NORMAL
+                self._robot_mode = RobotMode.RUNNING
+
+    def _mark_fault(self) -> None:
+        self._fault_counts = dict(self.command_counts)
+        self._fault_programs = len(self.programs_received)
+        self._fault_time = time.monotonic()
+
+    def mark_fault(self) -> None:
+        """Marks now as a fault (e.g. before a signal to the client) for `since_fault`."""
+        with self._lock:
+            self._mark_fault()
+
+    def since_fault(self) -> dict[str, object]:
+        """What the client did after the last fault injected (or `mark_fault`): command
+        counts since then by Command name, and the programs (scripts) uploaded since then."""
+        with self._lock:
+            counts = {Command(cmd).name: n - self._fault_counts.get(cmd, 0)
+                      for cmd, n in self.command_counts.items()
+                      if n != self._fault_counts.get(cmd, 0)}
+            return {"commands": counts,
+                    "programs": self.programs_received[self._fault_programs:],
+                    "seconds": time.monotonic() - self._fault_time}
 
     def clear_protective_stop(self) -> None:
         """Back to NORMAL safety mode without the dashboard's unlock delay."""
@@ -576,6 +624,8 @@ class UrEmulator:
         that still streams); otherwise the arm keeps moving and only `timestamp` is stuck.
         """
         with self._lock:
+            if frozen:
+                self._mark_fault()
             self._clock_frozen = bool(frozen)
             self._repeat_state = bool(frozen and repeat_state)
             self._frozen_snapshot = None

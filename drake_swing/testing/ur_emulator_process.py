@@ -8,6 +8,8 @@ this wrapper the code under test can use ur_rtde in-process while the emulator r
 
 import multiprocessing
 import multiprocessing.connection
+import os
+import signal
 from types import TracebackType
 from typing import Any
 
@@ -20,6 +22,14 @@ def _serve(conn: multiprocessing.connection.Connection, kwargs: dict[str, Any]) 
     """Child process: runs the emulator and executes (name, args, kwargs) requests."""
     from drake_swing.testing.ur_emulator import UrEmulator
 
+    rt_priority = kwargs.pop("rt_priority", 0)
+    if rt_priority > 0:
+        # A real controller runs on its own real-time machine; on a shared, busy test machine
+        # its emulator asks for SCHED_FIFO (threads started later inherit it), where permitted.
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+        except (AttributeError, OSError):
+            pass
     try:
         emulator = UrEmulator(**kwargs).start()
     except Exception as exc:  # report start failures (port in use, bad host) to the parent
@@ -104,6 +114,24 @@ class UrEmulatorProcess:
             if process.is_alive():
                 process.terminate()
                 process.join(timeout=2.0)
+
+    def kill(self) -> None:
+        """SIGKILL the emulator process (a controller that vanishes): its sockets close."""
+        if self._process is not None and self._process.pid is not None:
+            os.kill(self._process.pid, signal.SIGKILL)
+            self._process.join(timeout=5.0)
+        if self._conn is not None:
+            self._conn.close()
+        self._process = self._conn = None
+
+    def emergency_stop(self) -> None:
+        self.call("emergency_stop")
+
+    def clear_emergency_stop(self) -> None:
+        self.call("clear_emergency_stop")
+
+    def since_fault(self) -> dict[str, Any]:
+        return self.call("since_fault")
 
     def __enter__(self) -> "UrEmulatorProcess":
         return self.start()
