@@ -22,6 +22,7 @@ import typing
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 
+import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
@@ -157,6 +158,9 @@ def _check_yaml(node: object, schema: object, key: str) -> None:
     elif schema is float:
         if isinstance(node, bool) or not isinstance(node, int | float):
             raise ScenarioError(f"scenario key {where} must be a number, got {node!r}")
+        if not math.isfinite(node):
+            raise ScenarioError(f"scenario key {where} = {node!r}: must be a finite number "
+                                f"(YAML .inf and .nan are not values a station can use)")
     elif schema is int:
         if isinstance(node, bool) or not isinstance(node, int):
             raise ScenarioError(f"scenario key {where} must be an integer, got {node!r}")
@@ -170,9 +174,12 @@ def _check_yaml(node: object, schema: object, key: str) -> None:
 def _load_layer(label: str, text: str, defaults: Scenario) -> Scenario:
     try:
         raw = yaml.safe_load(text)
+        _check_yaml({} if raw is None else raw, Scenario, "")
     except yaml.YAMLError as e:
-        raise ScenarioError(f"{label}: not valid YAML: {e}") from e
-    _check_yaml({} if raw is None else raw, Scenario, "")
+        raise ScenarioError(f"{label}: not valid YAML: {' '.join(str(e).split())}") from e
+    except RecursionError as e:
+        raise ScenarioError(f"{label}: nested too deeply to be a scenario (`drake-swing "
+                            f"scenario` prints the expected tree)") from e
     try:
         return yaml_load_typed(schema=Scenario, data=text or "{}", defaults=defaults)
     except (RuntimeError, ValueError) as e:
@@ -187,10 +194,22 @@ def load_scenario(scenario_file: str | Path | list[str | Path] | None = None,
         list(scenario_file) if isinstance(scenario_file, list) else [scenario_file])
     for file in files:
         path = Path(file)
+        if path.is_dir():
+            raise ScenarioError(f"--scenario {path} is a directory: give a YAML scenario file")
         if not path.is_file():
             raise ScenarioError(f"--scenario {path}: no such file")
-        scenario = _load_layer(f"--scenario {path}", path.read_text(), scenario)
-    if scenario_text:
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise ScenarioError(f"--scenario {path} is not UTF-8 text (byte {e.start}): give a "
+                                f"YAML scenario file") from e
+        except OSError as e:
+            raise ScenarioError(f"--scenario {path} cannot be read ({e.strerror})") from e
+        scenario = _load_layer(f"--scenario {path}", text, scenario)
+    if scenario_text is not None:
+        if not scenario_text.strip():
+            raise ScenarioError("--scenario_text is empty: give YAML such as "
+                                "\"{random_seed: 3}\", or leave the option out")
         scenario = _load_layer("--scenario_text", scenario_text, scenario)
     validate(scenario)
     return scenario
@@ -294,6 +313,7 @@ def validate(s: Scenario) -> None:
            f"must name scenario cameras ({', '.join(names)})")
     _validate_control(s.control)
     _validate_program(s.program)
+    _validate_geometry(s)
 
 
 def _check_block(validate: typing.Callable[[], None], key: str) -> None:
@@ -362,3 +382,25 @@ def _validate_estimator(e: EstimatorConfig) -> None:
         _vector(err.rpy_error_deg, f"{k}camera_errors[{i}].rpy_error_deg", 3)
     _check(len(set(names)) == len(names), k + "camera_errors", names,
            "name each camera at most once")
+
+
+LOAD_MARGIN_M = 0.3  # how far beyond the trolley's bars a hung load may sit
+
+
+def _validate_geometry(s: Scenario) -> None:
+    """Keys that must fit the trolley model (models/trolley/trolley.yaml): the hook to load
+    and the load's position, within the bars' extent plus LOAD_MARGIN_M."""
+    from drake_swing.math.trolley import load_geometry
+
+    geometry = load_geometry()
+    hooks = [b.name for b in geometry.hooks]
+    _check(s.program.hook in hooks, "program.hook", s.program.hook,
+           f"must be one of the trolley's hooks: {', '.join(hooks)}")
+    if s.trolley.load is not None:
+        points = np.concatenate([[b.p_B, b.q_B] for b in geometry.bars])
+        low, high = points.min(0) - LOAD_MARGIN_M, points.max(0) + LOAD_MARGIN_M
+        p = np.asarray(s.trolley.load.p_BL, float)
+        box = ", ".join(f"{'xyz'[i]} in [{low[i]:.2f}, {high[i]:.2f}]" for i in range(3))
+        _check(bool(np.all((low <= p) & (p <= high))), "trolley.load.p_BL",
+               s.trolley.load.p_BL, f"must be on the trolley: {box} m in B (its bars plus "
+               f"{LOAD_MARGIN_M} m)")

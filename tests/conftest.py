@@ -16,11 +16,8 @@ import pytest
 
 from drake_swing.testing.support import HOME, HOST
 from drake_swing.testing.ur_emulator import DEFAULT_VERSION
-from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
+from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmulatorProcess
 
-# A controller is a real-time machine of its own; on a busy test machine its emulator asks for
-# SCHED_FIFO above the client (80) and the control loop (70), where the OS permits.
-EMULATOR_RT_PRIORITY = 90
 _SPIN = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
 
 

@@ -1,13 +1,35 @@
 """The `drake-swing` command line: argument parsing only; each command is the `main(args)` of
 the app module named for it (drake_swing.apps.simulate, .world, .run, .scenario, .diagram,
-.models, .calibrate)."""
+.models, .calibrate).
+
+Exit codes: 0 done, 1 the command failed (one line on stderr), 2 a bad argument, scenario or
+output location (one line naming it and the fix, before any work), 128 + N on signal N: 130
+for Ctrl-C (SIGINT), 143 for SIGTERM, 129 for SIGHUP, again one line and no traceback
+(`drake-swing run` stops the robot first, drake_swing.apps.run). `--output` is checked
+(created, writable) before the command starts (drake_swing.apps.output).
+"""
 
 import argparse
 import importlib
+import signal
 import sys
 from pathlib import Path
 
+from drake_swing.apps.output import OutputError, check_output_dir
 from drake_swing.scenario import ScenarioError
+
+# Commands whose --output is a directory they write into.
+_WRITES_OUTPUT_DIR = ("simulate", "world", "diagram", "run")
+
+
+class _Signalled(BaseException):  # noqa: N818  (like KeyboardInterrupt, for SIGTERM/SIGHUP)
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_signalled(signum: int, frame: object) -> None:
+    raise _Signalled(signum)
 
 
 def _add_scenario_args(parser: argparse.ArgumentParser) -> None:
@@ -89,11 +111,23 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
+    previous = {s: signal.signal(s, _raise_signalled) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
+        if args.command in _WRITES_OUTPUT_DIR and getattr(args, "output", None) is not None:
+            check_output_dir(args.output)
         return args.func(args)
-    except ScenarioError as e:
-        print(f"drake-swing: {e}", file=sys.stderr)
+    except (ScenarioError, OutputError) as e:
+        print(f"drake-swing {args.command}: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"drake-swing {args.command}: interrupted (SIGINT)", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except _Signalled as e:
+        print(f"drake-swing {args.command}: interrupted ({e})", file=sys.stderr)
+        return 128 + e.signum
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from pydrake.systems.framework import Diagram
 
+from drake_swing.apps.output import check_output_dir, replace_file
 from drake_swing.scenario import Scenario, load_scenario
 
 # Where Drake's Graphviz output uses a system id: `digraph _ID`, `clusterID...`, `clustersID...`,
@@ -56,16 +57,21 @@ def project_diagrams(scenario: Scenario) -> list[Diagram]:
 
 
 def write_diagrams(scenario: Scenario, output: Path) -> list[Path]:
-    """Writes `<name>.dot` (and `.svg` when Graphviz `dot` is on PATH) for each diagram."""
-    output.mkdir(parents=True, exist_ok=True)
+    """Writes `<name>.dot` (and `.svg` when Graphviz `dot` is on PATH) for each diagram.
+
+    `output` is checked before the diagrams are built; each file is replaced whole (an
+    interrupted run leaves the previous version, never half a file)."""
+    check_output_dir(output)
     written = []
     for diagram in project_diagrams(scenario):
         path = output / f"{diagram.get_name()}.dot"
-        path.write_text(stable_graphviz(diagram))
+        replace_file(path, stable_graphviz(diagram))
         written.append(path)
         if shutil.which("dot"):
             svg = path.with_suffix(".svg")
-            subprocess.run(["dot", "-Tsvg", str(path), "-o", str(svg)], check=True)
+            partial = svg.with_name(f".{svg.name}.partial")
+            subprocess.run(["dot", "-Tsvg", str(path), "-o", str(partial)], check=True)
+            partial.replace(svg)
             written.append(svg)
     return written
 

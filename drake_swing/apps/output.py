@@ -5,7 +5,6 @@ probe file, or raises `OutputError`, one line naming the path, the reason and th
 commands call it before they build or simulate anything (drake_swing.apps.cli).
 """
 
-import errno
 import os
 import tempfile
 from pathlib import Path
@@ -16,28 +15,32 @@ class OutputError(ValueError):
 
 
 def check_output_dir(path: Path, flag: str = "--output") -> Path:
-    """`path` as a writable directory (created when missing), or OutputError (module doc)."""
+    """`path` if it is, or can be created as, a writable directory; else OutputError (module
+    docstring). Nothing is created: a command that then fails on its arguments leaves no
+    empty directory behind."""
     path = Path(path)
     where = f"{flag} {path}"
-    if path.exists() and not path.is_dir():
-        raise OutputError(f"{where} is a file, not a directory: give a directory (it is "
-                          f"created when missing)")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-probe-"):
-            pass
-    except OSError as e:
-        reason = e.strerror or type(e).__name__
-        if e.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
-            fix = "give a writable location"
-        elif e.errno == errno.ENOSPC:
-            fix = "free some space or give another location"
-        elif e.errno in (errno.ENOTDIR, errno.EEXIST):
-            fix = "a parent of it is a file; give a directory path"
-        else:
-            fix = "give another location"
-        raise OutputError(f"{where} cannot be written ({reason}): {fix}") from e
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent  # the nearest ancestor that exists
+    if not existing.is_dir():
+        what = "is a file" if existing == path else f"is inside {existing}, which is a file"
+        raise OutputError(f"{where} {what}, not a directory: give a directory (it is created "
+                          f"when missing)")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        reason = ("read-only file system" if _read_only(existing) else "permission denied")
+        action = "written" if existing == path else f"created ({existing}: {reason})"
+        raise OutputError(f"{where} cannot be {action}"
+                          f"{f' ({reason})' if existing == path else ''}: give a writable "
+                          f"location")
     return path
+
+
+def _read_only(path: Path) -> bool:
+    try:
+        return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
 
 
 def replace_file(path: Path, text: str) -> None:

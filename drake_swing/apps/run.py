@@ -211,7 +211,8 @@ def run_live(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: fl
     if output is not None:
         try:
             check_output_dir(Path(output))
-        except OutputError as e:
+            Path(output).mkdir(parents=True, exist_ok=True)
+        except (OutputError, OSError) as e:
             raise RunFailed(str(e)) from e
         if record:
             record_dir = Path(output) / "recording"
@@ -240,6 +241,8 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
     try:
         hw = build_hardware_world(scenario, robot_ip, camera_spec, driver_config,
                                   record_dir=record_dir)
+        if output is not None:
+            hw.driver.client_log = Path(output) / "ur_rtde.log"
         station = build_loading_station(scenario, hw.diagram, hw.cameras, hw.geometry)
         simulator = Simulator(station.diagram)
         context = simulator.get_mutable_context()
@@ -320,8 +323,8 @@ def _stop_and_close(hw: HardwareWorld | None, station: LoadingStation | None,
     if hw is None:
         return problems
     try:
-        summary.servo_stop_acknowledged = hw.driver.servo_stop()  # never after a loss
-        hw.driver.close()  # stopScript over a good link, else the client is killed
+        # servoStop and stopScript over a good link, else the client is killed unasked
+        summary.servo_stop_acknowledged = hw.driver.close()
     except Exception as e:  # noqa: BLE001  (reported; closing goes on)
         problems.append(f"stopping the robot: {e}")
     try:

@@ -18,6 +18,10 @@ prediction, filter, IK, servo) counts.
 
 import argparse
 import json
+import os
+import shutil
+import signal
+import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -288,24 +292,66 @@ def run_experiments(experiments: list[str], scenario_file: Path | None, scenario
 
     The experiments are independent simulations, so on a 2-core machine two run side by side
     in about the time of one. Each process has its own numba and VTK state.
+
+    Everything is written into a hidden temporary directory inside `output` and moved into
+    place only when every experiment has finished, metrics.json last: a failed or interrupted
+    run (Ctrl-C, SIGTERM) stops the workers, removes its temporary directory and leaves the
+    earlier results in `output` as they were.
     """
+    output = Path(output)
+    output.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".simulate-partial-", dir=output))
+    try:
+        document = _run_into(experiments, scenario_file, scenario_text, staging, progress,
+                             record_meshcat, jobs)
+        (staging / "metrics.json").write_text(json.dumps(document, indent=2))
+        _move_into_place(staging, output)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return document
+
+
+def _run_into(experiments: list[str], scenario_file: Path | None, scenario_text: str | None,
+              output: Path, progress: bool, record_meshcat: bool, jobs: int) -> dict:
     parallel = jobs > 1 and len(experiments) > 1
     args = [(name, scenario_file, scenario_text, output, progress, record_meshcat,
              1 if parallel else 0) for name in experiments]
-    if parallel:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+    if not parallel:
+        return {"experiments": {name: _run_one(*a)
+                                for name, a in zip(experiments, args, strict=True)}}
+    import multiprocessing
 
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(jobs, len(args)), mp_context=context) as pool:
-            results = dict(zip(experiments, pool.map(_run_one, *zip(*args, strict=True)),
-                               strict=True))
-    else:
-        results = {name: _run_one(*a) for name, a in zip(experiments, args, strict=True)}
-    document = {"experiments": results}
-    output.mkdir(parents=True, exist_ok=True)
-    (output / "metrics.json").write_text(json.dumps(document, indent=2))
-    return document
+    context = multiprocessing.get_context("spawn")
+    # The workers ignore SIGINT: the parent decides, and on any exception terminates them so
+    # that none goes on writing after the run has been abandoned.
+    pool = context.Pool(min(jobs, len(args)), initializer=_ignore_sigint)
+    try:
+        results = pool.starmap_async(_run_one, args).get(timeout=24 * 3600.0)
+    except BaseException:
+        pool.terminate()
+        pool.join()
+        raise
+    pool.close()
+    pool.join()
+    return {"experiments": dict(zip(experiments, results, strict=True))}
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _move_into_place(staging: Path, output: Path) -> None:
+    """Each file replaced whole (a rename in one file system), metrics.json last; the stop
+    signals wait until the move is done."""
+    files = sorted((p for p in staging.iterdir() if p.is_file()),
+                   key=lambda p: p.name == "metrics.json")
+    blocked = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, blocked)
+    try:
+        for path in files:
+            os.replace(path, output / path.name)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def summary_table(document: dict) -> str:

@@ -241,6 +241,8 @@ def load_manifest(directory: str | Path) -> Manifest:
         raw = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise fail(str(path), f"not valid JSON ({e})", "fix the syntax") from e
+    except UnicodeDecodeError as e:
+        raise fail(str(path), f"not UTF-8 text (byte {e.start})", "save it as UTF-8 JSON") from e
     where = str(path)
     top = mapping(raw, where, {"board", "robot", "cameras"},
                    {"min_images", "skip_undetected", "distortion_model", "max_view_rms_px",

@@ -326,8 +326,11 @@ class UrClient:
     disconnect) only when asked and the link is known good, else it is killed at once.
     """
 
-    def __init__(self, host: str) -> None:
+    def __init__(self, host: str, log_path: Path | None = None) -> None:
         self.host = host
+        # ur_rtde's diagnostics (reconnect attempts, exceptions): into this file when given,
+        # so that the user's terminal shows the run's own one-line outcome, else to stderr.
+        self.log_path = log_path
         self._process: subprocess.Popen | None = None
         self._conn: Connection | None = None
         self._seq = 0
@@ -350,14 +353,17 @@ class UrClient:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
             [package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+        log = open(self.log_path, "ab") if self.log_path is not None else None
         try:
             self._process = subprocess.Popen(
                 [sys.executable, "-m", "drake_swing.hardware.ur_client_process",
                  str(child_sock.fileno())],
                 pass_fds=(child_sock.fileno(),), stdin=subprocess.DEVNULL, env=env,
-                start_new_session=True)  # no terminal signal reaches it (_child_main)
+                stderr=log, start_new_session=True)  # no terminal signal reaches it
         finally:
             child_sock.close()
+            if log is not None:
+                log.close()
         self._conn = Connection(parent_sock.detach())
         self.healthy = True
 

@@ -58,6 +58,7 @@ import math
 import time
 import weakref
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from types import TracebackType
 
 import numpy as np
@@ -350,6 +351,7 @@ class UrDriver(LeafSystem):
         self._client: UrClient | None = None  # the resource (module docstring)
         self._finalizer: weakref.finalize | None = None
         self.controller: ControllerInfo | None = None
+        self.client_log: Path | None = None  # where ur_rtde's diagnostics go (UrClient)
         q0 = np.zeros(6) if q_initial is None else np.asarray(q_initial, float)
         self.DeclareVectorInputPort("q_desired", 6)
         self.DeclareVectorInputPort("t_hat", 1)
@@ -383,7 +385,7 @@ class UrDriver(LeafSystem):
         info = probe_controller(self.robot_ip, c.probe_timeout_s)
         check_version(info, c)
         self.controller = info
-        client = UrClient(self.robot_ip)
+        client = UrClient(self.robot_ip, self.client_log)
         self._client = client
         self._finalizer = weakref.finalize(self, _close_client, client, True)
         try:
@@ -397,17 +399,18 @@ class UrDriver(LeafSystem):
             self.close(graceful=False)
             raise
 
-    def close(self, graceful: bool = True) -> None:
+    def close(self, graceful: bool = True) -> bool:
         """Ends the client process: servoStop, stopScript and disconnect over a good link;
-        after a loss (or with graceful=False) the process is killed without a ur_rtde call."""
-        if graceful:
-            self.servo_stop()
+        after a loss (or with graceful=False) the process is killed without a ur_rtde call.
+        Returns whether servoStop was acknowledged."""
+        stopped = self.servo_stop() if graceful else False
         client, self._client = self._client, None
         if self._finalizer is not None:
             self._finalizer.detach()
             self._finalizer = None
         if client is not None:
             client.close(graceful=graceful)
+        return stopped
 
     @property
     def client_scheduling(self) -> str:

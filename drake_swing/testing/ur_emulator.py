@@ -434,6 +434,8 @@ class UrEmulator:
         # control-script command id -> times executed (realtime ones count once per cycle)
         self.command_counts: dict[int, int] = {}
         self.dashboard_log: list[str] = []  # dashboard commands received
+        self.servoj_received = 0  # RTDE input packages that carried a servoJ command
+        self._fault_servoj = 0
         self._fault_counts: dict[int, int] = {}  # command_counts when the last fault began
         self._fault_programs = 0
         self._fault_time = time.monotonic()
@@ -592,6 +594,7 @@ class UrEmulator:
 
     def _mark_fault(self) -> None:
         self._fault_counts = dict(self.command_counts)
+        self._fault_servoj = self.servoj_received
         self._fault_programs = len(self.programs_received)
         self._fault_time = time.monotonic()
 
@@ -602,12 +605,14 @@ class UrEmulator:
 
     def since_fault(self) -> dict[str, object]:
         """What the client did after the last fault injected (or `mark_fault`): command
-        counts since then by Command name, and the programs (scripts) uploaded since then."""
+        counts since then by Command name (a realtime command such as servoJ counts once per
+        cycle it is in force), the servoJ packages the client sent, the programs (scripts)
+        uploaded, and the seconds elapsed."""
         with self._lock:
             counts = {Command(cmd).name: n - self._fault_counts.get(cmd, 0)
                       for cmd, n in self.command_counts.items()
                       if n != self._fault_counts.get(cmd, 0)}
-            return {"commands": counts,
+            return {"commands": counts, "servoj_sent": self.servoj_received - self._fault_servoj,
                     "programs": self.programs_received[self._fault_programs:],
                     "seconds": time.monotonic() - self._fault_time}
 
@@ -853,6 +858,10 @@ class UrEmulator:
             for name, value in zip(recipe.names, values, strict=True):
                 self._in_regs[name] = value
                 self._input_written[name] = now
+            program = self._program
+            command = f"input_int_register_{program.int_offset if program else 0}"
+            if command in recipe.names and self._in_regs[command] == Command.SERVOJ:
+                self.servoj_received += 1  # a servoJ the client sent (not a repeated cycle)
 
     # ------------------------------------------------------------------ dashboard server
 

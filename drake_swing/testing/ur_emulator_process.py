@@ -16,6 +16,9 @@ from typing import Any
 import numpy as np
 
 _CALL_TIMEOUT = 10.0  # s
+# A controller is a real-time machine of its own; on a busy test machine its emulator asks for
+# SCHED_FIFO above the client (80) and the control loop (70), where the OS permits.
+EMULATOR_RT_PRIORITY = 90
 
 
 def _serve(conn: multiprocessing.connection.Connection, kwargs: dict[str, Any]) -> None:

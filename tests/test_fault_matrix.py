@@ -1,0 +1,253 @@
+"""The fault matrix: `drake-swing run` as a user runs it, against the loopback UR emulator, with
+one fault per case while it servoes (README "Failing safe").
+
+Each case starts `drake-swing run --camera sim --record` in its own process group (as a
+terminal does), waits until the emulator has received servoJ for a while, injects the fault
+and asserts: the exit code and the single line on stderr (no traceback); the robot stopped
+(the control script is no longer running; servoStop and stopScript received where the link
+was alive); how many servoJ reached the controller after the fault, against the documented
+bound; no script re-uploaded after the fault; a replayable recording; no process left behind.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from drake_swing.hardware.cameras import load_recording
+from drake_swing.testing.support import HOME, HOST, small_cameras
+from drake_swing.testing.ur_emulator import Command
+from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmulatorProcess
+
+pytestmark = pytest.mark.slow  # drives the emulator in real time
+
+SMALL = small_cameras(128, 96) + "estimator: {num_particles: 200}\n"
+NAMES = ["camera_left", "camera_right"]
+SIZES = [(128, 96), (128, 96)]
+RUN_TIMEOUT_S = 120.0  # start-up on a loaded machine included; every case ends by itself
+# servoJ that may reach the controller after a fault (README "Failing safe"): the cycle
+# under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms).
+SERVOJ_BOUND = {"frozen_clock": 14}
+SERVOJ_BOUND_DEFAULT = 1
+
+
+class Emulators:
+    """The module's emulator, restarted when a case killed it."""
+
+    def __init__(self) -> None:
+        self.current: UrEmulatorProcess | None = None
+
+    def get(self) -> UrEmulatorProcess:
+        if self.current is None:
+            self.current = UrEmulatorProcess(host=HOST, q_initial=tuple(HOME),
+                                             rt_priority=EMULATOR_RT_PRIORITY).start()
+        emu = self.current
+        emu.resume_listening()
+        emu.clear_protective_stop()
+        emu.clear_emergency_stop()
+        emu.freeze_clock(False)
+        emu.call("set_q", tuple(HOME))
+        return emu
+
+    def killed(self) -> None:
+        if self.current is not None:
+            self.current.kill()
+            self.current = None
+
+
+@pytest.fixture(scope="module")
+def emulators() -> Iterator[Emulators]:
+    holder = Emulators()
+    yield holder
+    if holder.current is not None:
+        holder.current.stop()
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is `pid` (from /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@dataclass
+class Outcome:
+    code: int
+    stderr: str
+    stdout: str
+    since: dict | None  # emulator.since_fault() after the exit (None: emulator killed)
+    running: bool | None  # control script still running after the exit
+    children: list[int]
+    output: Path
+
+    @property
+    def summary(self) -> dict:
+        return json.loads((self.output / "run_summary.json").read_text())
+
+
+def _run_with_fault(emulators: Emulators, tmp_path: Path,
+                    fault: Callable[[UrEmulatorProcess, subprocess.Popen], None]) -> Outcome:
+    emu = emulators.get()
+    output = tmp_path / "run"
+    start = emu.call("command_counts").get(Command.SERVOJ, 0)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drake_swing.apps.cli", "run", "--robot-ip", HOST, "--camera",
+         "sim", "--duration", "60", "--scenario_text", SMALL, "--output", str(output),
+         "--record"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)  # its own process group, as a terminal's foreground job
+    children: list[int] = []
+    try:
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while emu.call("command_counts").get(Command.SERVOJ, 0) - start < 60:  # ~0.5 s
+            assert proc.poll() is None, proc.communicate()[1][-3000:]
+            assert time.monotonic() < deadline, "the run never started servoing"
+            time.sleep(0.05)
+        children = _children(proc.pid)
+        fault(emu, proc)
+        stdout, stderr = proc.communicate(timeout=30.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    alive = emulators.current is not None
+    running = None
+    if alive:
+        # After a loss only the controller's RTDE watchdog (4 Hz) stops the script.
+        deadline = time.monotonic() + 1.0
+        while (running := emu.call("program_running")) and time.monotonic() < deadline:
+            time.sleep(0.02)
+    return Outcome(proc.returncode, stderr, stdout, emu.since_fault() if alive else None,
+                   running, children, output)
+
+
+def _one_line(outcome: Outcome, expected: str) -> str:
+    lines = [line for line in outcome.stderr.splitlines() if line.strip()]
+    assert "Traceback" not in outcome.stderr, outcome.stderr[-3000:]
+    assert len(lines) == 1, outcome.stderr[-3000:]
+    assert lines[0].startswith("drake-swing run: ") and expected in lines[0], lines[0]
+    return lines[0]
+
+
+def _common(outcome: Outcome, case: str) -> None:
+    # Nothing left running: the ur_rtde client and any other child of the run.
+    assert outcome.children, "the run had no ur_rtde client process"
+    time.sleep(0.2)
+    assert not [pid for pid in outcome.children if _alive(pid)]
+    # The recording replays (frames up to the fault).
+    frames = load_recording(outcome.output / "recording", NAMES, SIZES)
+    assert len(frames) >= 10
+    if outcome.since is not None:
+        servoj = outcome.since["servoj_sent"]
+        print(f"\n{case}: exit {outcome.code}, {servoj} servoJ after the fault, "
+              f"{outcome.since['commands']}, {len(frames)} frames recorded; "
+              f"{outcome.stderr.strip()}")
+        assert servoj <= SERVOJ_BOUND.get(case, SERVOJ_BOUND_DEFAULT)
+        assert outcome.since["programs"] == []  # no script re-uploaded after the fault
+        assert outcome.running is False  # the robot is stopped
+
+
+def test_link_drop(emulators, tmp_path) -> None:
+    # Listeners stay open: ur_rtde's own reconnect could succeed, so nothing may be resent.
+    outcome = _run_with_fault(emulators, tmp_path, lambda emu, proc: emu.drop_connections())
+    assert outcome.code == 1
+    _one_line(outcome, "(link): connection lost")
+    _common(outcome, "link_drop")
+    assert outcome.summary["stop_kind"] == "link"
+
+
+def test_frozen_clock(emulators, tmp_path) -> None:
+    outcome = _run_with_fault(emulators, tmp_path, lambda emu, proc: emu.freeze_clock())
+    assert outcome.code == 1
+    _one_line(outcome, "controller timestamp frozen")
+    _common(outcome, "frozen_clock")
+
+
+def test_protective_stop(emulators, tmp_path) -> None:
+    outcome = _run_with_fault(emulators, tmp_path, lambda emu, proc: emu.protective_stop())
+    assert outcome.code == 1
+    _one_line(outcome, "protective stop: controller safety mode PROTECTIVE_STOP")
+    _common(outcome, "protective_stop")
+
+
+def test_emergency_stop(emulators, tmp_path) -> None:
+    outcome = _run_with_fault(emulators, tmp_path, lambda emu, proc: emu.emergency_stop())
+    assert outcome.code == 1
+    _one_line(outcome, "safety stop: controller safety mode ROBOT_EMERGENCY_STOP")
+    _common(outcome, "emergency_stop")
+
+
+def test_emulator_killed(emulators, tmp_path) -> None:
+    outcome = _run_with_fault(emulators, tmp_path, lambda emu, proc: emulators.killed())
+    assert outcome.code == 1
+    _one_line(outcome, "connection lost")
+    _common(outcome, "emulator_killed")
+
+
+def _signal_group(signum: int) -> Callable[[UrEmulatorProcess, subprocess.Popen], None]:
+    def send(emu: UrEmulatorProcess, proc: subprocess.Popen) -> None:
+        emu.call("mark_fault")
+        os.killpg(proc.pid, signum)  # the whole group, as Ctrl-C in a terminal does
+    return send
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
+                         ids=["SIGINT", "SIGTERM"])
+def test_stop_signal_to_the_process_group(emulators, tmp_path, signum, code) -> None:
+    outcome = _run_with_fault(emulators, tmp_path, _signal_group(signum))
+    assert outcome.code == code
+    name = signal.Signals(signum).name
+    _one_line(outcome, f"interrupted by {name} at t = ")
+    assert "robot stopped (servoStop acknowledged, stopScript sent)" in outcome.stderr
+    _common(outcome, name)
+    # The stop came from the run, over the live link: servoStop then stopScript.
+    assert outcome.since["commands"].get("SERVO_STOP", 0) == 1
+    assert outcome.since["commands"].get("STOP_SCRIPT", 0) == 1
+    summary = outcome.summary
+    assert summary["stop_kind"] == "interrupted" and summary["servo_stop_acknowledged"]
+    manifest = json.loads((outcome.output / "recording" / "manifest.json").read_text())
+    assert manifest["complete"] is True
+
+
+def test_killed_run_leaves_a_replayable_recording_and_the_client_stops_the_arm(
+        emulators, tmp_path) -> None:
+    # SIGKILL: no handler runs in the run; its client sees the pipe close and stops the arm.
+    def kill(emu: UrEmulatorProcess, proc: subprocess.Popen) -> None:
+        emu.call("mark_fault")
+        os.kill(proc.pid, signal.SIGKILL)
+
+    outcome = _run_with_fault(emulators, tmp_path, kill)
+    assert outcome.code == -signal.SIGKILL
+    deadline = time.monotonic() + 5.0
+    while any(_alive(pid) for pid in outcome.children) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    emu = emulators.get()
+    since = emu.since_fault()
+    assert since["commands"].get("SERVO_STOP", 0) == 1
+    assert since["commands"].get("STOP_SCRIPT", 0) == 1
+    assert not emu.call("program_running")
+    outcome.since, outcome.running = since, False
+    manifest = json.loads((outcome.output / "recording" / "manifest.json").read_text())
+    assert manifest["complete"] is False  # the run never closed it: read from the index
+    _common(outcome, "SIGKILL")
