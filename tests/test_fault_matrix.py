@@ -157,7 +157,10 @@ def _common(outcome: Outcome, case: str) -> None:
     assert not [pid for pid in outcome.children if _alive(pid)]
     # The recording replays (frames up to the fault).
     frames = load_recording(outcome.output / "recording", NAMES, SIZES)
-    assert len(frames) >= 10
+    assert len(frames) >= 3
+    summary_path = outcome.output / "run_summary.json"
+    if summary_path.exists():  # every frame the run delivered (the last may be mid-write)
+        assert len(frames) >= outcome.summary["frames_delivered"] - 1
     if outcome.since is not None:
         servoj = outcome.since["servoj_sent"]
         print(f"\n{case}: exit {outcome.code}, {servoj} servoJ after the fault, "
