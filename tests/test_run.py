@@ -141,3 +141,28 @@ def test_cli_run_rejects_a_bad_duration(capsys) -> None:
 def test_missing_recording_is_a_clear_failure(tmp_path: Path) -> None:
     with pytest.raises(RunFailed, match="has no manifest.json"):
         run_live(load_scenario(None, SMALL), HOST, f"replay:{tmp_path}", 1.0)
+
+
+def test_an_error_while_closing_does_not_hide_the_cause(emu, tmp_path, monkeypatch) -> None:
+    from drake_swing.hardware.cameras import FrameRecorder, RecordingError
+
+    def broken_close(self):
+        raise RecordingError("writing the recording: disk full")
+
+    monkeypatch.setattr(FrameRecorder, "close", broken_close)
+    emu.drop_connections(keep_listening=False)
+    with pytest.raises(RunFailed) as failure:
+        run_live(load_scenario(None, SMALL), HOST, "sim", 1.0, tmp_path, record=True,
+                 log=lambda line: None)
+    message = str(failure.value)
+    assert "127.0.0.1:30004 is unreachable" in message  # the cause, first
+    assert "(while closing: writing the recording: disk full)" in message
+    summary = json.loads((tmp_path / "run_summary.json").read_text())
+    assert summary["stopped"] and "unreachable" in summary["stop_cause"]
+
+
+def test_an_earlier_recording_is_not_mixed_with_a_new_one(tmp_path) -> None:
+    (tmp_path / "recording").mkdir()
+    (tmp_path / "recording" / "manifest.json").write_text("{}")
+    with pytest.raises(RunFailed, match="recording already holds a recording: give another"):
+        run_live(load_scenario(None, SMALL), HOST, "sim", 1.0, tmp_path, record=True)
