@@ -167,7 +167,10 @@ def test_interrupted_simulate_leaves_earlier_results_intact(tmp_path, monkeypatc
 
 
 @pytest.mark.slow
-def test_sigterm_to_a_parallel_simulate_stops_its_workers_and_keeps_results(tmp_path):
+@pytest.mark.parametrize("signum, group", [(signal.SIGTERM, False), (signal.SIGINT, True)],
+                         ids=["SIGTERM-to-the-process", "SIGINT-to-the-group"])
+def test_signal_to_a_parallel_simulate_stops_its_workers_and_keeps_results(tmp_path, signum,
+                                                                           group):
     output = tmp_path / "results"
     output.mkdir()
     (output / "metrics.json").write_text("earlier metrics")
@@ -182,15 +185,19 @@ def test_sigterm_to_a_parallel_simulate_stops_its_workers_and_keeps_results(tmp_
         workers = _workers(proc.pid)
         assert workers, "simulate started no worker processes"
         time.sleep(2.0)  # the workers are simulating, writing into the staging directory
-        proc.send_signal(signal.SIGTERM)
+        if group:
+            os.killpg(proc.pid, signum)  # as Ctrl-C in a terminal: the workers get it too
+        else:
+            proc.send_signal(signum)
         _, stderr = proc.communicate(timeout=30.0)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 143, stderr
+    assert proc.returncode == 128 + signum, stderr
     lines = [line for line in stderr.splitlines() if line.strip()]
-    assert lines[-1] == "drake-swing simulate: interrupted (SIGTERM)" and "Traceback" not in stderr
+    name = signal.Signals(signum).name
+    assert lines == [f"drake-swing simulate: interrupted ({name})"], stderr
     deadline = time.monotonic() + 5.0  # the pool's workers, and multiprocessing's tracker
     while [pid for pid in workers if _running(pid)] and time.monotonic() < deadline:
         time.sleep(0.1)

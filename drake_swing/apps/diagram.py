@@ -62,6 +62,7 @@ def write_diagrams(scenario: Scenario, output: Path) -> list[Path]:
     `output` is checked before the diagrams are built; each file is replaced whole (an
     interrupted run leaves the previous version, never half a file)."""
     check_output_dir(output)
+    output.mkdir(parents=True, exist_ok=True)
     written = []
     for diagram in project_diagrams(scenario):
         path = output / f"{diagram.get_name()}.dot"

@@ -320,24 +320,63 @@ def _run_into(experiments: list[str], scenario_file: Path | None, scenario_text:
         return {"experiments": {name: _run_one(*a)
                                 for name, a in zip(experiments, args, strict=True)}}
     import multiprocessing
+    from multiprocessing.connection import wait
 
+    # One spawned process per experiment, at most `jobs` at a time, each answering on its own
+    # pipe (no pool: its semaphores would be reported leaked after a terminate). On any
+    # exception (Ctrl-C, SIGTERM, a failed experiment) the others are terminated, so that none
+    # goes on writing after the run has been abandoned.
     context = multiprocessing.get_context("spawn")
-    # The workers ignore SIGINT: the parent decides, and on any exception terminates them so
-    # that none goes on writing after the run has been abandoned.
-    pool = context.Pool(min(jobs, len(args)), initializer=_ignore_sigint)
+    pending = list(zip(experiments, args, strict=True))
+    running: dict = {}  # parent end of the pipe -> (name, process)
+    results: dict[str, dict] = {}
     try:
-        results = pool.starmap_async(_run_one, args).get(timeout=24 * 3600.0)
-    except BaseException:
-        pool.terminate()
-        pool.join()
-        raise
-    pool.close()
-    pool.join()
-    return {"experiments": dict(zip(experiments, results, strict=True))}
+        while pending or running:
+            while pending and len(running) < jobs:
+                name, a = pending.pop(0)
+                parent, child = context.Pipe(duplex=False)
+                process = context.Process(target=_worker, args=(child, a), name=name)
+                # Started with SIGINT ignored (inherited through exec), so that a Ctrl-C
+                # while it imports cannot kill it with a traceback: the parent handles it.
+                previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+                try:
+                    process.start()
+                finally:
+                    signal.signal(signal.SIGINT, previous)
+                child.close()
+                running[parent] = (name, process)
+            for conn in wait(list(running)):
+                name, process = running.pop(conn)
+                try:
+                    ok, value = conn.recv()
+                except EOFError:
+                    process.join()
+                    ok, value = False, RuntimeError(f"experiment {name}: its process died "
+                                                    f"(exit code {process.exitcode})")
+                conn.close()
+                process.join()
+                if not ok:
+                    raise value
+                results[name] = value
+    finally:
+        for conn, (_, process) in running.items():
+            process.terminate()
+            process.join()
+            conn.close()
+    return {"experiments": {name: results[name] for name in experiments}}
 
 
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _worker(conn, args: tuple) -> None:
+    """One experiment in a spawned process; SIGINT is the parent's to handle."""
+    try:
+        reply = (True, _run_one(*args))
+    except Exception as e:  # sent to the parent, which raises it
+        reply = (False, e)
+    try:
+        conn.send(reply)
+    except Exception:  # an exception that does not pickle
+        conn.send((False, RuntimeError(f"{type(reply[1]).__name__}: {reply[1]}")))
+    conn.close()
 
 
 def _move_into_place(staging: Path, output: Path) -> None:

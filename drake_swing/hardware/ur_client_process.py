@@ -8,7 +8,14 @@ Why a child process (ur_rtde 1.6.5, as seen against drake_swing.testing.ur_emula
   reconnects on its own from two threads, which can segfault.
 
 So the parent only ever waits on a pipe with a timeout: a stuck or crashed child is reported
-(`UrClientTimeoutError`, `UrClientDiedError`) and killed, never waited for.
+(`UrClientTimeoutError`, `UrClientDiedError`) and killed, never waited for; after a loss the
+driver kills it at once (`UrClient.kill`), before ur_rtde's reconnect threads re-upload.
+
+The child runs in its own session and ignores SIGINT: a terminal's Ctrl-C goes to the
+parent's process group only, and the parent sends the stop (servoStop, stopScript) before it
+ends the child. It asks for SCHED_FIFO at `rt_priority` for itself and ur_rtde's threads where
+the OS permits (`set_realtime_priority`, logged fallback). Its stderr (ur_rtde's diagnostics)
+goes to `UrClient.log_path` when given.
 
 The child is ``python -m drake_swing.hardware.ur_client_process FD`` started with subprocess.
 (multiprocessing's 'spawn' would re-import the parent's ``__main__``, which fails for scripts
