@@ -108,19 +108,22 @@ class Outcome:
 
 
 def _run_with_fault(emulators: Emulators, tmp_path: Path,
-                    fault: Callable[[UrEmulatorProcess, subprocess.Popen], None]) -> Outcome:
+                    fault: Callable[[UrEmulatorProcess, subprocess.Popen], None],
+                    when: Command = Command.SERVOJ, count: int = 60, *extra: str) -> Outcome:
     emu = emulators.get()
     output = tmp_path / "run"
-    start = emu.call("command_counts").get(Command.SERVOJ, 0)
+    if when == Command.MOVEJ:
+        emu.call("set_q", tuple(HOME + 0.6))  # a move home of about 2 s at 0.3 rad/s
+    start = emu.call("command_counts").get(when, 0)
     proc = subprocess.Popen(
         [sys.executable, "-m", "drake_swing.apps.cli", "run", "--robot-ip", HOST, "--camera",
          "sim", "--duration", "60", "--scenario_text", SMALL, "--output", str(output),
-         "--record"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+         "--record", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True)  # its own process group, as a terminal's foreground job
     children: list[int] = []
     try:
         deadline = time.monotonic() + RUN_TIMEOUT_S
-        while emu.call("command_counts").get(Command.SERVOJ, 0) - start < 60:  # ~0.5 s
+        while emu.call("command_counts").get(when, 0) - start < count:  # servoJ: ~0.5 s
             assert proc.poll() is None, proc.communicate()[1][-3000:]
             assert time.monotonic() < deadline, "the run never started servoing"
             time.sleep(0.05)
@@ -231,6 +234,22 @@ def test_stop_signal_to_the_process_group(emulators, tmp_path, signum, code) -> 
     assert summary["stop_kind"] == "interrupted" and summary["servo_stop_acknowledged"]
     manifest = json.loads((outcome.output / "recording" / "manifest.json").read_text())
     assert manifest["complete"] is True
+
+
+def test_sigint_while_moving_home_brakes_the_move(emulators, tmp_path) -> None:
+    outcome = _run_with_fault(emulators, tmp_path, _signal_group(signal.SIGINT), Command.MOVEJ,
+                              1, "--move-home")
+    assert outcome.code == 130
+    _one_line(outcome, "interrupted by SIGINT at t = 0.00 s: robot stopped (servoStop "
+                       "acknowledged, stopScript sent)")
+    commands = outcome.since["commands"]
+    print(f"\nSIGINT during --move-home: {commands} after the signal, {outcome.stderr.strip()}")
+    assert commands.get("STOPJ", 0) == 1  # the client braked the move at once
+    assert commands.get("SERVOJ", 0) == 0 and outcome.since["servoj_sent"] == 0
+    assert commands.get("STOP_SCRIPT", 0) == 1
+    assert outcome.since["seconds"] < 5.0 and outcome.running is False
+    time.sleep(0.2)
+    assert not [pid for pid in outcome.children if _alive(pid)]
 
 
 def test_killed_run_leaves_a_replayable_recording_and_the_client_stops_the_arm(

@@ -174,6 +174,7 @@ class _Server:
     def __init__(self) -> None:
         self.receive: Any = None
         self.control: Any = None
+        self.interrupted = False  # set by SIGUSR1 (UrClient.interrupt): abandon a moveJ
 
     def read(self) -> RobotState:
         r, c = self.receive, self.control
@@ -224,10 +225,14 @@ class _Server:
     def move_j(self, q: list[float], speed: float, acceleration: float, timeout_s: float
                ) -> bool:
         """moveJ, asynchronous so that the RTDE watchdog can be kicked while the arm moves."""
+        self.interrupted = False
         if not self.control.moveJ(q, speed, acceleration, True):
             return False
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            if self.interrupted:  # the parent is stopping: brake now, do not wait for it
+                self.control.stopJ(2.0)
+                return False
             self.control.kickWatchdog()
             state = self.read()
             if not (state.receive_connected and state.program_running):
@@ -297,6 +302,11 @@ def _child_main(fd: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = Connection(fd)
     server = _Server()
+
+    def interrupt(signum: int, frame: object) -> None:
+        server.interrupted = True
+
+    signal.signal(signal.SIGUSR1, interrupt)
     handlers = {"connect": server.connect, "cycle": server.cycle, "read": server.read,
                 "servo_stop": server.servo_stop, "move_j": server.move_j,
                 "close": server.close}
@@ -418,6 +428,12 @@ class UrClient:
         state, self.scheduling = self.request("connect", self.host, frequency, watchdog_hz,
                                               rt_priority, timeout_s=timeout_s)
         return state
+
+    def interrupt(self) -> None:
+        """Asks the child to abandon a long request (moveJ: it brakes with stopJ), so that the
+        stop the parent sends next is answered promptly."""
+        if self._process is not None and self._process.poll() is None:
+            self._process.send_signal(signal.SIGUSR1)
 
     def kill(self) -> None:
         """SIGKILL the child now (after a loss): no ur_rtde code runs in it any more, so its

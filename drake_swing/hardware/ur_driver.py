@@ -451,9 +451,14 @@ class UrDriver(LeafSystem):
         distance = float(np.max(np.abs(q - np.asarray(state.q))))
         timeout = 2.0 + 2.0 * (distance / speed + speed / acceleration)
         assert self._client is not None
-        if not self._client.request("move_j", q.tolist(), speed, acceleration, timeout,
-                                    timeout_s=timeout + 1.0):
-            raise RobotStopped("controller", "moveJ to the start pose was refused")
+        try:
+            arrived = self._client.request("move_j", q.tolist(), speed, acceleration, timeout,
+                                           timeout_s=timeout + 1.0)
+        except BaseException:  # a stop signal or a timeout: the move must not go on
+            self._client.interrupt()
+            raise
+        if not arrived:
+            raise RobotStopped("controller", "moveJ to the start pose was refused or stopped")
 
     # ------------------------------------------------------------------ Drake side
 
