@@ -8,7 +8,14 @@ Why a child process (ur_rtde 1.6.5, as seen against drake_swing.testing.ur_emula
   reconnects on its own from two threads, which can segfault.
 
 So the parent only ever waits on a pipe with a timeout: a stuck or crashed child is reported
-(`UrClientTimeoutError`, `UrClientDiedError`) and killed, never waited for.
+(`UrClientTimeoutError`, `UrClientDiedError`) and killed, never waited for; after a loss the
+driver kills it at once (`UrClient.kill`), before ur_rtde's reconnect threads re-upload.
+
+The child runs in its own session and ignores SIGINT: a terminal's Ctrl-C goes to the
+parent's process group only, and the parent sends the stop (servoStop, stopScript) before it
+ends the child. It asks for SCHED_FIFO at `rt_priority` for itself and ur_rtde's threads where
+the OS permits (`set_realtime_priority`, logged fallback). Its stderr (ur_rtde's diagnostics)
+goes to `UrClient.log_path` when given.
 
 The child is ``python -m drake_swing.hardware.ur_client_process FD`` started with subprocess.
 (multiprocessing's 'spawn' would re-import the parent's ``__main__``, which fails for scripts
@@ -27,8 +34,10 @@ An unreachable controller fails in about a second with a message naming the addr
 ur_rtde is involved (its own error for an old controller lists missing RTDE variables).
 """
 
+import logging
 import os
 import pickle
+import signal
 import socket
 import struct
 import subprocess
@@ -40,6 +49,8 @@ from pathlib import Path
 from typing import Any
 
 from drake_swing.hardware import rtde_protocol as rtde
+
+LOG = logging.getLogger(__name__)
 
 RTDE_PORT = 30004  # ur_rtde 1.6.5 always connects to these two
 DASHBOARD_PORT = 29999
@@ -163,6 +174,7 @@ class _Server:
     def __init__(self) -> None:
         self.receive: Any = None
         self.control: Any = None
+        self.interrupted = False  # set by SIGUSR1 (UrClient.interrupt): abandon a moveJ
 
     def read(self) -> RobotState:
         r, c = self.receive, self.control
@@ -174,19 +186,26 @@ class _Server:
             runtime_state=int(r.getRuntimeState()),
             program_running=bool(status & _PROGRAM_RUNNING_BIT))
 
-    def connect(self, host: str, frequency: float, watchdog_hz: float) -> RobotState:
+    def connect(self, host: str, frequency: float, watchdog_hz: float, rt_priority: int = 0
+                ) -> tuple[RobotState, str]:
+        """Connects; returns the first state and how this process is scheduled."""
         import rtde_control
         import rtde_receive
 
+        scheduling = set_realtime_priority(rt_priority)
+        # ur_rtde's own threads get SCHED_FIFO at rt_priority only when the OS permits it.
+        threads_priority = rt_priority if scheduling.startswith("SCHED_FIFO") else 0
         try:
-            self.receive = rtde_receive.RTDEReceiveInterface(host, frequency,
-                                                             list(RECEIVE_VARIABLES))
-            self.control = rtde_control.RTDEControlInterface(host, frequency)
+            self.receive = rtde_receive.RTDEReceiveInterface(
+                host, frequency, list(RECEIVE_VARIABLES), False, False, threads_priority)
+            self.control = rtde_control.RTDEControlInterface(
+                host, frequency, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT, 50002,
+                threads_priority)
         except RuntimeError as e:
             raise UrConnectionError(f"ur_rtde could not connect to {host}: {e}") from e
         if watchdog_hz > 0 and not self.control.setWatchdog(watchdog_hz):
             raise UrConnectionError(f"the controller at {host} refused setWatchdog({watchdog_hz})")
-        return self.read()
+        return self.read(), scheduling
 
     def cycle(self, q: list[float] | None, servo: ServoParameters) -> RobotState:
         state = self.read()
@@ -206,10 +225,14 @@ class _Server:
     def move_j(self, q: list[float], speed: float, acceleration: float, timeout_s: float
                ) -> bool:
         """moveJ, asynchronous so that the RTDE watchdog can be kicked while the arm moves."""
+        self.interrupted = False
         if not self.control.moveJ(q, speed, acceleration, True):
             return False
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            if self.interrupted:  # the parent is stopping: brake now, do not wait for it
+                self.control.stopJ(2.0)
+                return False
             self.control.kickWatchdog()
             state = self.read()
             if not (state.receive_connected and state.program_running):
@@ -236,10 +259,54 @@ class _Server:
         self.control.stopScript()
 
 
+def _threads(all_threads: bool) -> list[int]:
+    if all_threads and Path("/proc/self/task").is_dir():
+        return [int(tid) for tid in os.listdir("/proc/self/task")]
+    return [0]  # Linux: the calling thread
+
+
+def set_realtime_priority(priority: int, all_threads: bool = False) -> str:
+    """SCHED_FIFO at `priority` for the calling thread (or every thread of the process: the
+    numba workers of a filter step must not wait behind a busy core) where the OS permits it
+    (Linux, root or CAP_SYS_NICE), else nice -10 if permitted; returns what was set.
+
+    Never raises: a machine without real-time rights still runs, the reason is logged."""
+    if priority <= 0:
+        return "normal scheduling (real-time priority not requested)"
+    threads = _threads(all_threads)
+    try:
+        for tid in threads:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                pass  # a thread that ended meanwhile
+        return f"SCHED_FIFO priority {priority}"
+    except (AttributeError, OSError) as e:
+        reason = getattr(e, "strerror", None) or type(e).__name__
+    try:
+        for tid in threads:
+            os.setpriority(os.PRIO_PROCESS, tid, -10)  # Linux: per thread
+        how = "nice -10"
+    except (AttributeError, OSError):
+        how = "normal scheduling"
+    LOG.warning("real-time scheduling not permitted (%s): running at %s; see README "
+                "'Failing safe'", reason, how)
+    return f"{how} (SCHED_FIFO not permitted: {reason})"
+
+
 def _child_main(fd: int) -> None:
     os.dup2(2, 1)
+    # The parent decides when the robot stops: a terminal's Ctrl-C (SIGINT to the foreground
+    # process group) must not kill this process before the parent has sent servoStop. The
+    # child also runs in its own session (UrClient.start); this covers a signal to the session.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = Connection(fd)
     server = _Server()
+
+    def interrupt(signum: int, frame: object) -> None:
+        server.interrupted = True
+
+    signal.signal(signal.SIGUSR1, interrupt)
     handlers = {"connect": server.connect, "cycle": server.cycle, "read": server.read,
                 "servo_stop": server.servo_stop, "move_j": server.move_j,
                 "close": server.close}
@@ -276,12 +343,16 @@ class UrClient:
     disconnect) only when asked and the link is known good, else it is killed at once.
     """
 
-    def __init__(self, host: str) -> None:
+    def __init__(self, host: str, log_path: Path | None = None) -> None:
         self.host = host
+        # ur_rtde's diagnostics (reconnect attempts, exceptions): into this file when given,
+        # so that the user's terminal shows the run's own one-line outcome, else to stderr.
+        self.log_path = log_path
         self._process: subprocess.Popen | None = None
         self._conn: Connection | None = None
         self._seq = 0
         self.healthy = False  # the last request was answered in time by a live child
+        self.scheduling = ""  # the child's scheduling policy, set by connect
 
     @property
     def alive(self) -> bool:
@@ -299,13 +370,17 @@ class UrClient:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
             [package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+        log = open(self.log_path, "ab") if self.log_path is not None else None
         try:
             self._process = subprocess.Popen(
                 [sys.executable, "-m", "drake_swing.hardware.ur_client_process",
                  str(child_sock.fileno())],
-                pass_fds=(child_sock.fileno(),), stdin=subprocess.DEVNULL, env=env)
+                pass_fds=(child_sock.fileno(),), stdin=subprocess.DEVNULL, env=env,
+                stderr=log, start_new_session=True)  # no terminal signal reaches it
         finally:
             child_sock.close()
+            if log is not None:
+                log.close()
         self._conn = Connection(parent_sock.detach())
         self.healthy = True
 
@@ -346,9 +421,26 @@ class UrClient:
                f"killed by signal {-code}" if code < 0 else f"exit code {code}")
         return UrClientDiedError(f"the ur_rtde client process died during {op} ({how})")
 
-    def connect(self, frequency: float, watchdog_hz: float, timeout_s: float) -> RobotState:
+    def connect(self, frequency: float, watchdog_hz: float, timeout_s: float,
+                rt_priority: int = 0) -> RobotState:
+        """Connects the child's ur_rtde interfaces; `scheduling` says how the child runs."""
         self.start()
-        return self.request("connect", self.host, frequency, watchdog_hz, timeout_s=timeout_s)
+        state, self.scheduling = self.request("connect", self.host, frequency, watchdog_hz,
+                                              rt_priority, timeout_s=timeout_s)
+        return state
+
+    def interrupt(self) -> None:
+        """Asks the child to abandon a long request (moveJ: it brakes with stopJ), so that the
+        stop the parent sends next is answered promptly."""
+        if self._process is not None and self._process.poll() is None:
+            self._process.send_signal(signal.SIGUSR1)
+
+    def kill(self) -> None:
+        """SIGKILL the child now (after a loss): no ur_rtde code runs in it any more, so its
+        own reconnect threads cannot re-upload the script or send anything."""
+        self.healthy = False
+        if self._process is not None and self._process.poll() is None:
+            self._process.kill()
 
     def close(self, graceful: bool, timeout_s: float = 2.0) -> None:
         process, conn = self._process, self._conn
