@@ -29,6 +29,7 @@ from drake_swing.hardware.ur_driver import (
     check_estimate,
     check_version,
 )
+from drake_swing.systems.command_limits import CommandLimits
 from drake_swing.testing.support import HOME, HOST, hard_timeout
 from drake_swing.testing.ur_emulator import Command
 from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
@@ -272,7 +273,7 @@ def _off_start(t: float) -> np.ndarray:
 @pytest.mark.parametrize("program, config, message", [
     (_velocity_step, UrDriverConfig(), r"velocity limit: joint 2 \(elbow\)"),
     (_velocity_ramp, UrDriverConfig(), r"acceleration limit: joint 5 \(wrist_3\)"),
-    (_slow_ramp, UrDriverConfig(q_max=(HOME[0] + 0.01,) + (2 * math.pi,) * 5),
+    (_slow_ramp, UrDriverConfig(limits=CommandLimits(q_max=(HOME[0] + 0.01,) + (2 * math.pi,) * 5)),
      r"position limit: joint 0 \(shoulder_pan\)"),
     (_off_start, UrDriverConfig(), r"start pose: joint 1 \(shoulder_lift\)"),
 ], ids=["velocity", "acceleration", "position", "start"])
@@ -298,7 +299,8 @@ def test_limit_violation_stops_the_robot_naming_joint_and_limit(make_rig, emu, p
     q_robot = emu.q
     np.testing.assert_allclose(q_robot, program(t_stop - PERIOD) if t_stop > 0 else HOME,
                                atol=5e-3)
-    assert np.all(q_robot <= np.asarray(config.q_max)) and np.all(q_robot >= config.q_min)
+    assert np.all(q_robot <= np.asarray(config.limits.q_max)) and np.all(
+        q_robot >= config.limits.q_min)
     assert commanded == pytest.approx(UrDriverConfig().stop_deceleration)  # servoStop's a
     assert re.search(message, cause)
 
@@ -407,7 +409,7 @@ def test_close_stops_servoing_and_the_script(make_rig, emu) -> None:
 
 
 def test_check_command_limits() -> None:
-    config = UrDriverConfig()
+    config = UrDriverConfig().command_limits()
     q = HOME.copy()
     assert check_command(q, None, np.zeros(6), q, config) is None
     assert check_command(q + 0.02, q, np.full(6, 2.5), q, config) is None  # 2.5 rad/s steady

@@ -76,7 +76,6 @@ from drake_swing.hardware.ur_client_process import (
     probe_controller,
 )
 from drake_swing.systems.command_limits import (
-    UR5_JOINT_SPEED_RAD_S,
     CommandLimits,
     check_command,
 )
@@ -115,11 +114,9 @@ class UrDriverConfig:
     servo_acceleration: float = 0.5
     lookahead_time_s: float = 0.1
     gain: float = 300.0
-    q_min: tuple[float, ...] = (-2 * math.pi,) * 6  # UR5: +-360 deg on every joint
-    q_max: tuple[float, ...] = (2 * math.pi,) * 6
-    velocity_limit_rad_s: tuple[float, ...] = (UR5_JOINT_SPEED_RAD_S,) * 6
-    acceleration_limit_rad_s2: tuple[float, ...] = (30.0,) * 6
-    start_tolerance_rad: float = 0.005
+    # Joint position, velocity, acceleration and start-pose limits (a UR5's by default); their
+    # period is `period_s`.
+    limits: CommandLimits = field(default_factory=CommandLimits)
     stop_deceleration: float = 10.0  # servoStop's a (ur_rtde: tool deceleration, m/s^2)
     # Watchdog on the estimate (only when the t_hat / spread inputs are connected).
     stale_after_s: float = 0.25
@@ -146,8 +143,7 @@ class UrDriverConfig:
 
     def command_limits(self) -> CommandLimits:
         """The checks of drake_swing.systems.command_limits with this driver's limits."""
-        return CommandLimits(self.period_s, self.q_min, self.q_max, self.velocity_limit_rad_s,
-                             self.acceleration_limit_rad_s2, self.start_tolerance_rad)
+        return replace(self.limits, period_s=self.period_s)
 
 
 @dataclass(frozen=True)

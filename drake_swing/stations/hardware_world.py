@@ -68,10 +68,7 @@ def make_driver_config(scenario: Scenario, **overrides: object) -> UrDriverConfi
     (the simulated robot checks the same); the estimate watchdog armed from program.start_s,
     when the robot starts following the estimate."""
     limits = command_limits(scenario)
-    config = UrDriverConfig(period_s=limits.period_s, q_min=limits.q_min, q_max=limits.q_max,
-                            velocity_limit_rad_s=limits.velocity_limit_rad_s,
-                            acceleration_limit_rad_s2=limits.acceleration_limit_rad_s2,
-                            start_tolerance_rad=limits.start_tolerance_rad,
+    config = UrDriverConfig(period_s=limits.period_s, limits=limits,
                             estimate_grace_s=scenario.program.start_s)
     return replace(config, **overrides)
 
