@@ -27,7 +27,7 @@ class _Estimate(LeafSystem):
         super().__init__()
         self._faults = faults
         for name, size, fn in (("t_hat", 1, self._t_hat), ("spread", 6, self._spread),
-                               ("ess", 1, self._ess), ("camera_health", 4, self._cameras)):
+                               ("ess", 1, self._ess), ("camera_health", 6, self._cameras)):
             self.DeclareVectorOutputPort(name, size, fn)
 
     def _f(self, context):
@@ -50,7 +50,9 @@ class _Estimate(LeafSystem):
         # A frame-to-frame wobble, as real scores have.
         score = 1000.0 * (1 + 0.02 * np.sin(context.get_time() * 35.0))
         scores = [score * f.get("ratio_left", 1.0), np.nan if f.get("blackout") else score]
-        output.SetFromVector(np.r_[scores, [f.get("repeats", 0), 0]])
+        output.SetFromVector(np.r_[scores, [f.get("repeats", 0), 0],
+                                   [f.get("disagreement", 0.4), np.nan if f.get("blackout")
+                                    else 0.4]])
 
 
 def _run(faults, duration=3.0, config=None, q=None):
@@ -85,19 +87,25 @@ def test_a_healthy_stream_stays_healthy():
     rows = _run(lambda t: {})
     assert np.all(rows[20:, 1] == 1.0), rows[~(rows[:, 1] == 1.0)][:3]
     assert np.all(np.isinf(rows[20:, 7]))  # the tool is at home, not at the hook
+    assert np.allclose(rows[20:, 8], 0.4)  # the largest camera disagreement is reported
 
 
 @pytest.mark.parametrize("fault, code", [
     ({"stale_since": 1.0}, 1), ({"std_deg": 0.8}, 2), ({"ess": 0.001}, 3),
-    ({"blackout": True}, 4), ({"repeats": 3}, 5), ({"ratio_left": 0.3}, 6)])
+    ({"blackout": True}, 4), ({"repeats": 3}, 5), ({"ratio_left": 0.3}, 6),
+    ({"disagreement": 2.4}, 6)])
 def test_each_fault_fails_its_check_within_its_threshold(fault, code):
     rows = _run(lambda t: fault if t >= 1.0 else {})
-    before, after = rows[(rows[:, 0] > 0.3) & (rows[:, 0] < 1.0)], rows[rows[:, 0] >= 1.3]
+    # Caught on the first update past its threshold (0.15 s for an age or a camera gap; the
+    # disagreement is an average over 0.5 s: a 0.3 deg calibration error's 2.4 e-folds cross
+    # 1.5 in ~0.5 s).
+    delay = 0.6 if "disagreement" in fault else 0.15
+    before = rows[(rows[:, 0] > 0.3) & (rows[:, 0] < 1.0)]
+    after = rows[rows[:, 0] >= 1.0 + delay + 1.0 / 35.0 + T]
     assert np.all(before[:, 1] == 1.0)
     assert np.all(after[:, 1] == 0.0) and np.all(after[:, 2] == code), REASONS[code]
     first = rows[np.argmax((rows[:, 0] >= 1.0) & (rows[:, 1] == 0.0)), 0]
-    # Caught on the first update past its threshold (0.15 s for an age or a camera gap).
-    assert first - 1.0 <= 0.15 + 1.0 / 35.0 + T, first
+    assert first - 1.0 <= delay + 1.0 / 35.0 + T, first
     assert REASONS[code] in describe(after[-1, 1:])
 
 

@@ -128,9 +128,9 @@ def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5):
     class Health(LeafSystem):
         def __init__(self):
             super().__init__()
-            self.DeclareVectorOutputPort("health", 7, lambda c, o: o.SetFromVector(
+            self.DeclareVectorOutputPort("health", 8, lambda c, o: o.SetFromVector(
                 [float(healthy(c.get_time())), 0.0 if healthy(c.get_time()) else 4.0,
-                 0.0, 0.1, 0.3, 1.0, np.inf]))
+                 0.0, 0.1, 0.3, 1.0, np.inf, 1.0]))
 
     setup = replace(_setup(), safety=True, go_timeout_s=go_timeout_s, blend_s=blend_s)
     builder = DiagramBuilder()

@@ -232,7 +232,7 @@ class LoadingRecorder:
         return {
             "t": rows[:, 0], "phi_true": rows[:, 1:4], "phi_pred": rows[:, 4:7],
             "phi_hold": rows[:, 7:10], "p_BE": rows[:, 10:13], "p_BE_desired": rows[:, 13:16],
-            "step4": rows[:, 16].astype(bool), "health": rows[:, 17:24], "t_frame": frames[:, 0],
+            "step4": rows[:, 16].astype(bool), "health": rows[:, 17:25], "t_frame": frames[:, 0],
             "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 4:7],
             "estimator_ms": frames[:, 7], "clearance": np.array(self._clearance),
             "retreat_clearance": np.array(self._retreat_clearance),

@@ -10,11 +10,17 @@ clearance, from the measured robot and the model's current trolley state (the pr
    `max_repeated_frames` images were not byte-identical (a sensor's noise never repeats: a
    repeated image is a frozen camera); and the eq. 29 score of the estimate in its image is at
    least `min_score_ratio` of its own running level (a slow average of its healthy scores, over
-   `score_level_time_s`), so a camera whose view no longer matches the estimate, or that
-   disagrees with the other, is caught even while the filter stays confident;
-5. clearance: while the hook is in or at the bore (step 4), the bore wall must clear the hook by
-   at least `min_clearance_mm`, from the measured tube mouth in the trolley frame of the model:
-   clearance = bore radius - the hook's half diagonal - the mouth's distance from the hook axis.
+   `score_level_time_s`), so a camera whose view no longer matches the estimate is caught even
+   while the filter stays confident; and no camera's own best fit among the particles beats the
+   estimate by more than `max_disagreement` e-folds on average over `disagreement_time_s`
+   (cameras that disagree, e.g. a calibration error, pull the estimate away from each one's best
+   fit: on 256 x 192 images the average is 0.4 e-folds with a true calibration and 2.4 with one
+   camera 5 mm / 0.3 deg off, whose single frames overlap the true one's);
+5. clearance: while the mouth is within half the stand-off of the hook's tip or on the hook, the
+   bore wall must clear the hook by at least `min_clearance_mm`, from the measured tube mouth
+   in the trolley frame of the model: clearance = bore radius - the hook's half diagonal - the
+   mouth's distance from the hook axis. It sees the robot's tracking error, not the estimate's
+   (the camera checks do).
 
 A failed check is reported by the reason code of the first that fails (`REASONS`); the program
 (drake_swing.systems.trajectory_source) holds, aborts and retreats on it.
@@ -45,6 +51,8 @@ class SafetyConfig:
     max_camera_gap_s: float = 0.15
     max_repeated_frames: int = 2
     min_score_ratio: float = 0.5
+    max_disagreement: float = 1.5  # e-folds of the likelihood, per camera, averaged over
+    disagreement_time_s: float = 0.5
     score_level_time_s: float = 2.0
     min_clearance_mm: float = 3.0
     go_timeout_s: float = 10.0  # no healthy estimate this long after program.start_s: abort
@@ -53,6 +61,7 @@ class SafetyConfig:
     def validate(self) -> None:
         """Raises ValueError starting with the name of the first bad field."""
         for name in ("max_estimate_age_s", "max_angle_std_deg", "max_camera_gap_s",
+                     "max_disagreement", "disagreement_time_s",
                      "score_level_time_s", "go_timeout_s", "retreat_speed_factor"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -98,8 +107,9 @@ class EstimateMonitor(LeafSystem):
 
     ``t_hat``, ``spread``, ``ess`` and ``camera_health`` are the estimator's outputs, ``x_now``
     the predictor's current trolley state, ``q_measured`` (6) the robot's joints. ``health``
-    (7) = [healthy (1/0), reason code (`REASONS`), estimate age s, largest angle std deg, ESS
-    fraction, lowest camera score ratio, clearance mm (inf: hook not at the bore)].
+    (8) = [healthy (1/0), reason code (`REASONS`), estimate age s, largest angle std deg, ESS
+    fraction, lowest camera score ratio, clearance mm (inf: hook not at the bore), largest
+    camera disagreement in e-folds (averaged)].
     """
 
     def __init__(self, config: SafetyConfig, num_particles: int, num_cameras: int,
@@ -112,35 +122,46 @@ class EstimateMonitor(LeafSystem):
         self._plant_context = control_plant.CreateDefaultContext()
         self._tool = control_plant.GetFrameByName(tool_frame)
         for name, size in (("t_hat", 1), ("spread", 6), ("ess", 1),
-                           ("camera_health", 2 * num_cameras), ("x_now", 6),
+                           ("camera_health", 3 * num_cameras), ("x_now", 6),
                            ("q_measured", 6)):
             self.DeclareVectorInputPort(name, size)
         # [running score level per camera (NaN: none yet), last image time per camera, t_hat
-        # of the last frame taken in, health (7)].
+        # of the last frame taken in, health (8), running disagreement per camera].
         c = num_cameras
         self._state = self.DeclareDiscreteState(
-            np.r_[np.full(c, np.nan), np.full(c, np.nan), np.nan, 0.0, _STALE, np.full(5, np.nan)])
+            np.r_[np.full(c, np.nan), np.full(c, np.nan), np.nan, 0.0, _STALE, np.full(6, np.nan),
+                  np.full(c, np.nan)])
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
-        self.DeclareVectorOutputPort("health", 7, self._calc_health,
+        self.DeclareVectorOutputPort("health", 8, self._calc_health,
                                      prerequisites_of_calc={self.xd_ticket()})
 
-    def _split(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    def _split(self, s: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
         c = self._cameras
-        return s[:c], s[c:2 * c], float(s[2 * c]), s[2 * c + 1:]
+        return s[:c], s[c:2 * c], float(s[2 * c]), s[2 * c + 1:2 * c + 9], s[2 * c + 9:]
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        level, last_image, t_seen, _ = self._split(context.get_discrete_state(0).value())
+        level, last_image, t_seen, _, mean_disagreement = self._split(
+            context.get_discrete_state(0).value())
         level, last_image = level.copy(), last_image.copy()
+        mean_disagreement = mean_disagreement.copy()
         t = context.get_time()
         t_hat = float(self.get_input_port(0).Eval(context)[0])
         camera = self.get_input_port(3).Eval(context)
-        score, repeats = camera[:self._cameras], camera[self._cameras:]
+        c = self._cameras
+        score, repeats, disagreement = camera[:c], camera[c:2 * c], camera[2 * c:]
         new_frame = np.isfinite(t_hat) and not t_hat == t_seen
         ratio = np.where(level > 0, score / np.where(level > 0, level, 1.0), np.nan)
         if new_frame:
             seen = np.isfinite(score)
             last_image[seen] = t_hat
-        health = self._check(context, t, t_hat, ratio, repeats, last_image)
+            dt = t_hat - t_seen if np.isfinite(t_seen) else 0.0
+            b = min(1.0, dt / self._config.disagreement_time_s)
+            fresh = np.isfinite(disagreement)
+            mean_disagreement[fresh] = np.where(
+                np.isnan(mean_disagreement[fresh]), disagreement[fresh],
+                mean_disagreement[fresh] + b * (disagreement[fresh] - mean_disagreement[fresh]))
+        health = self._check(context, t, t_hat, ratio, repeats, mean_disagreement, last_image)
         if new_frame and health[0]:
             # The running level follows the healthy frames only, so a fault cannot become
             # the new normal.
@@ -151,10 +172,11 @@ class EstimateMonitor(LeafSystem):
                                    level[seen] + a * (score[seen] - level[seen]))
         if new_frame:
             t_seen = t_hat
-        discrete_state.set_value(0, np.r_[level, last_image, t_seen, health])
+        discrete_state.set_value(0, np.r_[level, last_image, t_seen, health, mean_disagreement])
 
     def _check(self, context: Context, t: float, t_hat: float, ratio: np.ndarray,
-               repeats: np.ndarray, last_image: np.ndarray) -> np.ndarray:
+               repeats: np.ndarray, disagreement: np.ndarray, last_image: np.ndarray
+               ) -> np.ndarray:
         c = self._config
         age = t - t_hat if np.isfinite(t_hat) else np.inf
         spread = self.get_input_port(1).Eval(context)
@@ -164,13 +186,17 @@ class EstimateMonitor(LeafSystem):
         lowest = float(np.nanmin(ratio)) if np.any(np.isfinite(ratio)) else np.nan
         clearance = self._clearance_mm(context)
         gap = np.max(t - np.where(np.isnan(last_image), -np.inf, last_image))
-        values = [age, std_deg, ess, lowest, clearance]
+        # Averaged over disagreement_time_s: single frames of a true calibration reach values
+        # that a biased one averages.
+        worst = float(np.nanmax(disagreement)) if np.any(np.isfinite(disagreement)) else np.nan
+        values = [age, std_deg, ess, lowest, clearance, worst]
         checks = [(age <= c.max_estimate_age_s, _STALE),
                   (std_deg <= c.max_angle_std_deg, _SPREAD),
                   (not ess < c.min_ess_fraction, _ESS),
                   (gap <= c.max_camera_gap_s, _GAP),
                   (np.all(repeats < c.max_repeated_frames), _REPEAT),
                   (not lowest < c.min_score_ratio, _SCORE),
+                  (not worst > c.max_disagreement, _SCORE),
                   (not clearance < c.min_clearance_mm, _CLEARANCE)]
         failed = next((code for ok, code in checks if not ok), _OK)
         return np.r_[float(failed == _OK), failed, values]
@@ -185,7 +211,9 @@ class EstimateMonitor(LeafSystem):
         d = p_BE - h.q_B
         axial = float(d @ h.z_B)
         if axial < -0.5 * h.standoff_m or axial > h.length_m:
-            return np.inf  # the mouth is not at the hook
+            # Not at the hook: the approach ends at T1 (the stand-off in front of the tip),
+            # where the tube need not be on the hook's axis yet.
+            return np.inf
         lateral = float(np.linalg.norm(d - axial * h.z_B))
         return 1e3 * (h.bore_radius_m - h.hook_half_diagonal_m - lateral)
 
@@ -196,9 +224,9 @@ class EstimateMonitor(LeafSystem):
 def describe(health: np.ndarray) -> str:
     """A one-line account of a `health` vector, e.g. for an abort reason."""
     code = int(health[1])
-    age, std_deg, ess, ratio, clearance = health[2:]
+    age, std_deg, ess, ratio, clearance, worst = health[2:8]
     detail = {_STALE: f"estimate age {age:.3f} s", _SPREAD: f"angle std {std_deg:.3f} deg",
               _ESS: f"ESS {100 * ess:.2f} % of the particles",
-              _SCORE: f"camera score ratio {ratio:.2f}",
+              _SCORE: f"camera score ratio {ratio:.2f}, disagreement {worst:.1f} e-folds",
               _CLEARANCE: f"clearance {clearance:.2f} mm"}.get(code, "")
     return REASONS[code] + (f" ({detail})" if detail else "")

@@ -148,6 +148,10 @@ class EstimatorState(ContextValue):
     # camera's previous image.
     camera_score: tuple[float, ...] = ()
     camera_repeats: tuple[int, ...] = ()
+    # How much better than x_hat the best of a subsample of the particles fits each camera's
+    # image alone, in e-folds of the likelihood: cameras that disagree (a calibration error)
+    # pull the estimate away from each one's own best fit.
+    camera_disagreement: tuple[float, ...] = ()
     camera_images: tuple[np.ndarray | None, ...] = ()
 
 
@@ -193,33 +197,46 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
         filt, info = smc.filter_step(state.filter, images, setup.model(dt),
                                      setup.rng(frame.seq + 1), cfg, ascent)
         info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
-    score, repeats = camera_health(setup, state, frame, images, info_mean)
+    score, repeats, disagreement = camera_health(setup, state, frame, images, info_mean,
+                                                 filt.particles)
     return replace(state, filter=filt, last_seq=frame.seq, t_frame=frame.t_acquired,
                    x_hat=info_mean, spread=np.sqrt(np.diag(info_cov)), ess=ess,
                    processed=state.processed + 1, skipped=skipped,
                    compute_ms=1e3 * (time.perf_counter() - start), camera_score=score,
-                   camera_repeats=repeats, camera_images=tuple(frame.images))
+                   camera_repeats=repeats, camera_disagreement=disagreement,
+                   camera_images=tuple(frame.images))
+
+
+_AGREEMENT_PARTICLES = 128  # the subsample each camera's own best fit is sought in
 
 
 def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFrame,
-                  prepared: tuple[np.ndarray | None, ...], x_hat: np.ndarray
-                  ) -> tuple[tuple[float, ...], tuple[int, ...]]:
-    """Each camera's score of the estimate and its count of repeated images (EstimatorState)."""
+                  prepared: tuple[np.ndarray | None, ...], x_hat: np.ndarray,
+                  particles: np.ndarray
+                  ) -> tuple[tuple[float, ...], tuple[int, ...], tuple[float, ...]]:
+    """Each camera's score of the estimate, its count of repeated images and its disagreement
+    with the estimate (EstimatorState)."""
     n = len(frame.images)
     previous = state.camera_images or (None,) * n
     repeats = state.camera_repeats or (0,) * n
-    scores, counts = [], []
+    every = max(1, particles.shape[0] // _AGREEMENT_PARTICLES)
+    candidates = np.vstack([x_hat[None, :3], particles[::every, :3]])
+    temperature = setup.observation.config.temperature
+    scores, counts, disagreement = [], [], []
     for c, (image, before) in enumerate(zip(frame.images, previous, strict=True)):
         if image is None:
             scores.append(np.nan)
             counts.append(repeats[c])
+            disagreement.append(np.nan)
             continue
         alone = tuple(prepared[i] if i == c else None for i in range(n))
-        score, seen = setup.observation.contrast(x_hat[None, :3], alone)
+        score, seen = setup.observation.contrast(candidates, alone)
         scores.append(float(score[0]) if seen[0] > 0 else np.nan)
+        disagreement.append(float(np.max(score) - score[0]) / temperature if seen[0] > 0
+                            else np.nan)
         same = before is not None and (before is image or np.array_equal(before, image))
         counts.append(repeats[c] + 1 if same else 0)
-    return tuple(scores), tuple(counts)
+    return tuple(scores), tuple(counts), tuple(disagreement)
 
 
 class ParticleFilterEstimator(LeafSystem):
@@ -243,8 +260,9 @@ class ParticleFilterEstimator(LeafSystem):
     ``x_hat`` (6) is the posterior mean (eq. 31), ``theta`` (3) = (theta1 rad, theta2 rad,
     theta3 m), ``t_hat`` (1) the acquisition time of the frame used (NaN before the first),
     ``ess`` (1), ``spread`` (6) the posterior standard deviations, ``stats`` (3) = [frames
-    processed, frames skipped, last step's wall-clock time in ms], ``camera_health`` (2 C for C
-    cameras) = [each camera's score of x_hat (NaN: no image), each camera's repeated images].
+    processed, frames skipped, last step's wall-clock time in ms], ``camera_health`` (3 C for C
+    cameras) = [each camera's score of x_hat (NaN: no image), each camera's repeated images,
+    each camera's disagreement with x_hat in e-folds].
     """
 
     def __init__(self, setup: EstimatorSetup, poll_period_s: float) -> None:
@@ -266,13 +284,14 @@ class ParticleFilterEstimator(LeafSystem):
                 ("ess", 1, lambda s: [s.ess]),
                 ("spread", 6, lambda s: s.spread),
                 ("stats", 3, lambda s: [s.processed, s.skipped, s.compute_ms]),
-                ("camera_health", 2 * self._cameras, self._camera_health)):
+                ("camera_health", 3 * self._cameras, self._camera_health)):
             self.DeclareVectorOutputPort(name, size, self._out(fn), prerequisites_of_calc=ticket)
 
     def _camera_health(self, s: EstimatorState) -> np.ndarray:
         if not s.camera_score:
-            return np.r_[np.full(self._cameras, np.nan), np.zeros(self._cameras)]
-        return np.r_[s.camera_score, s.camera_repeats]
+            nan = np.full(self._cameras, np.nan)
+            return np.r_[nan, np.zeros(self._cameras), nan]
+        return np.r_[s.camera_score, s.camera_repeats, s.camera_disagreement]
 
     def _theta(self, s: EstimatorState) -> np.ndarray:
         return self._setup.theta_initial if s.filter is None else s.filter.theta

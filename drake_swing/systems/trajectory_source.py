@@ -132,7 +132,7 @@ class TrajectorySource(LeafSystem):
         - status
 
     ``x_predicted`` (6) and ``theta`` (3) come from the predictor and the estimator, ``health``
-    (7) from the EstimateMonitor (only its first entry, healthy, is read; unconnected: healthy).
+    (8) from the EstimateMonitor (only its first entry, healthy, is read; unconnected: healthy).
     ``V_WE_desired`` = [omega, v] and ``A_WE_desired`` = [alpha, a] (6) are in W. ``program``
     (3) = [step (1-4, 5 after the program), s of eq. 36, 1 while in step 4]. ``status`` (3) =
     [mode (1 wait, 2 track, 3 retreat, 4 aborted at home), tracking start t0, abort time].
@@ -145,7 +145,7 @@ class TrajectorySource(LeafSystem):
         self._period = period_s
         self.DeclareVectorInputPort("x_predicted", 6)
         self.DeclareVectorInputPort("theta", 3)
-        self.DeclareVectorInputPort("health", 7)
+        self.DeclareVectorInputPort("health", 8)
         self._state = self.DeclareAbstractState(AbstractValue.Make(ProgramState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         deps = {self.abstract_state_ticket(self._state), self.time_ticket(),
