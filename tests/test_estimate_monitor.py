@@ -93,12 +93,11 @@ def test_a_healthy_stream_stays_healthy():
 @pytest.mark.parametrize("fault, code", [
     ({"stale_since": 1.0}, 1), ({"std_deg": 0.8}, 2), ({"ess": 0.001}, 3),
     ({"blackout": True}, 4), ({"repeats": 3}, 5), ({"ratio_left": 0.3}, 6),
-    ({"disagreement": 2.4}, 6)])
+    ({"disagreement": 3.0}, 6)])
 def test_each_fault_fails_its_check_within_its_threshold(fault, code):
     rows = _run(lambda t: fault if t >= 1.0 else {})
     # Caught on the first update past its threshold (0.15 s for an age or a camera gap; the
-    # disagreement is an average over 0.5 s: a 0.3 deg calibration error's 2.4 e-folds cross
-    # 1.5 in ~0.5 s).
+    # disagreement is an average over 0.5 s: 3 e-folds cross 2 in ~0.5 s).
     delay = 0.6 if "disagreement" in fault else 0.15
     before = rows[(rows[:, 0] > 0.3) & (rows[:, 0] < 1.0)]
     after = rows[rows[:, 0] >= 1.0 + delay + 1.0 / 35.0 + T]

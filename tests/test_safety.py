@@ -25,6 +25,11 @@ FAULTS = {
         "camera_faults: [{camera: all, start_s: 7.0, duration_s: 2.0, kind: blackout}]",
     "one_camera_frozen_2s":
         "camera_faults: [{camera: camera_left, start_s: 5.0, duration_s: 2.0, kind: freeze}]",
+    "latency_spike_200ms":
+        "camera_faults: [{camera: all, start_s: 7.5, duration_s: 0.5, kind: delay, delay_s: 0.2}]",
+    "calibration_5mm_0p3deg_off":
+        "estimator: {camera_errors: [{camera: camera_left, p_error_m: [0.005, 0.0, 0.0], "
+        "rpy_error_deg: [0.0, 0.3, 0.0]}]}",
     "no_images_before_the_go":
         "camera_faults: [{camera: all, start_s: 0.0, duration_s: 20.0, kind: blackout}]\n"
         "safety: {min_clearance_mm: 1.0, go_timeout_s: 2.0}",
@@ -59,6 +64,13 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         assert m.abort_time_s - 7.0 <= 0.15 + 2 * 0.008 + 1e-9
         # Out of the hook along its axis: the tube clears every bar by at least 3 mm.
         assert m.retreat_clearance_mm is not None and m.retreat_clearance_mm >= 3.0
+    elif name == "latency_spike_200ms":
+        assert m.outcome == "aborted" and "stale" in m.abort_reason
+        assert 7.5 + 0.15 - 0.03 <= m.abort_time_s <= 7.5 + 0.15 + 0.016
+    elif name == "calibration_5mm_0p3deg_off":
+        # The cameras disagree from the first frames: the robot never leaves home.
+        assert m.outcome == "aborted" and m.abort_reason.startswith("no go")
+        assert "disagrees" in m.abort_reason and not log["step4"].any()
     elif name == "one_camera_frozen_2s":
         assert m.outcome == "aborted" and "repeats its image" in m.abort_reason
         assert 5.0 < m.abort_time_s < 5.0 + 3.0 / 35.0 + 0.01  # two repeats, then the update

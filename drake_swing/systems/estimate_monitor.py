@@ -14,8 +14,8 @@ clearance, from the measured robot and the model's current trolley state (the pr
    while the filter stays confident; and no camera's own best fit among the particles beats the
    estimate by more than `max_disagreement` e-folds on average over `disagreement_time_s`
    (cameras that disagree, e.g. a calibration error, pull the estimate away from each one's best
-   fit: on 256 x 192 images the average is 0.4 e-folds with a true calibration and 2.4 with one
-   camera 5 mm / 0.3 deg off, whose single frames overlap the true one's);
+   fit: on 256 x 192 images the average is 0.4 e-folds with a true calibration and 2.5-3.0 with
+   one camera 5 mm / 0.3 deg off; the paper's experiments at 1024 x 768 stay below 1.26);
 5. clearance: while the mouth is within half the stand-off of the hook's tip or on the hook, the
    bore wall must clear the hook by at least `min_clearance_mm`, from the measured tube mouth
    in the trolley frame of the model: clearance = bore radius - the hook's half diagonal - the
@@ -51,7 +51,9 @@ class SafetyConfig:
     max_camera_gap_s: float = 0.15
     max_repeated_frames: int = 2
     min_score_ratio: float = 0.5
-    max_disagreement: float = 1.5  # e-folds of the likelihood, per camera, averaged over
+    # e-folds of the likelihood, per camera, averaged over disagreement_time_s; the paper's
+    # experiments on 1024 x 768 images stay below 1.26
+    max_disagreement: float = 2.0
     disagreement_time_s: float = 0.5
     score_level_time_s: float = 2.0
     min_clearance_mm: float = 3.0
