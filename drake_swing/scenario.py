@@ -22,7 +22,6 @@ import typing
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 
-import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
@@ -384,23 +383,23 @@ def _validate_estimator(e: EstimatorConfig) -> None:
            "name each camera at most once")
 
 
-LOAD_MARGIN_M = 0.3  # how far beyond the trolley's bars a hung load may sit
-
-
 def _validate_geometry(s: Scenario) -> None:
     """Keys that must fit the trolley model (models/trolley/trolley.yaml): the hook to load
-    and the load's position, within the bars' extent plus LOAD_MARGIN_M."""
+    and the load's position, within the bars' extent plus a margin."""
+    import numpy as np
+
     from drake_swing.math.trolley import load_geometry
 
+    margin = 0.3  # m: a load hangs on the frame, not metres beside or below it
     geometry = load_geometry()
     hooks = [b.name for b in geometry.hooks]
     _check(s.program.hook in hooks, "program.hook", s.program.hook,
            f"must be one of the trolley's hooks: {', '.join(hooks)}")
     if s.trolley.load is not None:
         points = np.concatenate([[b.p_B, b.q_B] for b in geometry.bars])
-        low, high = points.min(0) - LOAD_MARGIN_M, points.max(0) + LOAD_MARGIN_M
+        low, high = points.min(0) - margin, points.max(0) + margin
         p = np.asarray(s.trolley.load.p_BL, float)
         box = ", ".join(f"{'xyz'[i]} in [{low[i]:.2f}, {high[i]:.2f}]" for i in range(3))
         _check(bool(np.all((low <= p) & (p <= high))), "trolley.load.p_BL",
                s.trolley.load.p_BL, f"must be on the trolley: {box} m in B (its bars plus "
-               f"{LOAD_MARGIN_M} m)")
+               f"{margin} m)")

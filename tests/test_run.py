@@ -8,6 +8,7 @@ particles so that it stays near real time on a small machine.
 
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -86,8 +87,10 @@ def test_recorded_run_replays_through_run(sim_run, emu, tmp_path) -> None:
     assert len(manifest["frames"]) >= 60
     scenario = load_scenario(None, SMALL)
     lines: list[str] = []
+    policy = os.sched_getscheduler(0)
     with hard_timeout(30.0):
         summary = run_live(scenario, HOST, f"replay:{recording}", 1.5, tmp_path, log=lines.append)
+    assert os.sched_getscheduler(0) == policy  # real-time priority only during the run
     recorded = sum(f["t_delivered"] <= 1.5 for f in manifest["frames"])
     print(f"\nreplay run: realtime factor {summary.realtime_factor:.2f}, update interval "
           f"{summary.driver_timing['interval_mean_ms']:.2f} +- "

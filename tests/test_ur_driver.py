@@ -433,3 +433,18 @@ def test_check_version_and_model() -> None:
     check_version(ControllerInfo(HOST, (3, 15, 7, 0), "UR5"), config)
     with pytest.raises(UrConnectionError, match="robot model 'UR10'"):
         check_version(ControllerInfo(HOST, (3, 15, 7, 0), "UR10"), config)
+
+
+def test_realtime_priority_falls_back_when_not_permitted(monkeypatch, caplog) -> None:
+    from drake_swing.hardware import ur_client_process
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(os, "setpriority", refuse)
+    with caplog.at_level("WARNING"):
+        how = ur_client_process.set_realtime_priority(80, all_threads=True)
+    assert how == "normal scheduling (SCHED_FIFO not permitted: Operation not permitted)"
+    assert "real-time scheduling not permitted (Operation not permitted)" in caplog.text
+    assert ur_client_process.set_realtime_priority(0).startswith("normal scheduling")

@@ -21,9 +21,10 @@ run raises `RunFailed` naming the cause (`RunInterrupted` for a signal, with the
 closing is added to the message instead of hiding the one that ended the run.
 
 Before the driver connects (arming the controller's watchdog and the driver's cycle checks),
-`warm_up` renders every simulated camera and runs one estimator step on a full-size frame in
-scratch contexts, the garbage collector is frozen, and the diagram's thread asks for
-real-time scheduling (`control_rt_priority`): nothing slow is left for the first cycles.
+`warm_up` renders every simulated camera in the run's context and runs one estimator step on
+a full-size frame in a scratch context, the garbage collector is frozen, and the process's
+threads ask for real-time scheduling (`control_rt_priority`, restored after the run):
+nothing slow is left for the first cycles.
 """
 
 import argparse
@@ -46,7 +47,12 @@ from pydrake.systems.framework import Context, EventStatus
 
 from drake_swing.apps.output import OutputError, check_output_dir, replace_file
 from drake_swing.hardware.cameras import CameraSpecError, RecordingError
-from drake_swing.hardware.ur_client_process import UrConnectionError, set_realtime_priority
+from drake_swing.hardware.ur_client_process import (
+    UrConnectionError,
+    restore_scheduling,
+    scheduling_snapshot,
+    set_realtime_priority,
+)
 from drake_swing.hardware.ur_driver import (
     STATUS_NAMES,
     RobotStopped,
@@ -120,9 +126,9 @@ class _StopSignals:
 def warm_up(hw: HardwareWorld, station: LoadingStation, scenario: Scenario,
             root_context: Context) -> None:
     """Renders every simulated camera in the run's context and runs one estimator step in a
-    scratch context (module docstring): the first
-    render (VTK, GL) and the first full-size filter step (allocations, numba's thread pool)
-    happen here, before anything is armed, not in the first control cycles."""
+    scratch context (module docstring): the first render (VTK, GL) and the first full-size
+    filter step (allocations, numba's thread pool) happen here, before anything is armed,
+    not in the first control cycles."""
     names = tuple(c.name for c in scenario.cameras)
     images = [np.full((c.height, c.width), 128, np.uint8) for c in scenario.cameras]
     if hw.sim_world is not None:
@@ -238,6 +244,7 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
     failure: BaseException | None = None
     start = time.perf_counter()
     gc_frozen = False
+    scheduling_before: dict | None = None
     try:
         hw = build_hardware_world(scenario, robot_ip, camera_spec, driver_config,
                                   record_dir=record_dir)
@@ -254,6 +261,7 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         gc.collect()
         gc.freeze()  # what exists now is never scanned again: shorter collector pauses
         gc_frozen = True
+        scheduling_before = scheduling_snapshot(all_threads=True)
         scheduling = set_realtime_priority(control_rt_priority, all_threads=True)
         hw.driver.open()
         info = hw.driver.controller
@@ -281,6 +289,8 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
     signals.defer = True
     summary.wall_time_s = time.perf_counter() - start
     problems = _stop_and_close(hw, station, context, summary)
+    if scheduling_before is not None:
+        restore_scheduling(scheduling_before)
     if gc_frozen:
         gc.unfreeze()
     if failure is not None and not summary.stopped:

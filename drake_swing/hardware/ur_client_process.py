@@ -265,6 +265,32 @@ def _threads(all_threads: bool) -> list[int]:
     return [0]  # Linux: the calling thread
 
 
+def scheduling_snapshot(all_threads: bool = False) -> dict[int, tuple[int, int, int]]:
+    """(policy, priority, nice) per thread, for `restore_scheduling` after a run."""
+    snapshot = {}
+    for tid in _threads(all_threads):
+        try:
+            snapshot[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority,
+                             os.getpriority(os.PRIO_PROCESS, tid))
+        except (AttributeError, OSError):
+            pass
+    return snapshot
+
+
+def restore_scheduling(snapshot: dict[int, tuple[int, int, int]]) -> None:
+    """Puts the threads of a snapshot back (threads started since go to normal scheduling):
+    a process that goes on after a live run (a test session) must not keep real-time
+    priority."""
+    threads = set(_threads(True)) if 0 not in snapshot else {0}
+    for tid in threads:
+        policy, priority, nice = snapshot.get(tid, (os.SCHED_OTHER, 0, 0))
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except (AttributeError, OSError):
+            pass
+
+
 def set_realtime_priority(priority: int, all_threads: bool = False) -> str:
     """SCHED_FIFO at `priority` for the calling thread (or every thread of the process: the
     numba workers of a filter step must not wait behind a busy core) where the OS permits it
