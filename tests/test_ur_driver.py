@@ -443,7 +443,7 @@ def test_realtime_priority_falls_back_when_not_permitted(monkeypatch, caplog) ->
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     monkeypatch.setattr(os, "setpriority", refuse)
-    with caplog.at_level("WARNING"):
+    with caplog.at_level("INFO"):
         how = ur_client_process.set_realtime_priority(80, all_threads=True)
     assert how == "normal scheduling (SCHED_FIFO not permitted: Operation not permitted)"
     assert "real-time scheduling not permitted (Operation not permitted)" in caplog.text

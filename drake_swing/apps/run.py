@@ -162,6 +162,7 @@ class RunSummary:
     stop_kind: str | None = None
     stop_cause: str | None = None
     servo_stop_acknowledged: bool = False  # at the end of the run (False after a loss)
+    scheduling: str = ""  # what the control loop and the ur_rtde client got (README)
     driver_timing: dict[str, float] = field(default_factory=dict)
     recording: str | None = None
 
@@ -264,12 +265,13 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         scheduling_before = scheduling_snapshot(all_threads=True)
         scheduling = set_realtime_priority(control_rt_priority, all_threads=True)
         hw.driver.open()
+        summary.scheduling = (f"control loop {scheduling}, ur_rtde client "
+                              f"{hw.driver.client_scheduling}")
         info = hw.driver.controller
         if info is not None:
             summary.controller_version = ".".join(str(v) for v in info.version)
             log(f"connected to UR controller {summary.controller_version} ({info.model}) at "
-                f"{robot_ip}; control loop {scheduling}, ur_rtde client "
-                f"{hw.driver.client_scheduling}")
+                f"{robot_ip}; {summary.scheduling}")
         if move_home:
             log("moving to the home pose robot.home_q_deg")
             hw.driver.move_to(np.radians(scenario.robot.home_q_deg))

@@ -315,8 +315,10 @@ def set_realtime_priority(priority: int, all_threads: bool = False) -> str:
         how = "nice -10"
     except (AttributeError, OSError):
         how = "normal scheduling"
-    LOG.warning("real-time scheduling not permitted (%s): running at %s; see README "
-                "'Failing safe'", reason, how)
+    # Info, not a warning on stderr: the run reports it on its connect line and in
+    # run_summary.json (scheduling), and stderr is kept for the run's one-line outcome.
+    LOG.info("real-time scheduling not permitted (%s): running at %s; see README "
+             "'Failing safe'", reason, how)
     return f"{how} (SCHED_FIFO not permitted: {reason})"
 
 
