@@ -15,6 +15,7 @@ from drake_swing.scenario import load_scenario
 from drake_swing.testing.support import small_cameras
 
 SMALL = small_cameras(128, 96, count=1)
+WORKING_S = 6.0  # from the workers' start to the signal: they are importing or simulating
 
 
 def test_simulate_counts_frames_and_writes_a_summary(tmp_path, capsys):
@@ -184,7 +185,7 @@ def test_signal_to_a_parallel_simulate_stops_its_workers_and_keeps_results(tmp_p
             time.sleep(0.2)
         workers = _workers(proc.pid)
         assert workers, "simulate started no worker processes"
-        time.sleep(2.0)  # the workers are simulating, writing into the staging directory
+        time.sleep(WORKING_S)  # the workers are simulating, writing into the staging directory
         if group:
             os.killpg(proc.pid, signum)  # as Ctrl-C in a terminal: the workers get it too
         else:

@@ -368,6 +368,12 @@ def _run_into(experiments: list[str], scenario_file: Path | None, scenario_text:
 
 def _worker(conn, args: tuple) -> None:
     """One experiment in a spawned process; SIGINT is the parent's to handle."""
+    import threading
+
+    # tqdm's default lock is a multiprocessing semaphore: a worker terminated with it would
+    # leave the resource tracker warning about it on the user's terminal. A thread lock does
+    # the same job within this process (bars of other processes were never coordinated).
+    tqdm.set_lock(threading.RLock())
     try:
         reply = (True, _run_one(*args))
     except Exception as e:  # sent to the parent, which raises it
