@@ -83,6 +83,16 @@ def test_output_that_is_a_file_is_refused_before_any_work(tmp_path, capsys, comm
     assert f"is inside {target}, which is a file" in _one_line(capsys)
 
 
+def test_calibrate_output_is_checked_before_calibrating(tmp_path, capsys):
+    assert main(["calibrate", "--images", str(tmp_path), "--output", str(tmp_path)]) == 2
+    assert f"--output {tmp_path} is a directory: give the camera file" in _one_line(capsys)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["calibrate", "--images", str(tmp_path), "--output",
+                 str(blocker / "cameras.yaml")]) == 2
+    assert f"its directory {blocker} is a file, not a directory" in _one_line(capsys)
+
+
 def test_read_only_output_is_refused(tmp_path, capsys):
     read_only = next((Path(line.split()[1]) for line in Path("/proc/mounts").read_text()
                       .splitlines() if " ro," in line and Path(line.split()[1]).is_dir()), None)

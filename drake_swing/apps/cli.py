@@ -5,8 +5,9 @@ the app module named for it (drake_swing.apps.simulate, .world, .run, .scenario,
 Exit codes: 0 done, 1 the command failed (one line on stderr), 2 a bad argument, scenario or
 output location (one line naming it and the fix, before any work), 128 + N on signal N: 130
 for Ctrl-C (SIGINT), 143 for SIGTERM, 129 for SIGHUP, again one line and no traceback
-(`drake-swing run` stops the robot first, drake_swing.apps.run). `--output` is checked
-(created, writable) before the command starts (drake_swing.apps.output).
+(`drake-swing run` stops the robot first, drake_swing.apps.run). `--output` is checked before
+the command starts (drake_swing.apps.output): a writable directory or one that can be created,
+for calibrate a file in one.
 """
 
 import argparse
@@ -115,6 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command in _WRITES_OUTPUT_DIR and getattr(args, "output", None) is not None:
             check_output_dir(args.output)
+        elif args.command == "calibrate":
+            if args.output.is_dir():
+                raise OutputError(f"--output {args.output} is a directory: give the camera "
+                                  f"file to write, e.g. {args.output / 'cameras.yaml'}")
+            check_output_dir(args.output.parent, f"--output {args.output}: its directory")
         return args.func(args)
     except (ScenarioError, OutputError) as e:
         print(f"drake-swing {args.command}: {e}", file=sys.stderr)
