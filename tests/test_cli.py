@@ -15,6 +15,7 @@ from drake_swing.scenario import load_scenario
 from drake_swing.testing.support import small_cameras
 
 SMALL = small_cameras(128, 96, count=1)
+WORKING_S = 6.0  # from the workers' start to the signal: they are importing or simulating
 
 
 def test_simulate_counts_frames_and_writes_a_summary(tmp_path, capsys):
@@ -80,6 +81,16 @@ def test_output_that_is_a_file_is_refused_before_any_work(tmp_path, capsys, comm
     assert f"--output {target} is a file, not a directory: give a directory" in line
     assert main([*command, "--output", str(target / "sub")]) == 2
     assert f"is inside {target}, which is a file" in _one_line(capsys)
+
+
+def test_calibrate_output_is_checked_before_calibrating(tmp_path, capsys):
+    assert main(["calibrate", "--images", str(tmp_path), "--output", str(tmp_path)]) == 2
+    assert f"--output {tmp_path} is a directory: give the camera file" in _one_line(capsys)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["calibrate", "--images", str(tmp_path), "--output",
+                 str(blocker / "cameras.yaml")]) == 2
+    assert f"its directory {blocker} is a file, not a directory" in _one_line(capsys)
 
 
 def test_read_only_output_is_refused(tmp_path, capsys):
@@ -184,7 +195,7 @@ def test_signal_to_a_parallel_simulate_stops_its_workers_and_keeps_results(tmp_p
             time.sleep(0.2)
         workers = _workers(proc.pid)
         assert workers, "simulate started no worker processes"
-        time.sleep(2.0)  # the workers are simulating, writing into the staging directory
+        time.sleep(WORKING_S)  # the workers are simulating, writing into the staging directory
         if group:
             os.killpg(proc.pid, signum)  # as Ctrl-C in a terminal: the workers get it too
         else:

@@ -21,9 +21,10 @@ run raises `RunFailed` naming the cause (`RunInterrupted` for a signal, with the
 closing is added to the message instead of hiding the one that ended the run.
 
 Before the driver connects (arming the controller's watchdog and the driver's cycle checks),
-`warm_up` renders every simulated camera and runs one estimator step on a full-size frame in
-scratch contexts, the garbage collector is frozen, and the diagram's thread asks for
-real-time scheduling (`control_rt_priority`): nothing slow is left for the first cycles.
+`warm_up` renders every simulated camera in the run's context and runs one estimator step on
+a full-size frame in a scratch context, the garbage collector is frozen, and the process's
+threads ask for real-time scheduling (`control_rt_priority`, restored after the run):
+nothing slow is left for the first cycles.
 """
 
 import argparse
@@ -46,7 +47,12 @@ from pydrake.systems.framework import Context, EventStatus
 
 from drake_swing.apps.output import OutputError, check_output_dir, replace_file
 from drake_swing.hardware.cameras import CameraSpecError, RecordingError
-from drake_swing.hardware.ur_client_process import UrConnectionError, set_realtime_priority
+from drake_swing.hardware.ur_client_process import (
+    UrConnectionError,
+    restore_scheduling,
+    scheduling_snapshot,
+    set_realtime_priority,
+)
 from drake_swing.hardware.ur_driver import (
     STATUS_NAMES,
     RobotStopped,
@@ -120,9 +126,9 @@ class _StopSignals:
 def warm_up(hw: HardwareWorld, station: LoadingStation, scenario: Scenario,
             root_context: Context) -> None:
     """Renders every simulated camera in the run's context and runs one estimator step in a
-    scratch context (module docstring): the first
-    render (VTK, GL) and the first full-size filter step (allocations, numba's thread pool)
-    happen here, before anything is armed, not in the first control cycles."""
+    scratch context (module docstring): the first render (VTK, GL) and the first full-size
+    filter step (allocations, numba's thread pool) happen here, before anything is armed,
+    not in the first control cycles."""
     names = tuple(c.name for c in scenario.cameras)
     images = [np.full((c.height, c.width), 128, np.uint8) for c in scenario.cameras]
     if hw.sim_world is not None:
@@ -156,6 +162,7 @@ class RunSummary:
     stop_kind: str | None = None
     stop_cause: str | None = None
     servo_stop_acknowledged: bool = False  # at the end of the run (False after a loss)
+    scheduling: str = ""  # what the control loop and the ur_rtde client got (README)
     driver_timing: dict[str, float] = field(default_factory=dict)
     recording: str | None = None
 
@@ -238,6 +245,7 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
     failure: BaseException | None = None
     start = time.perf_counter()
     gc_frozen = False
+    scheduling_before: dict | None = None
     try:
         hw = build_hardware_world(scenario, robot_ip, camera_spec, driver_config,
                                   record_dir=record_dir)
@@ -254,14 +262,16 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         gc.collect()
         gc.freeze()  # what exists now is never scanned again: shorter collector pauses
         gc_frozen = True
+        scheduling_before = scheduling_snapshot(all_threads=True)
         scheduling = set_realtime_priority(control_rt_priority, all_threads=True)
         hw.driver.open()
+        summary.scheduling = (f"control loop {scheduling}, ur_rtde client "
+                              f"{hw.driver.client_scheduling}")
         info = hw.driver.controller
         if info is not None:
             summary.controller_version = ".".join(str(v) for v in info.version)
             log(f"connected to UR controller {summary.controller_version} ({info.model}) at "
-                f"{robot_ip}; control loop {scheduling}, ur_rtde client "
-                f"{hw.driver.client_scheduling}")
+                f"{robot_ip}; {summary.scheduling}")
         if move_home:
             log("moving to the home pose robot.home_q_deg")
             hw.driver.move_to(np.radians(scenario.robot.home_q_deg))
@@ -281,6 +291,8 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
     signals.defer = True
     summary.wall_time_s = time.perf_counter() - start
     problems = _stop_and_close(hw, station, context, summary)
+    if scheduling_before is not None:
+        restore_scheduling(scheduling_before)
     if gc_frozen:
         gc.unfreeze()
     if failure is not None and not summary.stopped:
