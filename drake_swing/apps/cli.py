@@ -1,6 +1,6 @@
 """The `drake-swing` command line: argument parsing only; each command is the `main(args)` of
 the app module named for it (drake_swing.apps.simulate, .world, .run, .diagram, .models,
-.calibrate)."""
+.calibrate, .sweep)."""
 
 import argparse
 import importlib
@@ -30,7 +30,9 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="the part-loading experiments of paper 5.3")
     _add_scenario_args(p)
-    p.add_argument("--experiment", choices=["stationary", "moving", "both"], default="both")
+    p.add_argument("--experiment", choices=["stationary", "moving", "both", "scenario"],
+                   default="both", help="scenario: only the --scenario file on the base (e.g. "
+                                        "a sweep trial's scenario.yaml), named after the file")
     p.add_argument("--output", type=Path, default=Path("results"),
                    help="directory for metrics, logs, plots (default: results/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -79,6 +81,26 @@ def make_parser() -> argparse.ArgumentParser:
                    help="directory with calibration.json and the images it lists")
     p.add_argument("--output", type=Path, required=True, help="camera file to write (YAML)")
     p.set_defaults(func=_command("calibrate"))
+
+    p = sub.add_parser("sweep", help="randomized closed-loop trials over a space file: outcome "
+                                     "rates with confidence intervals (locally or on Ray)")
+    p.add_argument("--space", type=Path, required=True,
+                   help="space file (YAML), e.g. drake_swing/scenarios/sweeps/envelope.yaml")
+    p.add_argument("--trials", type=int, required=True, help="number of trials N")
+    p.add_argument("--output", type=Path, required=True,
+                   help="directory for trials/, trials.csv, summary.json and plots")
+    p.add_argument("--seed", type=int, default=0,
+                   help="trial K's scenario is a function of (seed, K) only (default 0)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="local worker processes (default: the number of cores); with "
+                        "--ray local, the CPUs of the local Ray runtime")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run the trials as Ray tasks: auto | HOST:PORT (an existing cluster) | "
+                        "local (a runtime started here); needs drake-swing[ray]")
+    p.add_argument("--resume", action="store_true",
+                   help="complete the sweep in --output: run only the missing trials")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_command("sweep"))
     return parser
 
 

@@ -310,6 +310,8 @@ def main(args: argparse.Namespace) -> int:
     """`drake-swing simulate`: checks every overlay, runs, prints the table."""
     if args.jobs < 1:
         raise ScenarioError(f"--jobs {args.jobs}: must be >= 1")
+    if args.experiment == "scenario":
+        return _main_scenario_alone(args)
     names = list(EXPERIMENTS) if args.experiment == "both" else [args.experiment]
     for name in names:  # validate every overlay before the first long run
         files = [EXPERIMENTS[name]] + ([args.scenario] if args.scenario else [])
@@ -320,3 +322,20 @@ def main(args: argparse.Namespace) -> int:
     print(summary_table(document))
     print(f"results in {args.output}/")
     return 0 if all(m["loading_ok"] for m in document["experiments"].values()) else 1
+
+
+def _main_scenario_alone(args: argparse.Namespace) -> int:
+    """`--experiment scenario`: the --scenario file alone on the base scenario (no built-in
+    experiment under it), e.g. a sweep trial's full scenario.yaml, reproduced on its own."""
+    if args.scenario is None:
+        raise ScenarioError("--experiment scenario needs --scenario FILE")
+    name = args.scenario.stem
+    scenario = load_scenario([args.scenario], args.scenario_text)
+    metrics, _ = run_experiment(name, scenario, args.output, progress=not args.no_progress,
+                                record_meshcat=not args.no_meshcat)
+    document = {"experiments": {name: asdict(metrics)}}
+    args.output.mkdir(parents=True, exist_ok=True)
+    (args.output / "metrics.json").write_text(json.dumps(document, indent=2))
+    print(summary_table(document))
+    print(f"results in {args.output}/")
+    return 0 if metrics.loading_ok else 1

@@ -1,0 +1,62 @@
+"""A trial's outcome from its metrics, the metrics flattened for a table, and rate intervals.
+
+Outcomes, one per trial, nothing dropped:
+  loaded   the part was loaded (Metrics.loading_ok: tool error within tolerance, no contact)
+  aborted  the safety monitor stopped the program (the safety issue adds it: never produced yet)
+  contact  the robot touched the trolley
+  missed   no contact, but the tool error exceeded the loading tolerance
+  error    the trial did not finish: an exception, a killed worker or the per-trial timeout
+
+Rates carry Wilson score 95 % intervals, which stay inside [0, 1] and are sensible at 0 or N
+successes, unlike the normal approximation, for the small N of a sweep.
+"""
+
+import math
+
+OUTCOMES = ("loaded", "aborted", "contact", "missed", "error")
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+def outcome(metrics: dict) -> str:
+    if metrics.get("aborted"):
+        return "aborted"
+    if metrics["loading_ok"]:
+        return "loaded"
+    return "contact" if metrics["contact"] else "missed"
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (0, 1 for n = 0)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denominator = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+_AXES = {"angle_rmse_deg": "xyz", "prediction_rmse_deg": "xyz", "hold_rmse_deg": "xyz",
+         "theta_true": "123", "theta_hat": "123", "theta_settle_s": "123"}
+
+
+def flatten_metrics(metrics: dict) -> dict:
+    """Every scalar of Metrics as one column: lists by axis, dicts by key, plus theta errors."""
+    flat: dict = {}
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            for k, v in value.items():
+                flat[f"{key}.{k}"] = v
+        elif isinstance(value, list):
+            names = _AXES.get(key, [str(i) for i in range(len(value))])
+            for name, v in zip(names, value, strict=False):
+                flat[f"{key}.{name}"] = v
+        else:
+            flat[key] = value
+    true, hat = metrics.get("theta_true"), metrics.get("theta_hat")
+    if true and hat:
+        # theta1, theta2 are angles (reported in deg), theta3 a length (m).
+        flat["theta_error_deg.1"] = round(math.degrees(hat[0] - true[0]), 5)
+        flat["theta_error_deg.2"] = round(math.degrees(hat[1] - true[1]), 5)
+        flat["theta_error_m.3"] = round(hat[2] - true[2], 6)
+    return flat

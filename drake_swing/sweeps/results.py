@@ -1,0 +1,199 @@
+"""A sweep's output directory: per-trial files, the table, the summary, the plots.
+
+    DIR/sweep.json         what was asked (space file text, seed): --resume checks it
+    DIR/trials/K/          scenario.yaml (runnable alone), result.json, metrics.json if it ran
+    DIR/trials.csv         one row per finished trial: sampled values, metrics, outcome, time
+    DIR/summary.json       counts, rates with Wilson 95 % intervals, timing
+    DIR/*.png              outcome vs swing amplitude, load mass, latency; max tool error
+
+A trial directory is built under a temporary name and renamed into place (atomic on one file
+system), so DIR/trials/K exists only complete; a crash leaves at most a `.K.tmp*` directory,
+which the next run removes. The table and the summary are rewritten (atomically) from the trial
+directories after every trial, so they always hold each trial on disk exactly once.
+"""
+
+import csv
+import io
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+from drake_swing.sweeps.executors import TrialResult
+from drake_swing.sweeps.outcomes import OUTCOMES, flatten_metrics, wilson
+
+TRIALS = "trials"
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def trial_dir(output: Path, index: int) -> Path:
+    return output / TRIALS / str(index)
+
+
+def finished(output: Path) -> set[int]:
+    """Indices of the trials whose files are complete."""
+    root = output / TRIALS
+    if not root.is_dir():
+        return set()
+    return {int(p.name) for p in root.iterdir()
+            if p.name.isdigit() and (p / "result.json").is_file()}
+
+
+def remove_partial(output: Path) -> None:
+    """Drops what an interrupted run left half-written (never a finished trial)."""
+    root = output / TRIALS
+    if root.is_dir():
+        for p in root.iterdir():
+            if p.name.startswith(".") and ".tmp" in p.name:
+                shutil.rmtree(p, ignore_errors=True)
+
+
+def write_trial(output: Path, result: TrialResult, scenario_yaml: str, values: dict) -> None:
+    """Writes DIR/trials/K atomically: scenario.yaml, result.json and metrics.json."""
+    final = trial_dir(output, result.index)
+    tmp = final.with_name(f".{result.index}.tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    (tmp / "scenario.yaml").write_text(scenario_yaml)
+    if result.metrics is not None:
+        (tmp / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
+    record = {"trial": result.index, "outcome": result.outcome, "message": result.message,
+              "wall_time_s": round(result.wall_time_s, 3), "attempts": result.attempts,
+              "host": result.host, "values": values}
+    (tmp / "result.json").write_text(json.dumps(record, indent=2))
+    if final.exists():  # a stale copy of this trial (never one --resume would skip)
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+
+
+def read_rows(output: Path) -> list[dict]:
+    """One flat row per finished trial, in trial order."""
+    rows = []
+    for index in sorted(finished(output)):
+        d = trial_dir(output, index)
+        record = json.loads((d / "result.json").read_text())
+        row = {"trial": index, "outcome": record["outcome"],
+               "wall_time_s": record["wall_time_s"], "attempts": record["attempts"]}
+        row.update({k: v for k, v in record["values"].items() if k != "trial"})
+        if (d / "metrics.json").is_file():
+            metrics = flatten_metrics(json.loads((d / "metrics.json").read_text()))
+            # The trial's own clock is the row's wall_time_s; the loop's is kept apart.
+            metrics["loop_wall_time_s"] = metrics.pop("wall_time_s", None)
+            row.update(metrics)
+        row["message"] = record["message"]
+        rows.append(row)
+    return rows
+
+
+def write_csv(output: Path, rows: list[dict]) -> None:
+    columns: list[str] = []
+    for row in rows:
+        columns += [k for k in row if k not in columns]
+    # The message last: it is free text and often long.
+    if "message" in columns:
+        columns.remove("message")
+        columns.append("message")
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+    _atomic_text(output / "trials.csv", buffer.getvalue())
+
+
+def summarize(rows: list[dict], requested: int, seed: int, space: str, jobs: int | None,
+              elapsed_s: float | None) -> dict:
+    n = len(rows)
+    counts = {name: sum(r["outcome"] == name for r in rows) for name in OUTCOMES}
+    rates = {}
+    for name, k in counts.items():
+        lo, hi = wilson(k, n)
+        rates[name] = {"rate": round(k / n, 4) if n else None,
+                       "wilson95": [round(lo, 4), round(hi, 4)]}
+    ran = [r["wall_time_s"] for r in rows if r["outcome"] != "error"]
+    mean = sum(ran) / len(ran) if ran else math.nan
+    summary = {
+        "trials": n, "outcomes": counts, "rates": rates,
+        "requested_trials": requested, "seed": seed, "space": space,
+        "wall_time_s": {"mean_per_trial": round(mean, 2) if ran else None,
+                        "max_per_trial": round(max(ran), 2) if ran else None,
+                        "this_run_elapsed": None if elapsed_s is None else round(elapsed_s, 1),
+                        "this_run_jobs": jobs},
+        # One trial occupies one core for its wall time.
+        "trials_per_core_hour": round(3600.0 / mean, 2) if ran else None,
+        "errors": {str(r["trial"]): r["message"] for r in rows if r["outcome"] == "error"},
+    }
+    return summary
+
+
+def write_summary(output: Path, summary: dict) -> None:
+    _atomic_text(output / "summary.json", json.dumps(summary, indent=2) + "\n")
+
+
+def table(summary: dict) -> str:
+    """The printed (and README) table: outcome, count, rate, Wilson 95 % interval."""
+    n = summary["trials"]
+    lines = [f"| outcome | trials (of {n}) | rate | Wilson 95 % |", "|---|---:|---:|---|"]
+    for name in OUTCOMES:
+        k = summary["outcomes"][name]
+        r = summary["rates"][name]
+        lo, hi = r["wilson95"]
+        rate = "-" if r["rate"] is None else f"{100 * r['rate']:.1f} %"
+        lines.append(f"| {name} | {k} | {rate} | [{100 * lo:.1f}, {100 * hi:.1f}] % |")
+    return "\n".join(lines)
+
+
+_COLOURS = {"loaded": "tab:green", "aborted": "tab:purple", "contact": "tab:red",
+            "missed": "tab:orange", "error": "black"}
+PLOTS = {"swing_amplitude_deg": ("outcome_vs_amplitude.png", "swing amplitude about rest (deg)"),
+         "load_mass_kg": ("outcome_vs_load.png", "load mass (kg)"),
+         "camera_timing.latency_mean_s": ("outcome_vs_latency.png", "mean camera latency (s)")}
+
+
+def plot(output: Path, rows: list[dict]) -> list[Path]:
+    """Outcome strips against three sampled values and a histogram of the max tool error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for key, (name, label) in PLOTS.items():
+        fig, ax = plt.subplots(figsize=(6, 2.6), dpi=80)
+        for i, o in enumerate(OUTCOMES):
+            xs = [r[key] for r in rows if r["outcome"] == o and r.get(key) is not None]
+            ax.scatter(xs, [i] * len(xs), c=_COLOURS[o], s=25, alpha=0.8)
+        ax.set_yticks(range(len(OUTCOMES)), [f"{o} ({sum(r['outcome'] == o for r in rows)})"
+                                             for o in OUTCOMES])
+        ax.set_xlabel(label)
+        ax.set_ylim(-0.5, len(OUTCOMES) - 0.5)
+        ax.grid(axis="x", alpha=0.3)
+        ax.set_title(f"outcome vs {label} ({len(rows)} trials)", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(output / name)
+        plt.close(fig)
+        paths.append(output / name)
+    fig, ax = plt.subplots(figsize=(6, 2.6), dpi=80)
+    errors = [r["ee_error_mm.max"] for r in rows
+              if isinstance(r.get("ee_error_mm.max"), int | float)
+              and math.isfinite(r["ee_error_mm.max"])]
+    if errors:
+        top = max(max(errors), 6.0)
+        bins = [top * i / 30 for i in range(31)]
+        ax.hist(errors, bins=bins, color="tab:blue")
+    ax.axvline(6.0, color="k", ls="--", lw=1, label="loading tolerance 6 mm")
+    ax.set_xlabel("max tool error during step 4 (mm)")
+    ax.set_ylabel("trials")
+    ax.legend(fontsize=8)
+    ax.set_title(f"max tool error ({len(errors)} trials that ran)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(output / "tool_error_hist.png")
+    plt.close(fig)
+    paths.append(output / "tool_error_hist.png")
+    return paths
