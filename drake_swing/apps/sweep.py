@@ -42,9 +42,9 @@ def _check_output(output: Path, resume: bool, record: dict) -> None:
                     "choose a new --output")
     if resume and sweep_file.is_file():
         previous = json.loads(sweep_file.read_text())
-        for key in ("seed", "space_text"):
+        for key in ("seed", "space_values"):
             if previous.get(key) != record[key]:
-                what = "--seed" if key == "seed" else "--space file contents"
+                what = "--seed" if key == "seed" else "--space file's values"
                 raise _fail(f"--resume: {what} differ from the sweep in {output} (it used "
                             f"seed {previous.get('seed')} and space {previous.get('space')}): "
                             "use the same, or a new --output")
@@ -79,7 +79,8 @@ def main(args: argparse.Namespace) -> int:
     overlays = [scenario_path(name, args.space.parent) for name in space.scenarios]
     base = load_scenario(overlays, space.scenario_text or None)
     output: Path = args.output
-    record = {"space": str(args.space), "space_text": args.space.read_text(), "seed": args.seed}
+    # The parsed space, not the file's text: editing a comment does not block a resume.
+    record = {"space": str(args.space), "space_values": yaml_dump_typed(space), "seed": args.seed}
     _check_output(output, args.resume, record)
     if args.ray is not None:
         executor = _executor(args)  # connects now: a wrong address fails before any trial
