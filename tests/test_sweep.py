@@ -1,0 +1,332 @@
+"""`drake-swing sweep`: space files, sampling, outcomes, and tiny sweeps locally and on Ray."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.common.yaml import yaml_dump_typed
+
+from drake_swing.apps.cli import main
+from drake_swing.math.trolley import load_geometry
+from drake_swing.resources import scenario_file
+from drake_swing.scenario import load_scenario
+from drake_swing.sweeps.outcomes import OUTCOMES, flatten_metrics, outcome, wilson
+from drake_swing.sweeps.sampling import sample_trial
+from drake_swing.sweeps.space import load_space
+
+ENVELOPE = scenario_file("sweeps/envelope.yaml")
+TINY = scenario_file("sweeps/tiny.yaml")
+# Columns that measure the machine, not the trial.
+TIMING = {"wall_time_s", "loop_wall_time_s", "realtime_factor", "estimator_ms.median",
+          "estimator_ms.p99"}
+
+
+def _space(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "space.yaml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("text, key", [
+    ("swing: {amplitude: !Uniform {min: 0, max: 1}}", "swing.amplitude is unknown"),
+    ("swing: {amplitude_deg: !Uniformm {min: 0, max: 1}}", "swing.amplitude_deg"),
+    ("swing: {amplitude_deg: !Uniform {min: 0}}", "swing.amplitude_deg"),
+    ("swing: {amplitude_deg: !Uniform {min: 0, max: 40}}", "swing.amplitude_deg"),
+    ("swing: {rates_deg_s: [0.0, 1.0]}", "swing.rates_deg_s"),
+    ("load: {mass_kg: !Uniform {min: 3, max: 1}}", "load.mass_kg"),
+    ("load: {hook_probability: 2.0}", "load.hook_probability"),
+    ("camera_timing: {drop_probability: !Uniform {min: 0, max: 2}}",
+     "camera_timing.drop_probability"),
+    ("camera_timing: {latency_mean_s: !Gaussian {mean: 0.02, stddev: 0.01}}",
+     "camera_timing.latency_mean_s"),
+    ("camera_timing: {noise_std: fast}", "camera_timing.noise_std"),
+    ("calibration: {rotation_error_deg: !UniformDiscrete {values: []}}",
+     "calibration.rotation_error_deg.values"),
+    ("scenarios: [no_such.yaml]", "scenarios[0]"),
+    ("scenario_text: 'estimator: {num_particles: 5}'", "estimator.num_particles"),
+    ("swing: [1, 2", "not valid YAML"),
+])
+def test_bad_space_file_is_one_line_naming_the_key(tmp_path, capsys, text, key):
+    space = _space(tmp_path, text)
+    code = main(["sweep", "--space", str(space), "--trials", "1", "--output",
+                 str(tmp_path / "out"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert key in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()  # checked before any work
+
+
+def test_output_checks_before_any_work(tmp_path, capsys):
+    out = tmp_path / "out"
+    (out / "trials").mkdir(parents=True)
+    (out / "sweep.json").write_text(json.dumps({"seed": 1, "space_values": "x"}))
+    args = ["sweep", "--space", str(TINY), "--trials", "1", "--output", str(out), "--no-progress"]
+    assert main(args) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main(args + ["--resume"]) == 2  # another sweep's seed and space
+    err = capsys.readouterr().err
+    assert "--seed" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["sweep.json", "trials"]
+
+
+def test_trials_depend_only_on_seed_and_index():
+    space, base = load_space(ENVELOPE), load_scenario()
+    a = [yaml_dump_typed(sample_trial(space, base, 5, k).scenario) for k in range(4)]
+    assert a == [yaml_dump_typed(sample_trial(space, base, 5, k).scenario) for k in range(4)]
+    assert yaml_dump_typed(sample_trial(space, base, 5, 3).scenario) == a[3]  # alone
+    assert len(set(a)) == 4
+    assert yaml_dump_typed(sample_trial(space, base, 6, 0).scenario) != a[0]
+    seeds = {sample_trial(space, base, 5, k).scenario.random_seed for k in range(4)}
+    assert len(seeds) == 4
+
+
+def _distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    t = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + t * (b - a))))
+
+
+def test_envelope_samples_stay_in_the_envelope():
+    space, base = load_space(ENVELOPE), load_scenario()
+    geometry = load_geometry()
+    target = geometry.hook(base.program.hook)
+    on_hook = 0
+    for k in range(300):
+        trial = sample_trial(space, base, 0, k)
+        v, t = trial.values, trial.scenario.trolley
+        assert 0.0 <= v["swing_amplitude_deg"] <= 10.0 + 1e-6
+        assert abs(t.initial_angles_deg[2]) <= 10.0
+        assert all(abs(r) <= 10.0 for r in t.initial_rates_deg_s)
+        assert 0.0 < v["camera_timing.latency_mean_s"] <= 0.05
+        assert all(0 < v[f"calibration.{c.name}.p_error_mm"] <= 1.0
+                   and v[f"calibration.{c.name}.rotation_error_deg"] <= 0.05
+                   for c in trial.scenario.cameras)
+        if t.load is None:
+            continue
+        assert 0.0 < t.load.mass_kg <= 5.0
+        p = np.array(t.load.p_BL)
+        # On the structure (a bar's or a hook's centre line), never in the air ...
+        nearest = min(geometry.bars, key=lambda b: _distance_to_segment(p, b.p_B, b.q_B))
+        assert _distance_to_segment(p, nearest.p_B, nearest.q_B) < 1e-5
+        assert nearest.name == v["load_on"] or nearest.hook is False
+        # ... and clear of the hook the robot loads.
+        assert nearest.name != target.name
+        assert np.linalg.norm(p - target.p_B) >= space.load.keep_clear_m - 1e-9
+        on_hook += nearest.hook
+    assert 20 < on_hook < 100  # hook_probability 0.25 of ~300 loaded trials
+
+
+def test_wilson_interval():
+    lo, hi = wilson(5, 10)
+    assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    lo, hi = wilson(0, 30)
+    assert lo == 0.0 and hi == pytest.approx(0.1135, abs=1e-4)
+    assert wilson(30, 30)[1] == 1.0
+
+
+def test_outcome_and_flattening():
+    m = {"loading_ok": False, "contact": True, "theta_true": [0.0, 0.1, 0.9],
+         "theta_hat": [0.01, 0.1, 0.8], "angle_rmse_deg": [1.0, 2.0, 3.0],
+         "ee_error_mm": {"rms": 1.0, "max": 7.0}, "min_clearance_mm": None}
+    assert outcome(m) == "contact"
+    assert outcome({**m, "contact": False}) == "missed"
+    assert outcome({**m, "loading_ok": True, "contact": False}) == "loaded"
+    flat = flatten_metrics(m)
+    assert flat["angle_rmse_deg.y"] == 2.0 and flat["ee_error_mm.max"] == 7.0
+    assert flat["theta_error_deg.1"] == pytest.approx(np.degrees(0.01), abs=1e-4)
+    assert flat["theta_error_m.3"] == pytest.approx(-0.1)
+
+
+# --- tiny sweeps (each trial runs the closed loop at 128 x 96 px) ---------------------------
+
+def _sweep(*args: str) -> list[str]:
+    return ["sweep", "--no-progress", *args]
+
+
+def _table(out: Path) -> list[dict]:
+    with open(out / "trials.csv") as f:
+        return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+
+
+def _check_summary(out: Path, n: int) -> dict:
+    summary = json.loads((out / "summary.json").read_text())
+    rows = list(csv.DictReader(open(out / "trials.csv")))
+    assert summary["trials"] == n == len(rows)
+    assert list(summary["outcomes"]) == list(OUTCOMES)
+    assert sum(summary["outcomes"].values()) == n
+    for name, count in summary["outcomes"].items():
+        assert summary["outcomes"][name] == sum(r["outcome"] == name for r in rows)
+        rate = summary["rates"][name]
+        assert rate["rate"] == pytest.approx(count / n, abs=1e-4)
+        assert rate["wilson95"] == pytest.approx(list(wilson(count, n)), abs=1e-4)
+    assert summary["outcomes"]["aborted"] == 0
+    return summary
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "local"
+    code = main(_sweep("--space", str(TINY), "--trials", "2", "--output", str(out), "--seed",
+                       "3", "--jobs", "2"))
+    return code, out
+
+
+@pytest.mark.slow
+def test_tiny_sweep_local(local_sweep, capsys):
+    code, out = local_sweep
+    assert code == 0
+    _check_summary(out, 2)
+    for k in range(2):
+        files = sorted(p.name for p in (out / "trials" / str(k)).iterdir())
+        assert files == ["metrics.json", "result.json", "scenario.yaml"]
+    rows = _table(out)
+    assert [r["trial"] for r in rows] == ["0", "1"]
+    assert all(r["outcome"] in ("loaded", "contact", "missed") for r in rows)
+    for r in rows:  # sampled values and flattened metrics side by side
+        assert float(r["swing_amplitude_deg"]) <= 3.0
+        assert r["ee_error_mm.max"] and r["angle_rmse_deg.z"] and r["theta_error_deg.1"]
+    for name in ("outcome_vs_amplitude", "outcome_vs_load", "outcome_vs_latency",
+                 "tool_error_hist"):
+        assert (out / f"{name}.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_trial_reproduces_alone_with_simulate(local_sweep, tmp_path):
+    _, out = local_sweep
+    trial = out / "trials" / "1"
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+    subprocess.run([sys.executable, "-m", "drake_swing.apps.cli", "simulate", "--experiment",
+                    "scenario", "--scenario", str(trial / "scenario.yaml"), "--output",
+                    str(tmp_path), "--no-progress", "--no-meshcat"], env=env, check=False,
+                   capture_output=True, timeout=600)
+    alone = json.loads((tmp_path / "metrics.json").read_text())["experiments"]["scenario"]
+    swept = json.loads((trial / "metrics.json").read_text())
+    for key in ("wall_time_s", "realtime_factor", "estimator_ms"):
+        alone.pop(key), swept.pop(key)
+    assert alone == swept
+
+
+@pytest.mark.slow
+def test_tiny_sweep_on_ray_gives_the_same_table(local_sweep, tmp_path):
+    pytest.importorskip("ray")
+    _, local = local_sweep
+    out = tmp_path / "ray"
+    code = main(_sweep("--space", str(TINY), "--trials", "2", "--output", str(out), "--seed",
+                       "3", "--ray", "local", "--jobs", "2"))
+    assert code == 0
+    _check_summary(out, 2)
+    assert _table(out) == _table(local)  # same seed, same table, whichever executor
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(c) for c in path.read_text().split()] if path.exists() else []
+
+
+def _workers(pid: int) -> list[int]:
+    """The sweep's pool workers (not multiprocessing's resource tracker)."""
+    found = []
+    for child in _children(pid):
+        try:
+            if b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes():
+                found.append(child)
+        except FileNotFoundError:
+            pass
+    return found
+
+
+def _start(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "drake_swing.apps.cli", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def _wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.2)
+
+
+@pytest.mark.slow
+def test_resume_after_the_sweep_is_killed(local_sweep, tmp_path):
+    _, local = local_sweep
+    out = tmp_path / "out"
+    args = _sweep("--space", str(TINY), "--trials", "3", "--output", str(out), "--seed", "3",
+                  "--jobs", "1")
+    proc = _start(args)
+    try:
+        _wait_for(lambda: (out / "trials" / "0" / "result.json").exists(), 300, "trial 0")
+        proc.kill()  # no chance to clean up: only the trial in flight may be lost
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    first = (out / "trials" / "0" / "result.json").read_text()
+    assert main(args) == 2  # DIR holds a sweep: needs --resume
+    assert main(args + ["--resume"]) == 0
+    assert (out / "trials" / "0" / "result.json").read_text() == first  # not re-run
+    _check_summary(out, 3)
+    rows = _table(out)
+    assert [r["trial"] for r in rows] == ["0", "1", "2"]
+    # Trials 0 and 1 are the local sweep's: a trial depends on (seed, index), not on N.
+    assert rows[:2] == _table(local)
+    assert not [p for p in (out / "trials").iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.slow
+def test_a_killed_worker_is_retried(tmp_path):
+    out = tmp_path / "out"
+    proc = _start(_sweep("--space", str(TINY), "--trials", "2", "--output", str(out),
+                         "--jobs", "1"))
+    try:
+        _wait_for(lambda: _workers(proc.pid), 120, "a worker")
+        time.sleep(3.0)  # into the trial (imports, diagram, closed loop)
+        victims = _workers(proc.pid)
+        for pid in victims:
+            os.kill(pid, signal.SIGKILL)
+        proc.wait(600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, proc.stdout.read().decode()
+    rows = list(csv.DictReader(open(out / "trials.csv")))
+    assert [r["trial"] for r in rows] == ["0", "1"]
+    # The trial in flight ran again (or, had it died twice, would be an error saying so).
+    retried = [r for r in rows if r["attempts"] == "2"]
+    assert len(retried) == 1
+    assert retried[0]["outcome"] in ("loaded", "contact", "missed")
+
+
+@pytest.mark.slow
+def test_a_failing_trial_is_an_error_with_its_message(tmp_path):
+    # 30 deg about x on top of the rest tilt: the trial's scenario fails validation in the worker.
+    space = _space(tmp_path, TINY.read_text().replace(
+        "amplitude_deg: !Uniform {min: 0.0, max: 3.0}", "amplitude_deg: 30.0\n"
+        "  direction_deg: 0.0"))
+    out = tmp_path / "out"
+    assert main(_sweep("--space", str(space), "--trials", "1", "--output", str(out),
+                       "--jobs", "1")) == 0
+    summary = _check_summary(out, 1)
+    assert summary["outcomes"]["error"] == 1
+    assert "trolley.initial_angles_deg" in summary["errors"]["0"]
+    result = json.loads((out / "trials" / "0" / "result.json").read_text())
+    assert result["outcome"] == "error" and "within +-30 deg" in result["message"]
+    assert (out / "trials" / "0" / "scenario.yaml").is_file()
+
+
+@pytest.mark.slow
+def test_a_trial_past_its_timeout_is_an_error(tmp_path):
+    space = _space(tmp_path, TINY.read_text().replace("trial_timeout_s: 300.0",
+                                                      "trial_timeout_s: 0.5"))
+    out = tmp_path / "out"
+    assert main(_sweep("--space", str(space), "--trials", "1", "--output", str(out),
+                       "--jobs", "1")) == 0
+    result = json.loads((out / "trials" / "0" / "result.json").read_text())
+    assert result["outcome"] == "error" and result["message"].startswith("timeout")
