@@ -204,12 +204,15 @@ class RayExecutor(Executor):
 
         self._ray = ray
         if not ray.is_initialized():
-            env = {"env_vars": {"NUMBA_NUM_THREADS": "1"}}
+            # No runtime_env: setting one up costs seconds per worker; run_trial itself sets
+            # one numba thread, and the nodes run the drake-swing installed on them.
             if address == "local":
-                ray.init(num_cpus=jobs, include_dashboard=False, runtime_env=env,
-                         log_to_driver=False)
+                # Ray starts its workers at niceness 15: on a machine shared with other work
+                # the trials would crawl (10x slower here). They are this runtime's only job.
+                os.environ.setdefault("RAY_worker_niceness", "0")
+                ray.init(num_cpus=jobs, include_dashboard=False, log_to_driver=False)
             else:
-                ray.init(address=address, runtime_env=env, log_to_driver=False)
+                ray.init(address=address, log_to_driver=False)
         self._remote = ray.remote(num_cpus=1, max_retries=MAX_ATTEMPTS - 1,
                                   retry_exceptions=False)(run_trial)
         self._pending: dict = {}
