@@ -77,6 +77,11 @@ def test_output_checks_before_any_work(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["sweep.json", "trials"]
 
 
+def test_simulate_scenario_needs_the_file(capsys):
+    assert main(["simulate", "--experiment", "scenario", "--no-progress"]) == 2
+    assert "--scenario FILE" in capsys.readouterr().err
+
+
 def test_trials_depend_only_on_seed_and_index():
     space, base = load_space(ENVELOPE), load_scenario()
     a = [yaml_dump_typed(sample_trial(space, base, 5, k).scenario) for k in range(4)]
@@ -242,6 +247,13 @@ def _workers(pid: int) -> list[int]:
     return found
 
 
+def _alive(pid: int) -> bool:
+    try:  # a zombie (state Z) has exited; whoever adopted it may not have reaped it yet
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def _start(args: list[str]) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "drake_swing.apps.cli", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -263,11 +275,14 @@ def test_resume_after_the_sweep_is_killed(local_sweep, tmp_path):
     proc = _start(args)
     try:
         _wait_for(lambda: (out / "trials" / "0" / "result.json").exists(), 300, "trial 0")
+        workers = _workers(proc.pid)
         proc.kill()  # no chance to clean up: only the trial in flight may be lost
         proc.wait(30)
     finally:
         if proc.poll() is None:
             proc.kill()
+    # The orphaned worker notices and exits instead of finishing its trial for nobody.
+    _wait_for(lambda: not any(_alive(w) for w in workers), 30, "the orphaned workers to exit")
     first = (out / "trials" / "0" / "result.json").read_text()
     assert main(args) == 2  # DIR holds a sweep: needs --resume
     assert main(args + ["--resume"]) == 0
