@@ -118,9 +118,9 @@ def main(args: argparse.Namespace) -> int:
                     results.write_summary(output, results.summarize(
                         rows, args.trials, args.seed, str(args.space), jobs, None))
                     loaded += result.outcome == "loaded"
+                    bar.update(1)  # before the postfix, whose refresh then shows the count
                     bar.set_postfix_str(f"loaded {loaded}/{n} ({100 * loaded / n:.0f} %), "
                                         f"last: trial {result.index} {result.outcome}")
-                    bar.update(1)
         elif args.ray is not None:
             executor.close()
     except KeyboardInterrupt:
