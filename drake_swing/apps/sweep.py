@@ -82,19 +82,18 @@ def main(args: argparse.Namespace) -> int:
     # The parsed space, not the file's text: editing a comment does not block a resume.
     record = {"space": str(args.space), "space_values": yaml_dump_typed(space), "seed": args.seed}
     _check_output(output, args.resume, record)
+    done = results.finished(output)
+    trials = {}
+    for k in range(args.trials):  # sampling can still fail on the space: before any output
+        if k not in done:
+            trial = sample_trial(space, base, args.seed, k)
+            trials[k] = (trial, yaml_dump_typed(trial.scenario))
     if args.ray is not None:
         executor = _executor(args)  # connects now: a wrong address fails before any trial
     output.mkdir(parents=True, exist_ok=True)
     results.remove_partial(output)
     (output / results.TRIALS).mkdir(exist_ok=True)
     (output / "sweep.json").write_text(json.dumps(record, indent=2))
-
-    done = results.finished(output)
-    missing = [k for k in range(args.trials) if k not in done]
-    trials = {}
-    for k in missing:
-        trial = sample_trial(space, base, args.seed, k)
-        trials[k] = (trial, yaml_dump_typed(trial.scenario))
     tasks = [TrialTask(k, text, space.trial_timeout_s) for k, (_, text) in trials.items()]
     print(f"sweep: {len(done)} of {args.trials} trials already in {output}, running "
           f"{len(tasks)} on {'Ray ' + args.ray if args.ray else f'{jobs} local processes'}",
