@@ -345,3 +345,13 @@ def test_a_trial_past_its_timeout_is_an_error(tmp_path):
                        "--jobs", "1")) == 0
     result = json.loads((out / "trials" / "0" / "result.json").read_text())
     assert result["outcome"] == "error" and result["message"].startswith("timeout")
+
+
+def test_unreachable_ray_address_is_one_line(tmp_path, capsys):
+    pytest.importorskip("ray")
+    out = tmp_path / "out"
+    assert main(_sweep("--space", str(TINY), "--trials", "1", "--output", str(out),
+                       "--ray", "127.0.0.1:1")) == 2
+    err = capsys.readouterr().err
+    assert "--ray 127.0.0.1:1" in err and "ray start --head" in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()

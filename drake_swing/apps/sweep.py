@@ -13,6 +13,7 @@ import argparse
 import json
 import os
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
@@ -59,7 +60,18 @@ def _executor(args: argparse.Namespace) -> Executor:
         raise _fail("--ray needs Ray: pip install 'drake-swing[ray]'") from e
     from drake_swing.sweeps.executors import RayExecutor
 
-    return RayExecutor(args.ray, args.jobs)
+    if ":" in args.ray:  # ray.init retries an unreachable address for minutes: probe it first
+        host, _, port = args.ray.rpartition(":")
+        try:
+            socket.create_connection((host, int(port)), timeout=5.0).close()
+        except (OSError, ValueError) as e:
+            raise _fail(f"--ray {args.ray}: no Ray head there ({e}); start one with "
+                        "`ray start --head`, or use --ray local") from e
+    try:
+        return RayExecutor(args.ray, args.jobs)
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        raise _fail(f"--ray {args.ray}: cannot start or reach Ray ({' '.join(str(e).split())}); "
+                    "start a cluster with `ray start --head` or use --ray local") from e
 
 
 def _interrupt(signum: int, frame: object) -> None:
