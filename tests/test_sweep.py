@@ -218,16 +218,49 @@ def test_trial_reproduces_alone_with_simulate(local_sweep, tmp_path):
     assert alone == swept
 
 
+def _ray_trial_workers(ancestor: int) -> list[int]:
+    """Ray workers running run_trial (process title ray::run_trial) started under `ancestor`."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if not entry.name.isdigit() or not (entry / "cmdline").read_bytes().startswith(
+                    b"ray::run_trial"):
+                continue
+            pid = int(entry.name)
+            while pid > 1 and pid != ancestor:
+                pid = int((Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1]).split()[1])
+            if pid == ancestor:
+                found.append(int(entry.name))
+        except (FileNotFoundError, ProcessLookupError, ValueError):
+            pass
+    return found
+
+
 @pytest.mark.slow
-def test_tiny_sweep_on_ray_gives_the_same_table(local_sweep, tmp_path):
+def test_tiny_sweep_on_ray_survives_a_killed_worker_with_the_same_table(local_sweep, tmp_path):
     pytest.importorskip("ray")
     _, local = local_sweep
     out = tmp_path / "ray"
-    code = main(_sweep("--space", str(TINY), "--trials", "2", "--output", str(out), "--seed",
-                       "3", "--ray", "local", "--jobs", "2"))
-    assert code == 0
+    proc = _start(_sweep("--space", str(TINY), "--trials", "2", "--output", str(out), "--seed",
+                         "3", "--ray", "local", "--jobs", "2"))
+    try:
+        _wait_for(lambda: _ray_trial_workers(proc.pid), 300, "a Ray task")
+        time.sleep(2.0)
+        victims = _ray_trial_workers(proc.pid)[:1]  # mid-trial: still titled ray::run_trial
+        for pid in victims:
+            os.kill(pid, signal.SIGKILL)
+        proc.wait(600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, proc.stdout.read().decode()
     _check_summary(out, 2)
-    assert _table(out) == _table(local)  # same seed, same table, whichever executor
+    # Ray ran the killed trial again, elsewhere; a trial is deterministic, so the table is the
+    # local pool's: same seed, same table, whichever executor.
+    workers = [json.loads((out / "trials" / str(k) / "result.json").read_text())["worker"]
+               for k in range(2)]
+    assert victims and not any(w.endswith(f":{victims[0]}") for w in workers)
+    assert _table(out) == _table(local)
 
 
 def _children(pid: int) -> list[int]:

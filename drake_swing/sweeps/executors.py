@@ -43,7 +43,8 @@ class TrialResult:
     metrics: dict | None = None
     wall_time_s: float = 0.0
     attempts: int = 1
-    host: str = field(default_factory=lambda: os.uname().nodename)
+    # Which process ran it (node:pid), to trace a trial on a cluster.
+    worker: str = field(default_factory=lambda: f"{os.uname().nodename}:{os.getpid()}")
 
 
 class TrialTimeoutError(Exception):

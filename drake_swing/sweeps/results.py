@@ -65,7 +65,7 @@ def write_trial(output: Path, result: TrialResult, scenario_yaml: str, values: d
         (tmp / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
     record = {"trial": result.index, "outcome": result.outcome, "message": result.message,
               "wall_time_s": round(result.wall_time_s, 3), "attempts": result.attempts,
-              "host": result.host, "values": values}
+              "worker": result.worker, "values": values}
     (tmp / "result.json").write_text(json.dumps(record, indent=2))
     if final.exists():  # a stale copy of this trial (never one --resume would skip)
         shutil.rmtree(final)
