@@ -206,10 +206,10 @@ def test_tiny_sweep_local(local_sweep, capsys):
 def test_trial_reproduces_alone_with_simulate(local_sweep, tmp_path):
     _, out = local_sweep
     trial = out / "trials" / "1"
-    env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+    # As a user would run it: a fresh process with numba's default threads.
     subprocess.run([sys.executable, "-m", "drake_swing.apps.cli", "simulate", "--experiment",
                     "scenario", "--scenario", str(trial / "scenario.yaml"), "--output",
-                    str(tmp_path), "--no-progress", "--no-meshcat"], env=env, check=False,
+                    str(tmp_path), "--no-progress", "--no-meshcat"], check=False,
                    capture_output=True, timeout=600)
     alone = json.loads((tmp_path / "metrics.json").read_text())["experiments"]["scenario"]
     swept = json.loads((trial / "metrics.json").read_text())
