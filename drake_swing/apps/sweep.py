@@ -121,10 +121,13 @@ def main(args: argparse.Namespace) -> int:
             with executor, tqdm(total=len(tasks), unit="trial", desc="sweep",
                                 disable=args.no_progress, mininterval=5.0) as bar:
                 loaded = 0
+                table = {row["trial"]: row for row in results.read_rows(output)}
                 for n, result in enumerate(executor.run(tasks), 1):
                     trial, text = trials[result.index]
                     results.write_trial(output, result, text, trial.values)
-                    rows = results.read_rows(output)
+                    # Read back what was written: the table holds exactly the files on disk.
+                    table[result.index] = results.read_row(output, result.index)
+                    rows = [table[k] for k in sorted(table)]
                     results.write_csv(output, rows)
                     results.write_summary(output, results.summarize(
                         rows, args.trials, args.seed, str(args.space), jobs, None))

@@ -72,23 +72,25 @@ def write_trial(output: Path, result: TrialResult, scenario_yaml: str, values: d
     os.replace(tmp, final)
 
 
+def read_row(output: Path, index: int) -> dict:
+    """Trial `index` as one flat row: outcome, time, sampled values, flattened metrics."""
+    d = trial_dir(output, index)
+    record = json.loads((d / "result.json").read_text())
+    row = {"trial": index, "outcome": record["outcome"],
+           "wall_time_s": record["wall_time_s"], "attempts": record["attempts"]}
+    row.update({k: v for k, v in record["values"].items() if k != "trial"})
+    if (d / "metrics.json").is_file():
+        metrics = flatten_metrics(json.loads((d / "metrics.json").read_text()))
+        # The trial's own clock is the row's wall_time_s; the loop's is kept apart.
+        metrics["loop_wall_time_s"] = metrics.pop("wall_time_s", None)
+        row.update(metrics)
+    row["message"] = record["message"]
+    return row
+
+
 def read_rows(output: Path) -> list[dict]:
     """One flat row per finished trial, in trial order."""
-    rows = []
-    for index in sorted(finished(output)):
-        d = trial_dir(output, index)
-        record = json.loads((d / "result.json").read_text())
-        row = {"trial": index, "outcome": record["outcome"],
-               "wall_time_s": record["wall_time_s"], "attempts": record["attempts"]}
-        row.update({k: v for k, v in record["values"].items() if k != "trial"})
-        if (d / "metrics.json").is_file():
-            metrics = flatten_metrics(json.loads((d / "metrics.json").read_text()))
-            # The trial's own clock is the row's wall_time_s; the loop's is kept apart.
-            metrics["loop_wall_time_s"] = metrics.pop("wall_time_s", None)
-            row.update(metrics)
-        row["message"] = record["message"]
-        rows.append(row)
-    return rows
+    return [read_row(output, index) for index in sorted(finished(output))]
 
 
 def write_csv(output: Path, rows: list[dict]) -> None:
