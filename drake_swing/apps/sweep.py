@@ -142,10 +142,16 @@ def main(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     elapsed = time.perf_counter() - start
+    if tasks:
+        results.log_run(output, {"ran": len(tasks), "elapsed_s": round(elapsed, 1),
+                                 "executor": f"ray {args.ray}" if args.ray else f"local {jobs}",
+                                 "interrupted": interrupted})
 
-    rows = results.read_rows(output)
+    # Trials 0..N-1: a larger sweep in DIR is not this one's table.
+    rows = [r for r in results.read_rows(output) if r["trial"] < args.trials]
     summary = results.summarize(rows, args.trials, args.seed, str(args.space), jobs,
                                 elapsed if tasks else None)
+    summary["runs"] = results.runs(output)
     results.write_csv(output, rows)
     results.write_summary(output, summary)
     results.plot(output, rows)

@@ -1,6 +1,7 @@
 """A sweep's output directory: per-trial files, the table, the summary, the plots.
 
-    DIR/sweep.json         what was asked (space file text, seed): --resume checks it
+    DIR/sweep.json         what was asked (space values, seed): --resume checks it
+    DIR/runs.json          each invocation: trials run, elapsed time, executor
     DIR/trials/K/          scenario.yaml (runnable alone), result.json, metrics.json if it ran
     DIR/trials.csv         one row per finished trial: sampled values, metrics, outcome, time
     DIR/summary.json       counts, rates with Wilson 95 % intervals, timing
@@ -132,6 +133,16 @@ def summarize(rows: list[dict], requested: int, seed: int, space: str, jobs: int
         "errors": {str(r["trial"]): r["message"] for r in rows if r["outcome"] == "error"},
     }
     return summary
+
+
+def log_run(output: Path, run: dict) -> None:
+    """Appends one invocation's figures to DIR/runs.json (a resumed sweep has several)."""
+    _atomic_text(output / "runs.json", json.dumps(runs(output) + [run], indent=2))
+
+
+def runs(output: Path) -> list[dict]:
+    path = output / "runs.json"
+    return json.loads(path.read_text()) if path.is_file() else []
 
 
 def write_summary(output: Path, summary: dict) -> None:
