@@ -197,9 +197,11 @@ def plot(output: Path, rows: list[dict]) -> list[Path]:
               if isinstance(r.get("ee_error_mm.max"), int | float)
               and math.isfinite(r["ee_error_mm.max"])]
     if errors:
-        top = max(max(errors), 6.0)
-        bins = [top * i / 30 for i in range(31)]
+        # Log bins: a failed trial is off by centimetres to decimetres, a loaded one by < 6 mm.
+        lo, hi = max(min(min(errors), 1.0), 0.01), max(max(errors), 10.0)
+        bins = [lo * (hi / lo) ** (i / 30) for i in range(31)]
         ax.hist(errors, bins=bins, color="tab:blue")
+        ax.set_xscale("log")
     ax.axvline(6.0, color="k", ls="--", lw=1, label="loading tolerance 6 mm")
     ax.set_xlabel("max tool error during step 4 (mm)")
     ax.set_ylabel("trials")
