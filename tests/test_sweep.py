@@ -143,6 +143,8 @@ def test_outcome_and_flattening():
     assert outcome(m) == "contact"
     assert outcome({**m, "contact": False}) == "missed"
     assert outcome({**m, "loading_ok": True, "contact": False}) == "loaded"
+    # The closed loop's own outcome decides when it gives one (an abort, a protective stop).
+    assert outcome({**m, "contact": False, "outcome": "aborted"}) == "aborted"
     flat = flatten_metrics(m)
     assert flat["angle_rmse_deg.y"] == 2.0 and flat["ee_error_mm.max"] == 7.0
     assert flat["theta_error_deg.1"] == pytest.approx(np.degrees(0.01), abs=1e-4)
@@ -171,7 +173,6 @@ def _check_summary(out: Path, n: int) -> dict:
         rate = summary["rates"][name]
         assert rate["rate"] == pytest.approx(count / n, abs=1e-4)
         assert rate["wilson95"] == pytest.approx(list(wilson(count, n)), abs=1e-4)
-    assert summary["outcomes"]["aborted"] == 0
     return summary
 
 

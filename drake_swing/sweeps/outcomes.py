@@ -2,10 +2,14 @@
 
 Outcomes, one per trial, nothing dropped:
   loaded   the part was loaded (Metrics.loading_ok: tool error within tolerance, no contact)
-  aborted  the safety monitor stopped the program (the safety issue adds it: never produced yet)
-  contact  the robot touched the trolley
+  aborted  the program aborted (no go, abort and retreat) or the simulated controller
+           protective-stopped on a command the UR5 refuses (Metrics.abort_reason)
+  contact  the robot touched the trolley (whatever else happened)
   missed   no contact, but the tool error exceeded the loading tolerance
   error    the trial did not finish: an exception, a killed worker or the per-trial timeout
+
+The closed loop's own `Metrics.outcome` decides (drake_swing.apps.simulate.OUTCOMES); metrics
+written before it existed are classified from loading_ok and contact.
 
 Rates carry Wilson score 95 % intervals, which stay inside [0, 1] and are sensible at 0 or N
 successes, unlike the normal approximation, for the small N of a sweep.
@@ -18,8 +22,8 @@ Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
 
 def outcome(metrics: dict) -> str:
-    if metrics.get("aborted"):
-        return "aborted"
+    if "outcome" in metrics:
+        return metrics["outcome"]
     if metrics["loading_ok"]:
         return "loaded"
     return "contact" if metrics["contact"] else "missed"
