@@ -12,7 +12,7 @@ import pytest
 
 from drake_swing.apps.cli import main
 from drake_swing.scenario import load_scenario
-from drake_swing.testing.support import small_cameras
+from drake_swing.testing.support import child_pids, is_running, small_cameras
 
 SMALL = small_cameras(128, 96, count=1)
 WORKING_S = 6.0  # from the workers' start to the signal: they are importing or simulating
@@ -191,9 +191,9 @@ def test_signal_to_a_parallel_simulate_stops_its_workers_and_keeps_results(tmp_p
         stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 60.0
-        while len(_workers(proc.pid)) < 2 and time.monotonic() < deadline:
+        while len(child_pids(proc.pid)) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
-        workers = _workers(proc.pid)
+        workers = child_pids(proc.pid)
         assert workers, "simulate started no worker processes"
         time.sleep(WORKING_S)  # the workers are simulating, writing into the staging directory
         if group:
@@ -210,31 +210,11 @@ def test_signal_to_a_parallel_simulate_stops_its_workers_and_keeps_results(tmp_p
     name = signal.Signals(signum).name
     assert lines == [f"drake-swing simulate: interrupted ({name})"], stderr
     deadline = time.monotonic() + 5.0  # the pool's workers, and multiprocessing's tracker
-    while [pid for pid in workers if _running(pid)] and time.monotonic() < deadline:
+    while [pid for pid in workers if is_running(pid)] and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not [(pid, _cmdline(pid)) for pid in workers if _running(pid)]
+    assert not [(pid, _cmdline(pid)) for pid in workers if is_running(pid)]
     assert sorted(p.name for p in output.iterdir()) == ["metrics.json"]
     assert (output / "metrics.json").read_text() == "earlier metrics"
-
-
-def _workers(pid: int) -> list[int]:
-    found = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                stat = (entry / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                found.append(int(entry.name))
-    return found
-
-
-def _running(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def _cmdline(pid: int) -> str:

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from drake_swing.hardware.cameras import load_recording
-from drake_swing.testing.support import HOME, HOST, small_cameras
+from drake_swing.testing.support import HOME, HOST, child_pids, is_running, small_cameras
 from drake_swing.testing.ur_emulator import Command
 from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmulatorProcess
 
@@ -70,28 +70,6 @@ def emulators() -> Iterator[Emulators]:
         holder.current.stop()
 
 
-def _children(pid: int) -> list[int]:
-    """Processes whose parent is `pid` (from /proc)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                stat = (entry / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                found.append(int(entry.name))
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 @dataclass
 class Outcome:
     code: int
@@ -127,7 +105,7 @@ def _run_with_fault(emulators: Emulators, tmp_path: Path,
             assert proc.poll() is None, proc.communicate()[1][-3000:]
             assert time.monotonic() < deadline, "the run never started servoing"
             time.sleep(0.05)
-        children = _children(proc.pid)
+        children = child_pids(proc.pid)
         fault(emu, proc)
         stdout, stderr = proc.communicate(timeout=30.0)
     finally:
@@ -157,7 +135,7 @@ def _common(outcome: Outcome, case: str) -> None:
     # Nothing left running: the ur_rtde client and any other child of the run.
     assert outcome.children, "the run had no ur_rtde client process"
     time.sleep(0.2)
-    assert not [pid for pid in outcome.children if _alive(pid)]
+    assert not [pid for pid in outcome.children if is_running(pid)]
     # The recording replays (frames up to the fault).
     frames = load_recording(outcome.output / "recording", NAMES, SIZES)
     assert len(frames) >= 3
@@ -249,7 +227,7 @@ def test_sigint_while_moving_home_brakes_the_move(emulators, tmp_path) -> None:
     assert commands.get("STOP_SCRIPT", 0) == 1
     assert outcome.since["seconds"] < 5.0 and outcome.running is False
     time.sleep(0.2)
-    assert not [pid for pid in outcome.children if _alive(pid)]
+    assert not [pid for pid in outcome.children if is_running(pid)]
 
 
 def test_killed_run_leaves_a_replayable_recording_and_the_client_stops_the_arm(
@@ -262,7 +240,7 @@ def test_killed_run_leaves_a_replayable_recording_and_the_client_stops_the_arm(
     outcome = _run_with_fault(emulators, tmp_path, kill)
     assert outcome.code == -signal.SIGKILL
     deadline = time.monotonic() + 5.0
-    while any(_alive(pid) for pid in outcome.children) and time.monotonic() < deadline:
+    while any(is_running(pid) for pid in outcome.children) and time.monotonic() < deadline:
         time.sleep(0.05)
     emu = emulators.get()
     since = emu.since_fault()
