@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatParams
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context
 from tqdm import tqdm
 
@@ -137,9 +138,9 @@ def run_experiment(name: str, scenario: Scenario, output: Path | None, progress:
             meshcat.StartRecording(frames_per_second=30.0,
                                    set_visualizations_while_recording=False)
         start = time.perf_counter()
-        simulator.AdvanceTo(duration)
+        ended = _advance(simulator, world, duration)
         wall = time.perf_counter() - start
-    log = recorder.log(simulator.get_context(), wall, duration)
+    log = recorder.log(simulator.get_context(), wall, ended)
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
@@ -153,6 +154,23 @@ def run_experiment(name: str, scenario: Scenario, output: Path | None, progress:
         if meshcat is not None:
             (output / f"{name}_meshcat.html").write_text(meshcat.StaticHtml())
     return metrics, log
+
+
+def _advance(simulator: Simulator, world: World, duration: float) -> float:
+    """Runs to `duration`; returns where the run ended.
+
+    After a protective stop of the simulated controller the run is over in any case (the
+    outcome is `aborted`); Drake's SAP contact solver has then been seen to diverge with the
+    arm at rest (a few tenths of a second after the stop, short runs at 2 ms steps), so that
+    failure ends the run where it happened instead of losing it. Any other failure is raised.
+    """
+    try:
+        simulator.AdvanceTo(duration)
+    except RuntimeError:
+        servo = world.servo
+        if servo.stop_reason(servo.GetMyContextFromRoot(simulator.get_context())) is None:
+            raise
+    return float(simulator.get_context().get_time())
 
 
 class LoadingRecorder:

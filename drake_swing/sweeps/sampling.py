@@ -21,8 +21,9 @@ from pydrake.common.schema import Gaussian, Uniform
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from drake_swing.math.trolley import TrolleyGeometry, load_geometry, load_mass_properties
-from drake_swing.scenario import CameraErrorConfig, LoadConfig, Scenario
+from drake_swing.scenario import LoadConfig, Scenario
 from drake_swing.sweeps.space import Distribution, LoadSpace, SpaceError, SweepSpace
+from drake_swing.systems.estimator import CameraErrorConfig
 
 STREAM = 0x5EEB  # keeps the sweep's stream apart from the scenario's own random_seed streams
 _MAX_REJECTIONS = 10000
