@@ -34,7 +34,9 @@ SIZES = [(128, 96), (128, 96)]
 RUN_TIMEOUT_S = 120.0  # start-up on a loaded machine included; every case ends by itself
 # servoJ that may reach the controller after a fault (README "Failing safe"): the cycle
 # under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms).
-SERVOJ_BOUND = {"frozen_clock": 14}
+# For a signal the count starts at the test's mark, which precedes the signal's arrival by up
+# to a cycle on a loaded machine: one more.
+SERVOJ_BOUND = {"frozen_clock": 14, "SIGINT": 2, "SIGTERM": 2}
 SERVOJ_BOUND_DEFAULT = 1
 
 
