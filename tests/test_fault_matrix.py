@@ -156,6 +156,8 @@ def _one_line(outcome: Outcome, expected: str) -> str:
 
 
 def _common(outcome: Outcome, case: str) -> None:
+    print(f"\n{case}: exit {outcome.code}, after the fault {outcome.since}; "
+          f"{outcome.stderr.strip()}")
     # Nothing left running: the ur_rtde client and any other child of the run.
     assert outcome.children, "the run had no ur_rtde client process"
     time.sleep(0.2)
@@ -168,9 +170,7 @@ def _common(outcome: Outcome, case: str) -> None:
         assert len(frames) >= outcome.summary["frames_delivered"] - 1
     if outcome.since is not None:
         servoj = outcome.since["servoj_sent"]
-        print(f"\n{case}: exit {outcome.code}, {servoj} servoJ after the fault, "
-              f"{outcome.since['commands']}, {len(frames)} frames recorded; "
-              f"{outcome.stderr.strip()}")
+        print(f"{case}: {servoj} servoJ after the fault, {len(frames)} frames recorded")
         assert servoj <= SERVOJ_BOUND.get(case, SERVOJ_BOUND_DEFAULT)
         assert outcome.since["programs"] == []  # no script re-uploaded after the fault
         assert outcome.running is False  # the robot is stopped
