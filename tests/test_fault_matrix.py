@@ -34,7 +34,9 @@ SIZES = [(128, 96), (128, 96)]
 RUN_TIMEOUT_S = 120.0  # start-up on a loaded machine included; every case ends by itself
 # servoJ that may reach the controller after a fault (README "Failing safe"): the cycle
 # under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms).
-SERVOJ_BOUND = {"frozen_clock": 14}
+# For a signal the count starts at the test's mark, which precedes the signal's arrival by up
+# to a cycle on a loaded machine: one more.
+SERVOJ_BOUND = {"frozen_clock": 14, "SIGINT": 2, "SIGTERM": 2}
 SERVOJ_BOUND_DEFAULT = 1
 
 
@@ -132,6 +134,8 @@ def _one_line(outcome: Outcome, expected: str) -> str:
 
 
 def _common(outcome: Outcome, case: str) -> None:
+    print(f"\n{case}: exit {outcome.code}, after the fault {outcome.since}; "
+          f"{outcome.stderr.strip()}")
     # Nothing left running: the ur_rtde client and any other child of the run.
     assert outcome.children, "the run had no ur_rtde client process"
     time.sleep(0.2)
@@ -144,9 +148,7 @@ def _common(outcome: Outcome, case: str) -> None:
         assert len(frames) >= outcome.summary["frames_delivered"] - 1
     if outcome.since is not None:
         servoj = outcome.since["servoj_sent"]
-        print(f"\n{case}: exit {outcome.code}, {servoj} servoJ after the fault, "
-              f"{outcome.since['commands']}, {len(frames)} frames recorded; "
-              f"{outcome.stderr.strip()}")
+        print(f"{case}: {servoj} servoJ after the fault, {len(frames)} frames recorded")
         assert servoj <= SERVOJ_BOUND.get(case, SERVOJ_BOUND_DEFAULT)
         assert outcome.since["programs"] == []  # no script re-uploaded after the fault
         assert outcome.running is False  # the robot is stopped
