@@ -194,7 +194,7 @@ def test_tiny_sweep_local(local_sweep, capsys):
         assert files == ["metrics.json", "result.json", "scenario.yaml"]
     rows = _table(out)
     assert [r["trial"] for r in rows] == ["0", "1"]
-    assert all(r["outcome"] in ("loaded", "contact", "missed") for r in rows)
+    assert all(r["outcome"] in ("loaded", "aborted", "contact", "missed") for r in rows)
     for r in rows:  # sampled values and flattened metrics side by side
         assert float(r["swing_amplitude_deg"]) <= 3.0
         assert r["ee_error_mm.max"] and r["angle_rmse_deg.z"] and r["theta_error_deg.1"]
