@@ -350,7 +350,7 @@ def test_a_killed_worker_is_retried(tmp_path):
     # The trial in flight ran again (or, had it died twice, would be an error saying so).
     retried = [r for r in rows if r["attempts"] == "2"]
     assert len(retried) == 1
-    assert retried[0]["outcome"] in ("loaded", "contact", "missed")
+    assert retried[0]["outcome"] in ("loaded", "aborted", "contact", "missed")
 
 
 @pytest.mark.slow

@@ -51,7 +51,13 @@ class TrialTimeoutError(Exception):
     pass
 
 
+_timed_out = threading.Event()
+
+
 def _raise_timeout(signum: int, frame: object) -> None:
+    # Remembered as well as raised: an extension module that the alarm interrupts (e.g. cv2
+    # while it is imported) reports it as an error of its own.
+    _timed_out.set()
     raise TrialTimeoutError("trial exceeded its timeout")
 
 
@@ -64,6 +70,7 @@ def run_trial(task: TrialTask) -> TrialResult:
     # The timeout interrupts the Python loop that steps the simulator (only the main thread
     # may take signals; Ray and the pool run tasks there).
     alarm = threading.current_thread() is threading.main_thread()
+    _timed_out.clear()
     if alarm:
         previous = signal.signal(signal.SIGALRM, _raise_timeout)
         signal.setitimer(signal.ITIMER_REAL, task.timeout_s)
@@ -84,6 +91,10 @@ def run_trial(task: TrialTask) -> TrialResult:
         return TrialResult(task.index, "error", f"timeout: no result within {task.timeout_s} s",
                            wall_time_s=time.perf_counter() - start)
     except Exception as e:  # a failed trial is a result, not a crash of the sweep
+        if _timed_out.is_set():
+            return TrialResult(task.index, "error",
+                               f"timeout: no result within {task.timeout_s} s",
+                               wall_time_s=time.perf_counter() - start)
         where = traceback.extract_tb(e.__traceback__)[-1]
         message = (f"{type(e).__name__}: {' '.join(str(e).split())} "
                    f"(at {os.path.basename(where.filename)}:{where.lineno})")
