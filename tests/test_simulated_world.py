@@ -23,11 +23,26 @@ pytestmark = pytest.mark.slow  # renders the station's cameras and simulates the
 SMALL_CAMERAS = small_cameras(128, 96, count=1) + "camera_timing: {noise_std: 0.0}\n"
 
 
-def _simulate(scenario, q_command, duration):
+def _simulate(scenario, q_command, duration, ramp_s=0.0):
+    """The world commanded to q_command, reached from home by a cubic over ramp_s (0: at once).
+
+    A command far from the measured pose, or a jump, is one the UR5 controller refuses (and the
+    simulated one protective-stops on, drake_swing.systems.command_limits): ramp to reach it.
+    """
     world = build_world(scenario)
     builder = DiagramBuilder()
     builder.AddNamedSystem("world", world.diagram)
-    source = builder.AddSystem(ConstantVectorSource(q_command))
+    if ramp_s > 0:
+        from pydrake.systems.primitives import TrajectorySource
+        from pydrake.trajectories import PiecewisePolynomial
+
+        q_home = np.radians(scenario.robot.home_q_deg)
+        ramp = PiecewisePolynomial.CubicHermite(
+            [0.0, ramp_s, ramp_s + 1.0], np.column_stack([q_home, q_command, q_command]),
+            np.zeros((6, 3)))
+        source = builder.AddSystem(TrajectorySource(ramp))
+    else:
+        source = builder.AddSystem(ConstantVectorSource(q_command))
     builder.Connect(source.get_output_port(), world.diagram.GetInputPort("q_desired"))
     simulator = Simulator(builder.Build())
     world.set_initial_conditions(simulator.get_mutable_context(), scenario)
@@ -179,15 +194,17 @@ trolley: {initial_angles_deg: [0.0, 0.0, 0.0]}
     p_WP = np.array(scenario.trolley.p_WP)
     target = p_WP + [0.0, 0.10, -0.45]
     q_push = _ik(world, target, np.radians(scenario.robot.home_q_deg))
-    world, simulator = _simulate(scenario, q_push, 1.5)
+    world, simulator = _simulate(scenario, q_push, 3.0, ramp_s=1.5)
     world_context = world.diagram.GetMyContextFromRoot(simulator.get_context())
     max_rate, contacts = 0.0, 0
-    for t in np.arange(0.02, 1.5, 0.02):
+    for t in np.arange(0.02, 3.0, 0.02):
         simulator.AdvanceTo(t)
         x = world.diagram.GetOutputPort("trolley_state").Eval(world_context)
         max_rate = max(max_rate, np.max(np.abs(x[3:])))
         contacts += world.diagram.GetOutputPort("contact_results").Eval(
             world_context).num_point_pair_contacts()
+    assert world.servo.stop_reason(world.servo.GetMyContextFromRoot(simulator.get_context())) \
+        is None
     assert contacts > 0
     assert max_rate > np.radians(1.0), f"trolley barely moved: {np.degrees(max_rate):.3f} deg/s"
 
