@@ -10,6 +10,7 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import signal
+import time
 from types import TracebackType
 from typing import Any
 
@@ -71,7 +72,19 @@ class UrEmulatorProcess:
         self._conn: multiprocessing.connection.Connection | None = None
         self.ports: dict[str, int] = {}
 
-    def start(self, timeout: float = 20.0) -> "UrEmulatorProcess":
+    def start(self, timeout: float = 20.0, port_wait_s: float = 15.0) -> "UrEmulatorProcess":
+        """Starts the child; while the controller's ports are still held (the previous test
+        module's emulator shutting down) it retries for up to `port_wait_s`."""
+        deadline = time.monotonic() + port_wait_s
+        while True:
+            try:
+                return self._start(timeout)
+            except RuntimeError as e:
+                if "Address already in use" not in str(e) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+
+    def _start(self, timeout: float) -> "UrEmulatorProcess":
         # spawn, not fork: the parent may hold ur_rtde threads and locks.
         context = multiprocessing.get_context("spawn")
         parent, child = context.Pipe()
