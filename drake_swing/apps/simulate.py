@@ -38,7 +38,7 @@ from drake_swing.stations.loading_station import LoadingStation, simulated_stati
 from drake_swing.stations.simulated_world import World
 from drake_swing.stations.ur5 import TOOL_FRAME
 from drake_swing.systems.estimate_monitor import describe
-from drake_swing.systems.trajectory_source import ABORTED, RETREAT, ProgramState, blend_with_home
+from drake_swing.systems.trajectory_source import RETREAT, ProgramState, blend_with_home
 
 EXPERIMENTS = {"stationary": scenario_file("stationary.yaml"),
                "moving": scenario_file("moving.yaml")}
@@ -275,7 +275,7 @@ class LoadingRecorder:
         if not s.aborted:
             return ""
         why = describe(np.array(s.health_at_abort)) if s.health_at_abort else "unknown"
-        if s.tau_abort == 0.0 and s.mode == ABORTED and np.isnan(s.t0):
+        if np.isnan(s.t0):  # aborted before tracking started
             return f"no go: no healthy estimate within safety.go_timeout_s ({why})"
         return f"abort and retreat: {why}"
 

@@ -127,9 +127,9 @@ byte loads, packed into one uint32 each) and interpolate. Images are passed with
 tuple of flat read-only views: numba types read-only arrays separately, and the views make every
 tuple homogeneous. `parallel=True` runs the blocks with prange on numba's thread pool, which
 halves the time when the second core is free (benchmarks/bench_observation.py: 0.73 vs 1.31 ms at
-N = 1000). The default, `parallel=None`, takes the prange kernel whenever numba has more than one
-thread (`numba.set_num_threads`), like the prange score kernel of
-drake_swing.estimation.score_kernels; the
+N = 1000). The default, `parallel=None`, takes the prange kernel when numba has more than one
+thread (`numba.set_num_threads`) and the call scores at least `PARALLEL_MIN_PARTICLES`
+particles (drake_swing.estimation.kernels.use_parallel, the rule the pendulum kernels follow); the
 main job runs its two experiments in two processes with one numba thread each, so there both are
 serial and the cores are not oversubscribed. drake_swing.testing.observation_reference is a
 plain numpy implementation of the same maths, for the tests.
@@ -145,6 +145,11 @@ from numba import float64, int64, njit, prange, uint64
 
 from drake_swing.estimation.kernels import use_parallel
 from drake_swing.math.pinhole import PinholeCamera
+
+# The prange kernel from this many particles on: a few blocks (the estimator's per-camera
+# health check scores 129 poses) cost more in waking numba's threads than they save, by 20x
+# on a busy machine.
+PARALLEL_MIN_PARTICLES = 256
 
 
 @dataclass
@@ -462,7 +467,8 @@ def _run(phi: np.ndarray, points_B: np.ndarray, segments_B: np.ndarray, M: np.nd
         view = np.ascontiguousarray(image).reshape(-1)
         view.flags.writeable = False
         views.append(view)
-    parallel = use_parallel() if config.parallel is None else config.parallel
+    parallel = (use_parallel(N, PARALLEL_MIN_PARTICLES) if config.parallel is None
+                else config.parallel)
     kernel = _contrast_parallel if parallel else _contrast_serial
     kernel(phi, points_B, segments_B, M, b, tuple(views), sizes, float(config.lambda_px),
            int(config.sides), float(config.contrast_cap), score, visible)

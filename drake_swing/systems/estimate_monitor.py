@@ -14,8 +14,8 @@ clearance, from the measured robot and the model's current trolley state (the pr
    while the filter stays confident; and no camera's own best fit among the particles beats the
    estimate by more than `max_disagreement` e-folds on average over `disagreement_time_s`
    (cameras that disagree, e.g. a calibration error, pull the estimate away from each one's best
-   fit: on 256 x 192 images the average is 0.4 e-folds with a true calibration and 2.5-3.0 with
-   one camera 5 mm / 0.3 deg off; the paper's experiments at 1024 x 768 stay below 1.26);
+   fit: the paper's experiments at 1024 x 768 stay below 1.26 e-folds, one camera 5 mm /
+   0.3 deg off reaches 2.5 on the short runs of tests/test_safety.py);
 5. clearance: while the mouth is within half the stand-off of the hook's tip or on the hook, the
    bore wall must clear the hook by at least `min_clearance_mm`, from the measured tube mouth
    in the trolley frame of the model: clearance = bore radius - the hook's half diagonal - the

@@ -208,6 +208,13 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
 
 
 _AGREEMENT_PARTICLES = 128  # the subsample each camera's own best fit is sought in
+_REPEAT_STRIDE = 61  # pixels compared to tell a repeated image: sensor noise differs in each
+
+
+def _same_image(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether b repeats a, judged on every 61st pixel (noise makes any fresh image differ)."""
+    return a.shape == b.shape and np.array_equal(a.reshape(-1)[::_REPEAT_STRIDE],
+                                                   b.reshape(-1)[::_REPEAT_STRIDE])
 
 
 def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFrame,
@@ -234,7 +241,7 @@ def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFra
         scores.append(float(score[0]) if seen[0] > 0 else np.nan)
         disagreement.append(float(np.max(score) - score[0]) / temperature if seen[0] > 0
                             else np.nan)
-        same = before is not None and (before is image or np.array_equal(before, image))
+        same = before is not None and (before is image or _same_image(before, image))
         counts.append(repeats[c] + 1 if same else 0)
     return tuple(scores), tuple(counts), tuple(disagreement)
 
