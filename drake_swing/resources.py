@@ -42,3 +42,8 @@ def resolve(url: str) -> Path:
 def scenario_file(name: str) -> Path:
     """A scenario shipped with the package, e.g. `scenario_file("moving.yaml")`."""
     return SCENARIOS_DIR / name
+
+
+def sweep_space_file(name: str) -> Path:
+    """A sweep space shipped with the package, e.g. `sweep_space_file("envelope.yaml")`."""
+    return SCENARIOS_DIR / "sweeps" / name

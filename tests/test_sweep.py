@@ -52,6 +52,13 @@ def _space(tmp_path: Path, text: str) -> Path:
     ("scenarios: [no_such.yaml]", "scenarios[0]"),
     ("scenario_text: 'estimator: {num_particles: 5}'", "estimator.num_particles"),
     ("swing: [1, 2", "not valid YAML"),
+    ("camera_fault: {kinds: [smoke]}", "camera_fault.kinds"),
+    ("camera_fault: {cameras: [camera_middle]}", "camera_fault.cameras"),
+    ("camera_fault: {duration_s: 0.0}", "camera_fault.duration_s"),
+    ("camera_fault: {start_s: !Gaussian {mean: 1.0, stddev: 1.0}}", "camera_fault.start_s"),
+    ("extends: no_such_space.yaml", "no_such_space.yaml"),
+    ("extends: space.yaml", "extend each other"),
+    ("extends: envelope.yaml\nswing: {amplitud_deg: 1.0}", "swing.amplitud_deg is unknown"),
 ])
 def test_bad_space_file_is_one_line_naming_the_key(tmp_path, capsys, text, key):
     space = _space(tmp_path, text)
@@ -91,6 +98,52 @@ def test_trials_depend_only_on_seed_and_index():
     assert yaml_dump_typed(sample_trial(space, base, 6, 0).scenario) != a[0]
     seeds = {sample_trial(space, base, 5, k).scenario.random_seed for k in range(4)}
     assert len(seeds) == 4
+
+
+FAULTS = sorted(Path(scenario_file("sweeps/faults")).glob("*.yaml"))
+
+
+def test_a_fault_sweep_is_the_envelope_with_its_fault_added():
+    base = load_scenario()
+    envelope = load_space(ENVELOPE)
+    assert len(FAULTS) == 5
+    for path in FAULTS:
+        space = load_space(path)
+        for k in range(20):
+            plain = sample_trial(envelope, base, 3, k).scenario
+            faulty = sample_trial(space, base, 3, k).scenario
+            assert faulty.trolley == plain.trolley  # the same swing and load
+            assert faulty.random_seed == plain.random_seed
+            if space.camera_fault is None:
+                assert faulty.camera_faults == []
+                continue
+            (fault,) = faulty.camera_faults
+            f = space.camera_fault
+            assert fault.kind in f.kinds and fault.camera in f.cameras
+            lo, hi = (f.start_s.min, f.start_s.max)
+            assert lo <= fault.start_s <= hi
+            assert fault.duration_s == f.duration_s
+            assert fault.delay_s == (f.delay_s if fault.kind == "delay" else 0.0)
+    one_camera = load_space(scenario_file("sweeps/faults/one_camera_2s.yaml"))
+    drawn = {(f.camera, f.kind) for k in range(40)
+             for f in sample_trial(one_camera, base, 0, k).scenario.camera_faults}
+    assert drawn == {(c, kind) for c in ("camera_left", "camera_right")
+                     for kind in ("blackout", "freeze")}
+
+
+def test_a_space_that_extends_another_replaces_only_what_it_names(tmp_path):
+    (tmp_path / "base.yaml").write_text(
+        "scenarios: [moving.yaml]\nswing: {amplitude_deg: 2.0, yaw_deg: 1.0}\n"
+        "joint_damping_N_m_s: 0.01\n")
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    (sub / "space.yaml").write_text("extends: ../base.yaml\nswing: {amplitude_deg: 5.0}\n")
+    space = load_space(sub / "space.yaml")
+    assert space.swing.amplitude_deg == 5.0 and space.swing.yaw_deg == 1.0
+    assert space.joint_damping_N_m_s == 0.01
+    # The base's scenarios stay the base's files, wherever the extending file is.
+    assert [Path(p).name for p in space.scenarios] == ["moving.yaml"]
+    assert Path(space.scenarios[0]).is_file()
 
 
 def _distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:

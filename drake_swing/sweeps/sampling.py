@@ -6,8 +6,9 @@ is the same whether the sweep has 10 trials or 1000, runs in any order, or is re
 trial's scenario gets its own random_seed from the same sequence (camera noise, frame drops and
 the particle filter's draws then differ between trials too).
 
-Draws happen in a fixed order (load, swing, damping, camera timing, calibration), so changing
-one part of the space file does not reshuffle the others unless it adds draws before them.
+Draws happen in a fixed order (load, swing, damping, camera timing, calibration, camera
+fault), so changing one part of the space file does not reshuffle the others unless it adds
+draws before them.
 """
 
 import copy
@@ -22,7 +23,14 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 
 from drake_swing.math.trolley import TrolleyGeometry, load_geometry, load_mass_properties
 from drake_swing.scenario import LoadConfig, Scenario
-from drake_swing.sweeps.space import Distribution, LoadSpace, SpaceError, SweepSpace
+from drake_swing.sweeps.space import (
+    CameraFaultSpace,
+    Distribution,
+    LoadSpace,
+    SpaceError,
+    SweepSpace,
+)
+from drake_swing.systems.camera_source import CameraFaultConfig
 from drake_swing.systems.estimator import CameraErrorConfig
 
 STREAM = 0x5EEB  # keeps the sweep's stream apart from the scenario's own random_seed streams
@@ -145,4 +153,26 @@ def sample_trial(space: SweepSpace, base: Scenario, seed: int, index: int) -> Tr
                                                              6)
             values[f"calibration.{name}.rotation_error_deg"] = round(math.degrees(angle), 6)
         s.estimator.camera_errors = errors
+
+    if space.camera_fault is not None:
+        fault = _camera_fault(space.camera_fault, [cam.name for cam in s.cameras], g)
+        s.camera_faults = [*s.camera_faults, fault]
+        values.update({f"fault.{k}": getattr(fault, k)
+                       for k in ("camera", "kind", "start_s", "duration_s", "delay_s")})
     return Trial(index, s, values)
+
+
+def _choice(options: list[str], g: RandomGenerator) -> str:
+    return options[min(int(_unit(g) * len(options)), len(options) - 1)]
+
+
+def _camera_fault(f: CameraFaultSpace, names: list[str], g: RandomGenerator
+                  ) -> CameraFaultConfig:
+    unknown = [c for c in f.cameras if c != "all" and c not in names]
+    if unknown:
+        raise SpaceError(f"space key camera_fault.cameras = {f.cameras}: {unknown[0]} is not a "
+                         f"camera of the scenario; use 'all' or {', '.join(names)}")
+    camera, kind = _choice(f.cameras, g), _choice(f.kinds, g)
+    start, duration, delay = (round(_draw(d, g), 6) for d in (f.start_s, f.duration_s, f.delay_s))
+    return CameraFaultConfig(camera=camera, start_s=start, duration_s=duration, kind=kind,
+                             delay_s=delay if kind == "delay" else 0.0)

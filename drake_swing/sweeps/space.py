@@ -26,6 +26,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from drake_swing import resources
 from drake_swing.scenario import ScenarioError
+from drake_swing.systems.camera_source import FAULT_KINDS
 
 # A scalar distribution, as Drake's DistributionVariant: a float is deterministic.
 Distribution = float | Deterministic | Gaussian | Uniform | UniformDiscrete
@@ -94,7 +95,26 @@ class CalibrationSpace:
 
 
 @dataclass
+class CameraFaultSpace:
+    """One camera fault per trial (drake_swing.systems.camera_source.CameraFaultConfig).
+
+    The camera and the kind are chosen uniformly from their lists ("all": every camera); the
+    start, duration and extra delay (kind "delay") are drawn. Appended to the scenario's own
+    camera_faults.
+    """
+
+    cameras: list[str] = field(default_factory=lambda: ["all"])
+    kinds: list[str] = field(default_factory=lambda: ["blackout"])
+    start_s: Distribution = 0.0
+    duration_s: Distribution = 2.0
+    delay_s: Distribution = 0.0
+
+
+@dataclass
 class SweepSpace:
+    # Another space file this one starts from (relative to this file, or shipped, as
+    # `scenarios`); the keys given here replace its values.
+    extends: str = ""
     # Overlays on the base scenario, in order: a scenario shipped with the package
     # ("moving.yaml") or a path relative to the space file; then scenario_text.
     scenarios: list[str] = field(default_factory=list)
@@ -104,6 +124,7 @@ class SweepSpace:
     joint_damping_N_m_s: Distribution | None = None
     camera_timing: CameraTimingSpace = field(default_factory=CameraTimingSpace)
     calibration: CalibrationSpace | None = None
+    camera_fault: CameraFaultSpace | None = None
     trial_timeout_s: float = 3600.0  # wall clock per trial; past it the trial is an `error`
 
 
@@ -253,28 +274,66 @@ def validate(space: SweepSpace, directory: Path) -> None:
         c = space.calibration
         _check_distribution_values(c.position_error_m, "calibration.position_error_m", 0.0)
         _check_distribution_values(c.rotation_error_deg, "calibration.rotation_error_deg", 0.0)
+    if space.camera_fault is not None:
+        _validate_camera_fault(space.camera_fault)
 
 
-def scenario_path(name: str, directory: Path) -> Path:
+def _validate_camera_fault(f: CameraFaultSpace) -> None:
+    k = "camera_fault."
+    _check(bool(f.cameras), k + "cameras", f.cameras, "needs at least one camera name or 'all'")
+    _check(bool(f.kinds) and all(kind in FAULT_KINDS for kind in f.kinds), k + "kinds", f.kinds,
+           f"needs one or more of {', '.join(FAULT_KINDS)}")
+    _check_distribution_values(f.start_s, k + "start_s", 0.0, math.inf,
+                               "must sample values >= 0 s (a bounded Uniform, not a Gaussian)")
+    _check_distribution_values(f.duration_s, k + "duration_s", 1e-9, math.inf,
+                               "must sample values > 0 s (a bounded Uniform, not a Gaussian)")
+    _check_distribution_values(f.delay_s, k + "delay_s", 0.0, math.inf,
+                               "must sample values >= 0 s (a bounded Uniform, not a Gaussian)")
+
+
+def scenario_path(name: str, directory: Path, shipped=None) -> Path:
     """A `scenarios` entry: relative to the space file if it exists there, else shipped."""
     local = directory / name
-    return local if local.is_file() else resources.scenario_file(name)
+    return local if local.is_file() else (shipped or resources.scenario_file)(name)
 
 
-def load_space(path: str | Path) -> SweepSpace:
-    """Reads, checks and returns the space file at `path` (SpaceError naming the key)."""
+def load_space(path: str | Path, _chain: tuple[Path, ...] = ()) -> SweepSpace:
+    """Reads, checks and returns the space file at `path` (SpaceError naming the key).
+
+    A file that `extends` another starts from that file's space (read the same way, its
+    `scenarios` resolved against its own directory); the keys it gives replace those values.
+    """
     path = Path(path)
     if not path.is_file():
-        raise SpaceError(f"--space {path}: no such file")
+        where = f"extends in {_chain[-1]}" if _chain else "--space"
+        raise SpaceError(f"{where} {path}: no such file")
     text = path.read_text()
     try:
         raw = yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader with tags kept)
     except yaml.YAMLError as e:
         raise SpaceError(f"--space {path}: not valid YAML: {' '.join(str(e).split())}") from e
-    _check_yaml({} if raw is None else raw, SweepSpace, "")
+    raw = {} if raw is None else raw
+    _check_yaml(raw, SweepSpace, "")
+    base = _extended(raw.get("extends", ""), path, _chain)
     try:
-        space = yaml_load_typed(schema=SweepSpace, data=text or "{}")
+        space = yaml_load_typed(schema=SweepSpace, data=text or "{}",
+                                **({"defaults": base} if base is not None else {}))
     except (RuntimeError, ValueError) as e:
         raise SpaceError(f"--space {path}: {' '.join(str(e).split())}") from e
+    if base is not None and "scenarios" not in raw:
+        space.scenarios = base.scenarios
+    space.extends = ""  # resolved: the space holds every value now
     validate(space, path.parent)
     return space
+
+
+def _extended(name: str, path: Path, chain: tuple[Path, ...]) -> SweepSpace | None:
+    """The space `path` extends (None: none), its scenarios made independent of its folder."""
+    if not name:
+        return None
+    base_path = scenario_path(name, path.parent, resources.sweep_space_file)
+    if base_path.resolve() in {p.resolve() for p in (*chain, path)}:
+        raise SpaceError(f"space key extends = {name!r} in {path}: the files extend each other")
+    base = load_space(base_path, (*chain, path))
+    base.scenarios = [str(scenario_path(n, base_path.parent)) for n in base.scenarios]
+    return base
