@@ -96,9 +96,11 @@ def test_a_healthy_stream_stays_healthy():
     ({"disagreement": 3.0}, 6)])
 def test_each_fault_fails_its_check_within_its_threshold(fault, code):
     rows = _run(lambda t: fault if t >= 1.0 else {})
-    # Caught on the first update past its threshold (0.15 s for an age or a camera gap; the
+    # Caught on the first update past its threshold (an age or a camera gap: its limit; the
     # disagreement is an average over 0.5 s: 3 e-folds cross 2 in ~0.5 s).
-    delay = 0.6 if "disagreement" in fault else 0.15
+    c = SafetyConfig()
+    delay = {"stale_since": c.max_estimate_age_s, "blackout": c.max_camera_gap_s,
+             "disagreement": 0.6}.get(next(iter(fault)), 0.0)
     before = rows[(rows[:, 0] > 0.3) & (rows[:, 0] < 1.0)]
     after = rows[rows[:, 0] >= 1.0 + delay + 1.0 / 35.0 + T]
     assert np.all(before[:, 1] == 1.0)

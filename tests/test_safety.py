@@ -11,6 +11,7 @@ import pytest
 from drake_swing.apps.simulate import EXPERIMENTS, run_experiment
 from drake_swing.scenario import load_scenario
 from drake_swing.systems.command_limits import CommandLimits
+from drake_swing.systems.estimate_monitor import SafetyConfig
 from drake_swing.testing.support import small_cameras
 
 pytestmark = pytest.mark.slow  # closed-loop runs
@@ -30,6 +31,7 @@ FAULTS = {
     "calibration_5mm_0p3deg_off":
         "estimator: {camera_errors: [{camera: camera_left, p_error_m: [0.005, 0.0, 0.0], "
         "rpy_error_deg: [0.0, 0.3, 0.0]}]}",
+    "drops_30_percent": "camera_timing: {drop_probability: 0.3}",
     "no_images_before_the_go":
         "camera_faults: [{camera: all, start_s: 0.0, duration_s: 20.0, kind: blackout}]\n"
         "safety: {min_clearance_mm: 1.0, go_timeout_s: 2.0}",
@@ -57,16 +59,23 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
     name, m, log = faulty_run
     health = log["health"]
     if name == "blackout_during_insertion":
-        assert m.outcome == "aborted" and "no image" in m.abort_reason
-        # The health fails 0.15 s into the blackout; the program turns on the next update.
+        # Without images the posterior spreads; whichever fails first, the spread or the
+        # camera gap (max_camera_gap_s after the last image), the program turns on the next
+        # update.
+        assert m.outcome == "aborted"
+        assert "posterior spread" in m.abort_reason or "no image" in m.abort_reason
         failed = log["t"][np.argmax((log["t"] >= 7.0) & (health[:, 0] == 0.0))]
         assert m.abort_time_s - failed <= 1.0 / 35.0
-        assert m.abort_time_s - 7.0 <= 0.15 + 2 * 0.008 + 1e-9
+        assert m.abort_time_s - 7.0 <= SafetyConfig().max_camera_gap_s + 2 * 0.008 + 1e-9
         # Out of the hook along its axis: the tube clears every bar by at least 3 mm.
         assert m.retreat_clearance_mm is not None and m.retreat_clearance_mm >= 3.0
     elif name == "latency_spike_200ms":
-        assert m.outcome == "aborted" and "stale" in m.abort_reason
-        assert 7.5 + 0.15 - 0.03 <= m.abort_time_s <= 7.5 + 0.15 + 0.016
+        # Frames 0.2 s late leave a gap of 0.2 s plus a frame: past max_camera_gap_s.
+        assert m.outcome == "aborted" and "no image" in m.abort_reason
+        gap = SafetyConfig().max_camera_gap_s
+        assert 7.5 + gap - 1.0 / 35.0 <= m.abort_time_s <= 7.5 + gap + 1.0 / 35.0 + 0.016
+    elif name == "drops_30_percent":
+        assert m.outcome == "loaded", m.abort_reason  # 8 missing in a row is rare
     elif name == "calibration_5mm_0p3deg_off":
         # The cameras disagree from the first frames: the robot never leaves home.
         assert m.outcome == "aborted" and m.abort_reason.startswith("no go")

@@ -13,7 +13,8 @@ rest; at rest, where theta3 is not identifiable, about y).
 Metrics (metrics.json, per experiment): see `Metrics`. The tool point E (frame
 `cylinder_mouth`) is compared with its reference in the *true* trolley frame, p_BE =
 X_WB_true^-1 p_WE against the program's X_BE(t), so every error of the chain (estimate,
-prediction, filter, IK, servo) counts.
+prediction, filter, IK, servo) counts. A run ends at the program's end, or END_AFTER_S after
+an aborted program has brought the robot home (or the simulated controller stopped it).
 """
 
 import argparse
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context
+from pydrake.systems.framework import Context, EventStatus
 from tqdm import tqdm
 
 from drake_swing.resources import scenario_file
@@ -38,12 +39,18 @@ from drake_swing.stations.loading_station import LoadingStation, simulated_stati
 from drake_swing.stations.simulated_world import World
 from drake_swing.stations.ur5 import TOOL_FRAME
 from drake_swing.systems.estimate_monitor import describe
-from drake_swing.systems.trajectory_source import RETREAT, ProgramState, blend_with_home
+from drake_swing.systems.trajectory_source import (
+    ABORTED,
+    RETREAT,
+    ProgramState,
+    blend_with_home,
+)
 
 EXPERIMENTS = {"stationary": scenario_file("stationary.yaml"),
                "moving": scenario_file("moving.yaml")}
 SETTLE_TOLERANCE = (np.radians(0.1), np.radians(0.1), 0.02)  # rad, rad, relative
 LOADING_TOLERANCE_MM = 6.0  # paper 5.3: 22 mm bore over the hook
+END_AFTER_S = 0.5  # the run ends this long after an abort reached home or a protective stop
 # Contact first (it is never acceptable), then an abort (the program or a protective stop ended
 # the run early), then whether the load made it within the tolerance.
 OUTCOMES = ("loaded", "aborted", "contact", "missed")
@@ -157,12 +164,13 @@ def run_experiment(name: str, scenario: Scenario, output: Path | None, progress:
 
 
 def _advance(simulator: Simulator, world: World, duration: float) -> float:
-    """Runs to `duration`; returns where the run ended.
+    """Runs to `duration` or to the recorder's end of the run; returns where the run ended.
 
     After a protective stop of the simulated controller the run is over in any case (the
-    outcome is `aborted`); Drake's SAP contact solver has then been seen to diverge with the
-    arm at rest (a few tenths of a second after the stop, short runs at 2 ms steps), so that
-    failure ends the run where it happened instead of losing it. Any other failure is raised.
+    outcome is `aborted`; the recorder's monitor ends it END_AFTER_S later). Drake's SAP
+    contact solver has been seen to diverge with the arm at rest a few tenths of a second
+    after such a stop (short runs at 2 ms steps), so that failure ends the run where it
+    happened instead of losing it. Any other failure is raised.
     """
     try:
         simulator.AdvanceTo(duration)
@@ -194,18 +202,37 @@ class LoadingRecorder:
         self._touched = False
         self._last_seq = -1
         self._next = period_s
+        self._ended: float | None = None  # when the program was first seen aborted or stopped
         self.on_sample = lambda: None
 
     def samples(self, duration_s: float) -> int:
         return len(np.arange(self._period, duration_s + 1e-9, self._period))
 
-    def monitor(self, root_context: Context) -> None:
+    def monitor(self, root_context: Context) -> EventStatus:
         t = root_context.get_time()
         if t < self._next - 1e-9:
-            return
+            return EventStatus.DidNothing()
         self._next += self._period
         self._sample(t, root_context)
         self.on_sample()
+        return self._end_of_run(t, root_context)
+
+    def _end_of_run(self, t: float, root_context: Context) -> EventStatus:
+        """Ends the run END_AFTER_S after the program aborted (home reached) or the robot stopped.
+
+        Nothing is left to decide then (the outcome is `aborted`), and simulating the idle
+        cell on would only cost time (and has made Drake's SAP solver diverge with the arm at
+        rest, once several seconds after the abort).
+        """
+        trajectory = self._station.trajectory
+        tc = trajectory.GetMyContextFromRoot(root_context)
+        servo = self._world.servo
+        stopped = servo.stop_reason(servo.GetMyContextFromRoot(root_context)) is not None
+        if trajectory.program_state(tc).mode == ABORTED or stopped:
+            self._ended = t if self._ended is None else self._ended
+            if t >= self._ended + END_AFTER_S - 1e-9:
+                return EventStatus.ReachedTermination(trajectory, "the program ended: aborted")
+        return EventStatus.DidNothing()
 
     def _sample(self, t: float, root_context: Context) -> None:
         world, station, program = self._station.world, self._station, self._station.program
@@ -216,8 +243,8 @@ class LoadingRecorder:
         p_WE = self._tool.CalcPoseInWorld(plant_context).translation()
         est = station.estimator.estimator_state(
             station.estimator.GetMyContextFromRoot(root_context))
-        x_pred = station.predictor.GetMyContextFromRoot(
-            root_context).get_continuous_state_vector().CopyToVector()
+        x_pred = station.predictor.GetOutputPort("x_now").Eval(
+            station.predictor.GetMyContextFromRoot(root_context))
         tc = station.trajectory.GetMyContextFromRoot(root_context)
         X_BE, home = station.trajectory.reference_X_BE(tc, t)
         X_WE_des = (program.X_WE_home if X_BE is None else

@@ -45,10 +45,12 @@ class SafetyConfig:
     """Thresholds of the estimate's health (module docstring) and of the program's reaction."""
 
     enabled: bool = True  # false: the paper's program, no go/no-go and no abort
-    max_estimate_age_s: float = 0.15  # ~5 frames at 35 Hz
+    # Gaps: 30 % independent drops leave 5 frames in a row missing several times a minute and
+    # 8 (a gap past 0.25 s) about once in 10 minutes of one camera (README "Safety").
+    max_estimate_age_s: float = 0.3  # the camera latency plus the longest gap
     max_angle_std_deg: float = 0.5  # converged on 1024 x 768 images: 0.05-0.15 deg
     min_ess_fraction: float = 0.005
-    max_camera_gap_s: float = 0.15
+    max_camera_gap_s: float = 0.25  # ~8 frames at 35 Hz
     max_repeated_frames: int = 2
     min_score_ratio: float = 0.5
     # e-folds of the likelihood, per camera, averaged over disagreement_time_s; the paper's
