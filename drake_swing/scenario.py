@@ -10,16 +10,16 @@ loading station of paper 5.1 / 5.3, and each default is the one source of its va
 
 A run overlays, in order, optional `--scenario FILE`s and an optional `--scenario_text YAML` on
 top of the defaults. Unknown keys and wrong types are rejected before Drake's loader sees them
-(`_check_yaml`); `validate` rejects out-of-range values. Every error names the offending key.
+(`drake_swing.yaml_schema.check_yaml`); `validate` rejects out-of-range values. Every error
+names the offending key.
 Frames in Drake monogram notation: W world (z up, floor at z = 0), P conveyor pivot, B trolley,
 L load, R robot base, C camera (z forward, x right, y down), T the camera's look-at point.
 """
 
 
 import math
-import types
 import typing
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
@@ -31,6 +31,7 @@ from drake_swing.systems.estimate_monitor import SafetyConfig
 from drake_swing.systems.estimator import EstimatorConfig
 from drake_swing.systems.servo import ServoConfig
 from drake_swing.systems.trajectory_source import ProgramConfig
+from drake_swing.yaml_schema import check_yaml
 
 
 @dataclass
@@ -135,49 +136,11 @@ class ScenarioError(ValueError):
     """A scenario value is missing, of the wrong type or out of range; the message names it."""
 
 
-def _check_yaml(node: object, schema: object, key: str) -> None:
-    """Names the full key of an unknown field or a value of the wrong type, before Drake loads."""
-    where = key or "the scenario root"
-    origin, args = typing.get_origin(schema), typing.get_args(schema)
-    if origin in (typing.Union, types.UnionType):
-        if node is None and type(None) in args:
-            return
-        schema = next(a for a in args if a is not type(None))
-        origin, args = typing.get_origin(schema), typing.get_args(schema)
-    if is_dataclass(schema):
-        if not isinstance(node, dict):
-            raise ScenarioError(f"scenario key {where} must be a mapping, got {node!r}")
-        known = {f.name: f.type for f in fields(schema)}
-        for name, value in node.items():
-            if name not in known:
-                raise ScenarioError(f"scenario key {key + '.' if key else ''}{name} is unknown; "
-                                    f"{where} takes: {', '.join(known)}")
-            _check_yaml(value, known[name], f"{key}.{name}" if key else name)
-    elif origin is list:
-        if not isinstance(node, list):
-            raise ScenarioError(f"scenario key {where} must be a list, got {node!r}")
-        for i, item in enumerate(node):
-            _check_yaml(item, args[0], f"{key}[{i}]")
-    elif schema is float:
-        if isinstance(node, bool) or not isinstance(node, int | float):
-            raise ScenarioError(f"scenario key {where} must be a number, got {node!r}")
-        if not math.isfinite(node):
-            raise ScenarioError(f"scenario key {where} = {node!r}: must be a finite number "
-                                f"(YAML .inf and .nan are not values a station can use)")
-    elif schema is int:
-        if isinstance(node, bool) or not isinstance(node, int):
-            raise ScenarioError(f"scenario key {where} must be an integer, got {node!r}")
-    elif schema is bool:
-        if not isinstance(node, bool):
-            raise ScenarioError(f"scenario key {where} must be true or false, got {node!r}")
-    elif schema is str and not isinstance(node, str):
-        raise ScenarioError(f"scenario key {where} must be a string, got {node!r}")
-
-
 def _load_layer(label: str, text: str, defaults: Scenario) -> Scenario:
     try:
         raw = yaml.safe_load(text)
-        _check_yaml({} if raw is None else raw, Scenario, "")
+        check_yaml({} if raw is None else raw, Scenario, "", "scenario key",
+                   "the scenario root", ScenarioError)
     except yaml.YAMLError as e:
         raise ScenarioError(f"{label}: not valid YAML: {' '.join(str(e).split())}") from e
     except RecursionError as e:

@@ -8,16 +8,15 @@ tag, or a plain number for a fixed value:
     !UniformDiscrete {values: [1, 2]}   !Deterministic {value: 3.0}    2.5
 
 Using Drake's own types means the file reads like Drake's stochastic configs and sampling uses
-Drake's RandomGenerator. Drake reports an unknown field without its path, so `_check_yaml`
+Drake's RandomGenerator. Drake reports an unknown field without its path, so `check_yaml`
 walks the raw YAML first and names the full key (e.g. `swing.amplitude_deg`) and the fix, as
 drake_swing.scenario does; `validate` then checks the values. Every error is a `SpaceError`
 (a ScenarioError, so the command line prints it as one line).
 """
 
 import math
-import types
 import typing
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
@@ -27,6 +26,7 @@ from pydrake.common.yaml import yaml_load_typed
 from drake_swing import resources
 from drake_swing.scenario import ScenarioError
 from drake_swing.systems.camera_source import FAULT_KINDS
+from drake_swing.yaml_schema import check_yaml
 
 # A scalar distribution, as Drake's DistributionVariant: a float is deterministic.
 Distribution = float | Deterministic | Gaussian | Uniform | UniformDiscrete
@@ -129,7 +129,7 @@ class SweepSpace:
 
 
 class _Tagged:
-    """A YAML node with a `!Tag`, kept for `_check_yaml` (yaml.safe_load rejects tags)."""
+    """A YAML node with a `!Tag`, kept for `check_yaml` (yaml.safe_load rejects tags)."""
 
     def __init__(self, tag: str, value: object) -> None:
         self.tag, self.value = tag, value
@@ -172,38 +172,12 @@ def _check_distribution(node: object, key: str) -> None:
                              f"{'a non-empty list of numbers' if name == 'values' else 'a number'}")
 
 
-def _check_yaml(node: object, schema: object, key: str) -> None:
-    """Names the full key of an unknown field or a value of the wrong type, before Drake loads."""
-    where = key or "the space file root"
-    origin, args = typing.get_origin(schema), typing.get_args(schema)
-    if origin in (typing.Union, types.UnionType):
-        if node is None and type(None) in args:
-            return
-        rest = tuple(a for a in args if a is not type(None))
-        if set(rest) == set(typing.get_args(Distribution)):
-            _check_distribution(node, key)
-            return
-        schema = rest[0]
-        origin, args = typing.get_origin(schema), typing.get_args(schema)
-    if is_dataclass(schema):
-        if not isinstance(node, dict):
-            raise SpaceError(f"space key {where} must be a mapping, got {node!r}")
-        known = [f.name for f in fields(schema)]
-        for name, value in node.items():
-            if name not in known:
-                raise SpaceError(f"space key {key + '.' if key else ''}{name} is unknown; "
-                                 f"{where} takes: {', '.join(known)}")
-            _check_yaml(value, typing.get_type_hints(schema)[name],
-                        f"{key}.{name}" if key else name)
-    elif origin is list:
-        if not isinstance(node, list):
-            raise SpaceError(f"space key {where} must be a list, got {node!r}")
-        for i, item in enumerate(node):
-            _check_yaml(item, args[0], f"{key}[{i}]")
-    elif schema is float and not _is_number(node):
-        raise SpaceError(f"space key {where} must be a number, got {node!r}")
-    elif schema is str and not isinstance(node, str):
-        raise SpaceError(f"space key {where} must be a string, got {node!r}")
+def _distribution_union(node: object, members: tuple, key: str) -> bool:
+    """check_yaml's hook: a Distribution is read by `_check_distribution`."""
+    if set(members) != set(typing.get_args(Distribution)):
+        return False
+    _check_distribution(node, key)
+    return True
 
 
 def _check(ok: bool, key: str, value: object, rule: str) -> None:
@@ -313,7 +287,8 @@ def load_space(path: str | Path, _chain: tuple[Path, ...] = ()) -> SweepSpace:
     except yaml.YAMLError as e:
         raise SpaceError(f"--space {path}: not valid YAML: {' '.join(str(e).split())}") from e
     raw = {} if raw is None else raw
-    _check_yaml(raw, SweepSpace, "")
+    check_yaml(raw, SweepSpace, "", "space key", "the space file root", SpaceError,
+               _distribution_union)
     base = _extended(raw.get("extends", ""), path, _chain)
     try:
         space = yaml_load_typed(schema=SweepSpace, data=text or "{}",
