@@ -442,3 +442,29 @@ def test_unreachable_ray_address_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--ray 127.0.0.1:1" in err and "ray start --head" in err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_a_worker_compiles_parallel_kernels_after_numba_started():
+    """A spawned worker may import numba before the pool's initializer runs (spawn imports the
+    parent's main module, the CLI): a fresh parallel kernel must still compile there."""
+    code = """
+import os
+import numba
+import numpy as np
+from drake_swing.sweeps import executors
+numba.set_num_threads(1)  # numba's threads now run
+executors._init_worker(os.getppid())
+
+@numba.njit(parallel=True)
+def total(a):
+    s = 0.0
+    for i in numba.prange(a.size):
+        s += a[i]
+    return s
+
+print(total(np.ones(8)))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "8.0"

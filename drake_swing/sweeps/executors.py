@@ -18,6 +18,7 @@ worker process dies (killed, out of memory, a crash in C++) is retried once, the
 
 import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -137,7 +138,11 @@ def _orphan_watch(parent: int) -> None:
 def _init_worker(parent: int) -> None:
     # Ctrl-C is the driver's to handle; it then stops the workers itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.environ["NUMBA_NUM_THREADS"] = "1"
+    if "numba" not in sys.modules:  # the pool then starts one thread, not one per core
+        os.environ["NUMBA_NUM_THREADS"] = "1"
+    # Else numba has read it (spawn imports the parent's main module, e.g. the CLI): a new value
+    # now would make its next compile raise once its threads run. run_trial's
+    # numba.set_num_threads(1) keeps the trial on one core either way.
     threading.Thread(target=_orphan_watch, args=(parent,), daemon=True).start()
 
 
