@@ -468,3 +468,21 @@ print(total(np.ones(8)))
                           timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip() == "8.0"
+
+
+def test_accuracy_summary_counts_each_goal_over_the_trials_that_ran():
+    from drake_swing.sweeps.results import accuracy, table
+
+    rows = [{"theta_error_deg.1": -0.05, "angle_rmse_deg.z": 0.3},
+            {"theta_error_deg.1": 0.2, "angle_rmse_deg.z": 0.05},
+            {"theta_error_deg.1": 0.08, "angle_rmse_deg.z": float("nan")},
+            {"outcome": "error"}]
+    a = accuracy(rows)
+    assert a["theta_error_deg.1"] == {"median": 0.08, "max": 0.2, "goal": 0.1, "trials": 3,
+                                      "within_goal": 2}
+    assert a["angle_rmse_deg.z"]["trials"] == 2 and a["angle_rmse_deg.z"]["within_goal"] == 1
+    assert a["theta_error_deg.2"] is None
+    summary = {"trials": 0, "outcomes": dict.fromkeys(OUTCOMES, 0),
+               "rates": {o: {"rate": None, "wilson95": [0, 1]} for o in OUTCOMES},
+               "accuracy": a}
+    assert "| theta_error_deg.1 | 0.080 | 0.200 | 2 of 3 <= 0.1 |" in table(summary)

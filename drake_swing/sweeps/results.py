@@ -19,6 +19,7 @@ import json
 import math
 import os
 import shutil
+import statistics
 from pathlib import Path
 
 from drake_swing.sweeps.executors import TrialResult
@@ -131,8 +132,30 @@ def summarize(rows: list[dict], requested: int, seed: int, space: str, jobs: int
         # One trial occupies one core for its wall time.
         "trials_per_core_hour": round(3600.0 / mean, 2) if ran else None,
         "errors": {str(r["trial"]): r["message"] for r in rows if r["outcome"] == "error"},
+        "accuracy": accuracy(rows),
     }
     return summary
+
+
+# The estimator's accuracy over the trials that ran (issue goals: theta1, theta2 within 0.1 deg
+# at the cut-off, angle RMSE after it at most 0.1 deg on every axis).
+ACCURACY = {"theta_error_deg.1": 0.1, "theta_error_deg.2": 0.1, "angle_rmse_deg.x": 0.1,
+            "angle_rmse_deg.y": 0.1, "angle_rmse_deg.z": 0.1}
+
+
+def accuracy(rows: list[dict]) -> dict:
+    """Per accuracy column: median and max of |value|, and the share within its goal."""
+    out = {}
+    for key, goal in ACCURACY.items():
+        values = sorted(abs(r[key]) for r in rows if isinstance(r.get(key), int | float)
+                        and math.isfinite(r[key]))
+        if not values:
+            out[key] = None
+            continue
+        out[key] = {"median": round(statistics.median(values), 5), "max": round(values[-1], 5),
+                    "goal": goal, "trials": len(values),
+                    "within_goal": sum(v <= goal for v in values)}
+    return out
 
 
 def log_run(output: Path, run: dict) -> None:
@@ -159,6 +182,11 @@ def table(summary: dict) -> str:
         lo, hi = r["wilson95"]
         rate = "-" if r["rate"] is None else f"{100 * r['rate']:.1f} %"
         lines.append(f"| {name} | {k} | {rate} | [{100 * lo:.1f}, {100 * hi:.1f}] % |")
+    rows = [(key, a) for key, a in summary.get("accuracy", {}).items() if a]
+    if rows:
+        lines += ["", "| accuracy (deg) | median | max | within goal |", "|---|---:|---:|---|"]
+        lines += [f"| {key} | {a['median']:.3f} | {a['max']:.3f} | {a['within_goal']} of "
+                  f"{a['trials']} <= {a['goal']} |" for key, a in rows]
     return "\n".join(lines)
 
 
