@@ -46,10 +46,18 @@ def faulty_run(request):
     return request.param, metrics, log
 
 
+def _first_abort(m) -> tuple[float | None, str]:
+    """The first abort of the run: a retried one, else the final one (None, "": none)."""
+    if m.retried_aborts:
+        return m.retried_aborts[0]["time_s"], m.retried_aborts[0]["reason"]
+    return m.abort_time_s, m.abort_reason
+
+
 def test_a_fault_never_ends_in_contact_or_a_refused_command(faulty_run):
     name, m, log = faulty_run
-    print(f"{name}: {m.outcome} at {m.abort_time_s} s ({m.abort_reason}); retreat clearance "
-          f"{m.retreat_clearance_mm} mm")
+    t, reason = _first_abort(m)
+    print(f"{name}: {m.outcome} after {m.retries} retries; first abort at {t} s ({reason}); "
+          f"retreat clearance {m.retreat_clearance_mm} mm")
     assert not m.contact
     assert m.outcome in ("loaded", "aborted")
     assert "protective stop" not in m.abort_reason  # no command the UR5 would refuse
@@ -58,34 +66,38 @@ def test_a_fault_never_ends_in_contact_or_a_refused_command(faulty_run):
 def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
     name, m, log = faulty_run
     health = log["health"]
+    m_abort_time_s, m_abort_reason = _first_abort(m)
     if name == "blackout_during_insertion":
         # Without images the posterior spreads; whichever fails first, the spread or the
         # camera gap (max_camera_gap_s after the last image), the program turns on the next
         # update.
-        assert m.outcome == "aborted"
-        assert "posterior spread" in m.abort_reason or "no image" in m.abort_reason
+        assert "posterior spread" in m_abort_reason or "no image" in m_abort_reason
         failed = log["t"][np.argmax((log["t"] >= 7.0) & (health[:, 0] == 0.0))]
-        assert m.abort_time_s - failed <= 1.0 / 35.0
-        assert m.abort_time_s - 7.0 <= SafetyConfig().max_camera_gap_s + 2 * 0.008 + 1e-9
+        assert m_abort_time_s - failed <= 1.0 / 35.0
+        assert m_abort_time_s - 7.0 <= SafetyConfig().max_camera_gap_s + 2 * 0.008 + 1e-9
         # Out of the hook along its axis: the tube clears every bar by at least 3 mm.
         assert m.retreat_clearance_mm is not None and m.retreat_clearance_mm >= 3.0
+        assert m.retries == 1  # the cameras come back: the program starts again
     elif name == "latency_spike_200ms":
         # Frames 0.2 s late leave a gap of 0.2 s plus a frame: past max_camera_gap_s.
-        assert m.outcome == "aborted" and "no image" in m.abort_reason
+        assert "no image" in m_abort_reason
         gap = SafetyConfig().max_camera_gap_s
-        assert 7.5 + gap - 1.0 / 35.0 <= m.abort_time_s <= 7.5 + gap + 1.0 / 35.0 + 0.016
+        assert 7.5 + gap - 1.0 / 35.0 <= m_abort_time_s <= 7.5 + gap + 1.0 / 35.0 + 0.016
+        assert m.retries == 1
     elif name == "drops_30_percent":
-        assert m.outcome == "loaded", m.abort_reason  # 8 missing in a row is rare
+        assert m.outcome == "loaded", m_abort_reason  # 8 missing in a row is rare
     elif name == "calibration_5mm_0p3deg_off":
         # The cameras disagree from the first frames: the robot never leaves home.
-        assert m.outcome == "aborted" and m.abort_reason.startswith("no go")
-        assert "disagrees" in m.abort_reason and not log["step4"].any()
+        assert m_abort_reason.startswith("no go") and m.outcome == "aborted"
+        assert "disagrees" in m_abort_reason and not log["step4"].any() and m.retries == 0
     elif name == "one_camera_frozen_2s":
-        assert m.outcome == "aborted" and "repeats its image" in m.abort_reason
-        assert 5.0 < m.abort_time_s < 5.0 + 3.0 / 35.0 + 0.01  # two repeats, then the update
+        assert "repeats its image" in m_abort_reason
+        assert 5.0 < m_abort_time_s < 5.0 + 3.0 / 35.0 + 0.01  # two repeats, then the update
+        assert m.retries == 1
     else:
-        assert m.outcome == "aborted" and m.abort_reason.startswith("no go")
-        assert 5.0 <= m.abort_time_s <= 5.0 + 0.016
+        assert m_abort_reason.startswith("no go") and m.outcome == "aborted"
+        assert m.retries == 0  # a no-go has waited its timeout: not retried
+        assert 5.0 <= m_abort_time_s <= 5.0 + 0.016
         # The robot never left home: no step 4, no retreat.
         assert not log["step4"].any() and m.retreat_clearance_mm is None
 

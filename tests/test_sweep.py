@@ -486,3 +486,11 @@ def test_accuracy_summary_counts_each_goal_over_the_trials_that_ran():
                "rates": {o: {"rate": None, "wilson95": [0, 1]} for o in OUTCOMES},
                "accuracy": a}
     assert "| theta_error_deg.1 | 0.080 | 0.200 | 2 of 3 <= 0.1 |" in table(summary)
+
+
+def test_retried_aborts_flatten_to_one_text_column():
+    flat = flatten_metrics({"retries": 1, "retried_aborts": [
+        {"time_s": 7.19, "reason": "abort and retreat: posterior spread"}]})
+    assert flat == {"retries": 1,
+                    "retried_aborts": "time_s 7.19, reason abort and retreat: posterior spread"}
+    assert flatten_metrics({"retried_aborts": []}) == {"retried_aborts": ""}

@@ -119,7 +119,7 @@ def test_vertical_hook_rejected():
 # Safety: go / no-go, abort and retreat (drake_swing.systems.estimate_monitor gives `health`).
 
 
-def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5):
+def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0):
     """A trajectory source with safety on; `healthy(t)` drives its health input."""
     from dataclasses import replace
 
@@ -132,7 +132,8 @@ def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5):
                 [float(healthy(c.get_time())), 0.0 if healthy(c.get_time()) else 4.0,
                  0.0, 0.1, 0.3, 1.0, np.inf, 1.0]))
 
-    setup = replace(_setup(), safety=True, go_timeout_s=go_timeout_s, blend_s=blend_s)
+    setup = replace(_setup(), safety=True, go_timeout_s=go_timeout_s, blend_s=blend_s,
+                    max_retries=max_retries, retry_healthy_s=1.0)
     builder = DiagramBuilder()
     dut = builder.AddNamedSystem("dut", TrajectorySource(setup, 0.008, LOOKAHEAD))
     source = builder.AddSystem(Health())
@@ -202,6 +203,56 @@ def test_an_abort_in_step_4_retraces_the_way_in_then_goes_home():
     assert dut.program_state(context).mode == 4.0
     X = dut.GetOutputPort("X_WE_desired").Eval(context)
     np.testing.assert_allclose(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4(), atol=1e-12)
+
+
+def _home_at(dut, setup, s):
+    return s.t_abort + dut._retreat_duration(s.tau_abort)
+
+
+def test_after_a_retreat_the_program_starts_again_once_healthy_then_ends():
+    # Unhealthy 5.5-7 s: abort in step 4, retreat home, healthy 1 s at home, step 2 again.
+    dut, context, simulator, setup = _safe_dut(lambda t: not 5.5 <= t < 7.0, max_retries=1)
+    simulator.AdvanceTo(5.52)
+    first = dut.program_state(context)
+    home = _home_at(dut, setup, first)
+    assert first.mode == 3.0 and np.isnan(dut.finished(context))
+    simulator.AdvanceTo(home + 0.5)  # home, healthy since 7 s or since home: waiting
+    s = dut.program_state(context)
+    assert s.mode == 4.0 and not np.isnan(s.healthy_since) and np.isnan(dut.finished(context))
+    retry_at = max(home, 7.0) + setup.retry_healthy_s
+    simulator.AdvanceTo(retry_at + 0.02)
+    s = dut.program_state(context)
+    assert s.mode == 2.0 and s.retries == 1 and retry_at - 0.01 <= s.t0 <= retry_at + 0.017
+    assert not s.aborted and s.earlier_aborts[0][0] == first.t_abort
+    # The new attempt starts at home, at rest (the blend), not where the first one was.
+    X = dut.GetOutputPort("X_WE_desired").Eval(context)
+    np.testing.assert_allclose(X.translation(), X_WE_HOME.translation(), atol=1e-3)
+    simulator.AdvanceTo(s.t0 + setup.program.t_end + 0.01)
+    assert dut.finished(context) == pytest.approx(s.t0 + setup.program.t_end)
+
+
+def test_retries_are_bounded_and_a_no_go_is_not_retried():
+    # Unhealthy from 3 s on: one abort, no retry (never healthy again), finished at home.
+    dut, context, simulator, setup = _safe_dut(lambda t: t < 3.0, max_retries=1,
+                                               go_timeout_s=1.0)
+    simulator.AdvanceTo(3.02)
+    home = _home_at(dut, setup, dut.program_state(context))
+    simulator.AdvanceTo(home + 1.1)  # past go_timeout_s at home
+    assert dut.program_state(context).mode == 4.0
+    assert dut.finished(context) == pytest.approx(home)
+    # Flapping health: abort, retry, abort again; then no retry is left.
+    dut, context, simulator, setup = _safe_dut(lambda t: (t % 8.0) < 5.5, max_retries=1,
+                                               go_timeout_s=5.0)
+    simulator.AdvanceTo(30.0)
+    s = dut.program_state(context)
+    assert s.mode == 4.0 and s.retries == 1 and len(s.earlier_aborts) == 1
+    assert not np.isnan(dut.finished(context))
+    # A no-go has waited its timeout already.
+    dut, context, simulator, _ = _safe_dut(lambda t: t > 2.5, max_retries=3, go_timeout_s=1.0)
+    simulator.AdvanceTo(4.0)
+    s = dut.program_state(context)
+    assert s.mode == 4.0 and np.isnan(s.t0) and s.retries == 0
+    assert dut.finished(context) == pytest.approx(s.t_abort)
 
 
 def test_tracking_starts_at_rest_with_the_blend():

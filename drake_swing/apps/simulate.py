@@ -51,6 +51,7 @@ EXPERIMENTS = {"stationary": scenario_file("stationary.yaml"),
 SETTLE_TOLERANCE = (np.radians(0.1), np.radians(0.1), 0.02)  # rad, rad, relative
 LOADING_TOLERANCE_MM = 6.0  # paper 5.3: 22 mm bore over the hook
 END_AFTER_S = 0.5  # the run ends this long after an abort reached home or a protective stop
+PROGRAM_TAIL_S = 1.0  # and this long after the program's unload
 # Contact first (it is never acceptable), then an abort (the program or a protective stop ended
 # the run early), then whether the load made it within the tolerance.
 OUTCOMES = ("loaded", "aborted", "contact", "missed")
@@ -72,6 +73,8 @@ class Metrics:
     outcome: str  # loaded | aborted | contact | missed (OUTCOMES)
     abort_reason: str  # why the program or the simulated controller stopped ("": it did not)
     abort_time_s: float | None
+    retries: int  # how often the program started again after a retreat (safety.max_retries)
+    retried_aborts: list[dict]  # each abort that was retried: time_s, reason
     frames: dict  # captured, processed, dropped (images)
     estimator_ms: dict  # median, p99 of the wall-clock time per filter step
     realtime_factor: float  # simulated / wall-clock seconds
@@ -131,8 +134,7 @@ def run_experiment(name: str, scenario: Scenario, output: Path | None, progress:
                    record_meshcat: bool = True) -> tuple[Metrics, dict]:
     meshcat = Meshcat(MeshcatParams(host="localhost")) if record_meshcat else None
     world, station, simulator = simulated_station(scenario, meshcat)
-    program = station.program
-    duration = program.start_s + program.program.t_end + 1.0
+    duration = _longest_run(scenario, station)
     recorder = LoadingRecorder(world, station, scenario.robot.servo.period_s)
     with tqdm(total=recorder.samples(duration), disable=not progress, unit="step", desc=name,
               position=list(EXPERIMENTS).index(name) if name in EXPERIMENTS else 0,
@@ -161,6 +163,21 @@ def run_experiment(name: str, scenario: Scenario, output: Path | None, progress:
         if meshcat is not None:
             (output / f"{name}_meshcat.html").write_text(meshcat.StaticHtml())
     return metrics, log
+
+
+def _longest_run(scenario: Scenario, station: LoadingStation) -> float:
+    """An upper bound of the run (the recorder ends it when the program has ended): the latest
+    go, the program, and per retry a retreat, the wait for health and the program again."""
+    p, safety = station.program, scenario.safety
+    t_end = p.program.t_end
+    if not safety.enabled:
+        return p.start_s + t_end + PROGRAM_TAIL_S
+    # A retreat takes at most the program's own time (retreat_speed_factor >= 1 is not
+    # required, so scale it), then the wait at home, then the program again.
+    retreat = t_end / min(1.0, safety.retreat_speed_factor) + p.blend_s
+    per_retry = retreat + safety.go_timeout_s + safety.retry_healthy_s + t_end
+    return (p.start_s + safety.go_timeout_s + t_end + PROGRAM_TAIL_S
+            + safety.max_retries * per_retry + retreat)
 
 
 def _advance(simulator: Simulator, world: World, duration: float) -> float:
@@ -202,7 +219,6 @@ class LoadingRecorder:
         self._touched = False
         self._last_seq = -1
         self._next = period_s
-        self._ended: float | None = None  # when the program was first seen aborted or stopped
         self.on_sample = lambda: None
 
     def samples(self, duration_s: float) -> int:
@@ -218,20 +234,22 @@ class LoadingRecorder:
         return self._end_of_run(t, root_context)
 
     def _end_of_run(self, t: float, root_context: Context) -> EventStatus:
-        """Ends the run END_AFTER_S after the program aborted (home reached) or the robot stopped.
+        """Ends the run PROGRAM_TAIL_S after the program's end, END_AFTER_S after it aborted
+        for good (home reached, no retry left) or after a protective stop.
 
-        Nothing is left to decide then (the outcome is `aborted`), and simulating the idle
-        cell on would only cost time (and has made Drake's SAP solver diverge with the arm at
-        rest, once several seconds after the abort).
+        Nothing is left to decide then, and simulating the idle cell on would only cost time
+        (and has made Drake's SAP solver diverge with the arm at rest, once several seconds
+        after an abort).
         """
         trajectory = self._station.trajectory
         tc = trajectory.GetMyContextFromRoot(root_context)
         servo = self._world.servo
-        stopped = servo.stop_reason(servo.GetMyContextFromRoot(root_context)) is not None
-        if trajectory.program_state(tc).mode == ABORTED or stopped:
-            self._ended = t if self._ended is None else self._ended
-            if t >= self._ended + END_AFTER_S - 1e-9:
-                return EventStatus.ReachedTermination(trajectory, "the program ended: aborted")
+        t_stop = servo.GetOutputPort("stopped").Eval(servo.GetMyContextFromRoot(root_context))[0]
+        end = trajectory.finished(tc)
+        aborted = trajectory.program_state(tc).mode == ABORTED
+        ends = [t_stop + END_AFTER_S, end + (END_AFTER_S if aborted else PROGRAM_TAIL_S)]
+        if any(t >= e - 1e-9 for e in ends if np.isfinite(e)):
+            return EventStatus.ReachedTermination(trajectory, "the program ended")
         return EventStatus.DidNothing()
 
     def _sample(self, t: float, root_context: Context) -> None:
@@ -253,14 +271,15 @@ class LoadingRecorder:
         in4 = station.trajectory.in_step4(tc, t)
         health = station.monitor.GetOutputPort("health").Eval(
             station.monitor.GetMyContextFromRoot(root_context))
-        retreating = station.trajectory.program_state(tc).mode == RETREAT
+        state = station.trajectory.program_state(tc)
+        retreating = state.mode == RETREAT
         if in4 or retreating:
             distance = self._contacts.clearance(world.GetOutputPort("query_object").Eval(wc))
             (self._clearance if in4 else self._retreat_clearance).append(distance)
         self._touched = self._touched or self._contacts.touching(
             world.GetOutputPort("contact_results").Eval(wc))
         self._rows.append(np.r_[t, truth[:3], x_pred[:3], est.x_hat[:3], X_WB.inverse() @ p_WE,
-                                X_BE_des.translation(), float(in4), health])
+                                X_BE_des.translation(), float(in4), health, state.retries])
         if est.last_seq != self._last_seq and est.filter is not None:
             self._last_seq = est.last_seq
             self._frames.append(np.r_[est.t_frame, est.x_hat[:3], est.filter.theta,
@@ -277,7 +296,8 @@ class LoadingRecorder:
         return {
             "t": rows[:, 0], "phi_true": rows[:, 1:4], "phi_pred": rows[:, 4:7],
             "phi_hold": rows[:, 7:10], "p_BE": rows[:, 10:13], "p_BE_desired": rows[:, 13:16],
-            "step4": rows[:, 16].astype(bool), "health": rows[:, 17:25], "t_frame": frames[:, 0],
+            "step4": rows[:, 16].astype(bool), "health": rows[:, 17:25], "attempt": rows[:, 25],
+            "t_frame": frames[:, 0],
             "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 4:7],
             "estimator_ms": frames[:, 7], "clearance": np.array(self._clearance),
             "retreat_clearance": np.array(self._retreat_clearance),
@@ -286,6 +306,10 @@ class LoadingRecorder:
             "wall_time_s": np.array(wall_time_s), "sim_time_s": np.array(sim_time_s),
             "abort_time_s": np.array(self._abort_time(program_state, root_context)),
             "abort_reason": np.array(self._abort_reason(program_state, root_context)),
+            "retried_abort_times": np.array([t for t, _ in program_state.earlier_aborts]),
+            "retried_abort_reasons": np.array(
+                [f"abort and retreat: {_abort_text(h)}" for _, h in program_state.earlier_aborts],
+                dtype=str),
         }
 
     def _abort_time(self, s: ProgramState, root_context: Context) -> float:
@@ -301,10 +325,14 @@ class LoadingRecorder:
             return stop
         if not s.aborted:
             return ""
-        why = describe(np.array(s.health_at_abort)) if s.health_at_abort else "unknown"
+        why = _abort_text(s.health_at_abort)
         if np.isnan(s.t0):  # aborted before tracking started
             return f"no go: no healthy estimate within safety.go_timeout_s ({why})"
         return f"abort and retreat: {why}"
+
+
+def _abort_text(health: tuple[float, ...]) -> str:
+    return describe(np.array(health)) if health else "unknown"
 
 
 def _rmse_deg(error: np.ndarray) -> list[float]:
@@ -325,7 +353,8 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
                                    for i in range(3)], 1)
     after_frames = t_frame > cutoff
     after = log["t"] > cutoff
-    step4 = log["step4"]
+    # The tool error of the last attempt: an earlier one was aborted and retreated.
+    step4 = log["step4"] & (log["attempt"] == log["attempt"][-1])
     ee = np.linalg.norm(log["p_BE"][step4] - log["p_BE_desired"][step4], axis=1) * 1e3
     ee_rms = float(np.sqrt(np.mean(ee**2))) if ee.size else float("nan")
     ee_max = float(ee.max()) if ee.size else float("nan")
@@ -352,6 +381,10 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
                               if log["retreat_clearance"].size else None),
         contact=contact, loading_ok=loading_ok, outcome=outcome, abort_reason=abort_reason,
         abort_time_s=None if np.isnan(abort_time) else round(abort_time, 3),
+        retries=int(log["attempt"][-1]),
+        retried_aborts=[{"time_s": round(float(t), 3), "reason": str(r)} for t, r in
+                        zip(log["retried_abort_times"], log["retried_abort_reasons"],
+                            strict=True)],
         frames={"captured": frames[0], "processed": frames[1], "dropped": frames[2]},
         estimator_ms={"median": round(float(np.median(ms)), 3),
                       "p99": round(float(np.percentile(ms, 99)), 3)},

@@ -88,7 +88,8 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     program = ProgramSetup(LoadingProgram(p.t_approach_s, p.t_move_s, p.t_hold_s), p.start_s,
                            T1, T2, p.steepness, X_WE_home, np.asarray(scenario.trolley.p_WP),
                            p.blend_s, safety.enabled, safety.go_timeout_s,
-                           safety.retreat_speed_factor)
+                           safety.retreat_speed_factor, safety.max_retries,
+                           safety.retry_healthy_s)
     trajectory = builder.AddNamedSystem("trajectory_source", TrajectorySource(
         program, period, c.predictor_lookahead_s))
     builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))

@@ -54,6 +54,10 @@ def flatten_metrics(metrics: dict) -> dict:
         if isinstance(value, dict):
             for k, v in value.items():
                 flat[f"{key}.{k}"] = v
+        elif isinstance(value, list) and all(isinstance(v, dict) for v in value):
+            # Records (the retried aborts): one text column, "; "-separated.
+            flat[key] = "; ".join(", ".join(f"{k} {v}" for k, v in item.items())
+                                  for item in value)
         elif isinstance(value, list):
             names = _AXES.get(key, [str(i) for i in range(len(value))])
             for name, v in zip(names, value, strict=False):

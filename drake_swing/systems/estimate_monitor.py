@@ -61,12 +61,17 @@ class SafetyConfig:
     min_clearance_mm: float = 3.0
     go_timeout_s: float = 10.0  # no healthy estimate this long after program.start_s: abort
     retreat_speed_factor: float = 1.0  # retreat this much faster than the program came in
+    # After a retreat, the program starts again when the estimate has been healthy for
+    # retry_healthy_s at home, at most max_retries times, within go_timeout_s of reaching home.
+    max_retries: int = 1
+    retry_healthy_s: float = 1.0
 
     def validate(self) -> None:
         """Raises ValueError starting with the name of the first bad field."""
         for name in ("max_estimate_age_s", "max_angle_std_deg", "max_camera_gap_s",
                      "max_disagreement", "disagreement_time_s",
-                     "score_level_time_s", "go_timeout_s", "retreat_speed_factor"):
+                     "score_level_time_s", "go_timeout_s", "retreat_speed_factor",
+                     "retry_healthy_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value!r}: must be > 0")
@@ -76,6 +81,8 @@ class SafetyConfig:
                 raise ValueError(f"{name} = {value!r}: must be in [0, 1)")
         if not (np.isfinite(self.min_clearance_mm) and self.min_clearance_mm >= 0):
             raise ValueError(f"min_clearance_mm = {self.min_clearance_mm!r}: must be >= 0 mm")
+        if isinstance(self.max_retries, bool) or self.max_retries < 0:
+            raise ValueError(f"max_retries = {self.max_retries!r}: must be an integer >= 0")
         if isinstance(self.max_repeated_frames, bool) or self.max_repeated_frames < 1:
             raise ValueError(f"max_repeated_frames = {self.max_repeated_frames!r}: must be an "
                              "integer >= 1")

@@ -31,7 +31,11 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
   it came, in the trolley frame, `retreat_speed_factor` times faster (out of the hook along the
   hook's axis to the stand-off T1, then the approach back to X_BE_start), and then blends back
   to X_WE_home in W. The path is the program's own, so it clears the bars as the way in did;
-  a retreat is not cancelled and not retried.
+  a retreat is not cancelled;
+- retry: back home, the program starts again from step 2 (a new t0 and X_BE_start) once the
+  estimate has been healthy for `retry_healthy_s`, at most `max_retries` times and only within
+  `go_timeout_s` of reaching home; a no-go is not retried (it has waited its timeout already).
+  `finished` says when the program has nothing left to do.
 """
 
 from dataclasses import dataclass, replace
@@ -92,6 +96,8 @@ class ProgramSetup:
     safety: bool = False  # go / no-go and abort on the health input (module docstring)
     go_timeout_s: float = np.inf
     retreat_speed_factor: float = 1.0
+    max_retries: int = 0
+    retry_healthy_s: float = 1.0
 
 
 # Program modes (the `status` output).
@@ -108,6 +114,9 @@ class ProgramState(ContextValue):
     t_abort: float = np.nan
     tau_abort: float = np.nan  # program time of the abort
     health_at_abort: tuple[float, ...] = ()  # the monitor's health vector then
+    retries: int = 0  # how often the program started again after a retreat
+    earlier_aborts: tuple[tuple[float, tuple[float, ...]], ...] = ()  # (t_abort, health) each
+    healthy_since: float = np.nan  # at home after a retreat: since when the estimate is healthy
 
     @property
     def aborted(self) -> bool:
@@ -200,8 +209,39 @@ class TrajectorySource(LeafSystem):
                               health_at_abort=self._health(context))
         elif s.mode == RETREAT and t - s.t_abort >= self._retreat_duration(s.tau_abort):
             new = replace(s, mode=ABORTED)
+        elif s.mode == ABORTED and self._may_retry(s, t):
+            new = self._retry(context, s, t)
         if new is not s:
             state.get_mutable_abstract_state(self._state).set_value(new)
+
+    def _home_since(self, s: ProgramState) -> float:
+        return s.t_abort + self._retreat_duration(s.tau_abort)
+
+    def _may_retry(self, s: ProgramState, t: float) -> bool:
+        setup = self._setup
+        return (s.retries < setup.max_retries and not np.isnan(s.t0)
+                and t - self._home_since(s) <= setup.go_timeout_s)
+
+    def _retry(self, context: Context, s: ProgramState, t: float) -> ProgramState:
+        """At home after a retreat: step 2 again once healthy for retry_healthy_s."""
+        if not self._healthy(context):
+            return s if np.isnan(s.healthy_since) else replace(s, healthy_since=np.nan)
+        if np.isnan(s.healthy_since):
+            return replace(s, healthy_since=t)
+        if t - s.healthy_since < self._setup.retry_healthy_s - 1e-9:
+            return s
+        X_BE = self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
+        return ProgramState(mode=TRACK, t0=t, X_BE_start=X_BE, retries=s.retries + 1,
+                            earlier_aborts=(*s.earlier_aborts, (s.t_abort, s.health_at_abort)))
+
+    def finished(self, context: Context) -> float:
+        """When the program ended: its unload done, or aborted at home for good (NaN: not)."""
+        s, t = self.program_state(context), context.get_time()
+        if s.mode == TRACK and t >= s.t0 + self._setup.program.t_end:
+            return s.t0 + self._setup.program.t_end
+        if s.mode == ABORTED and not self._may_retry(s, t):
+            return s.t_abort if np.isnan(s.t0) else self._home_since(s)
+        return np.nan
 
     def _health(self, context: Context) -> tuple[float, ...]:
         port = self.get_input_port(2)
