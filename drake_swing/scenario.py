@@ -29,6 +29,7 @@ from drake_swing.systems.camera_source import FAULT_KINDS, CameraFaultConfig, Ca
 from drake_swing.systems.cartesian_filter import CartesianFilterConfig
 from drake_swing.systems.estimate_monitor import SafetyConfig
 from drake_swing.systems.estimator import EstimatorConfig
+from drake_swing.systems.joint_limiter import JointLimiterConfig
 from drake_swing.systems.servo import ServoConfig
 from drake_swing.systems.trajectory_source import ProgramConfig
 from drake_swing.yaml_schema import check_yaml
@@ -109,6 +110,7 @@ class ControlConfig:
     predictor_lookahead_s: float = 0.044
     cartesian_filter: CartesianFilterConfig = field(default_factory=CartesianFilterConfig)
     differential_ik: DifferentialIkConfig = field(default_factory=DifferentialIkConfig)
+    joint_limiter: JointLimiterConfig = field(default_factory=JointLimiterConfig)
 
 
 @dataclass
@@ -297,6 +299,7 @@ def _validate_control(c: ControlConfig) -> None:
     _check(0 <= c.predictor_lookahead_s <= 0.5, k + "predictor_lookahead_s",
            c.predictor_lookahead_s, "must be in [0, 0.5] s")
     _check_block(c.cartesian_filter.validate, k + "cartesian_filter")
+    _check_block(c.joint_limiter.validate, k + "joint_limiter")
     ik = c.differential_ik
     _check(0 < ik.joint_velocity_limit_rad_s <= 3.15,
            k + "differential_ik.joint_velocity_limit_rad_s", ik.joint_velocity_limit_rad_s,

@@ -38,11 +38,13 @@ def swinging_run():
                      .translation() if start is not None else p_BE)
         rows.append(np.r_[t, p_BE, reference, station.world.GetOutputPort("trolley_state")
                           .Eval(wc)[:3]])
-    return np.array(rows), station, scenario
+    limited = station.limiter.GetOutputPort("limited").Eval(
+        station.limiter.GetMyContextFromRoot(context))[0]
+    return np.array(rows), limited
 
 
 def test_tool_follows_the_swinging_trolley(swinging_run):
-    rows, _, _ = swinging_run
+    rows, _ = swinging_run
     t = rows[:, 0]
     tracking = (t > 5.0) & (t < 7.5)  # end of the approach and the start of step 4
     error = np.linalg.norm(rows[tracking, 1:4] - rows[tracking, 4:7], axis=1) * 1e3
@@ -52,6 +54,11 @@ def test_tool_follows_the_swinging_trolley(swinging_run):
     assert swing > 3.0, "the trolley must be swinging for this test to mean anything"
     # A tool standing still would be off by centimetres in B: 8 deg at the hook is ~7 cm.
     assert error.max() < 6.0  # the paper's loading tolerance, on 256 x 192 images
+
+
+def test_the_joint_limiter_passes_a_normal_run_unchanged(swinging_run):
+    _, limited = swinging_run
+    assert limited == 0  # every IK command of the run was one the UR5 accepts
 
 
 def test_control_plant_matches_the_world_robot():

@@ -75,6 +75,7 @@ class Metrics:
     abort_time_s: float | None
     retries: int  # how often the program started again after a retreat (safety.max_retries)
     retried_aborts: list[dict]  # each abort that was retried: time_s, reason
+    joint_limited_periods: int  # robot periods in which the joint limiter shaped the IK's command
     frames: dict  # captured, processed, dropped (images)
     estimator_ms: dict  # median, p99 of the wall-clock time per filter step
     realtime_factor: float  # simulated / wall-clock seconds
@@ -306,6 +307,8 @@ class LoadingRecorder:
             "wall_time_s": np.array(wall_time_s), "sim_time_s": np.array(sim_time_s),
             "abort_time_s": np.array(self._abort_time(program_state, root_context)),
             "abort_reason": np.array(self._abort_reason(program_state, root_context)),
+            "joint_limited": np.array(self._station.limiter.GetOutputPort("limited").Eval(
+                self._station.limiter.GetMyContextFromRoot(root_context))[0]),
             "retried_abort_times": np.array([t for t, _ in program_state.earlier_aborts]),
             "retried_abort_reasons": np.array(
                 [f"abort and retreat: {_abort_text(h)}" for _, h in program_state.earlier_aborts],
@@ -381,7 +384,7 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
                               if log["retreat_clearance"].size else None),
         contact=contact, loading_ok=loading_ok, outcome=outcome, abort_reason=abort_reason,
         abort_time_s=None if np.isnan(abort_time) else round(abort_time, 3),
-        retries=int(log["attempt"][-1]),
+        retries=int(log["attempt"][-1]), joint_limited_periods=int(log["joint_limited"]),
         retried_aborts=[{"time_s": round(float(t), 3), "reason": str(r)} for t, r in
                         zip(log["retried_abort_times"], log["retried_abort_reasons"],
                             strict=True)],

@@ -1,7 +1,7 @@
 """The control diagram of Figure 3 around a robot world, simulated or real.
 
     world.camera_frame -> estimator -> predictor -> trajectory source -> Cartesian filter
-        -> differential IK -> world.q_desired
+        -> differential IK -> joint limiter -> world.q_desired
 
 The estimator runs at the camera rate (one step per frame), the predictor in continuous time,
 the trajectory source, filter and IK at the robot rate (125 Hz). `build_loading_station` takes
@@ -32,10 +32,17 @@ from drake_swing.math.trolley import TrolleyGeometry
 from drake_swing.scenario import Scenario
 from drake_swing.stations.cameras import estimator_cameras
 from drake_swing.stations.simulated_world import World
-from drake_swing.stations.ur5 import BORE_RADIUS_M, TOOL_FRAME, make_control_plant, tool_pose
+from drake_swing.stations.ur5 import (
+    BORE_RADIUS_M,
+    TOOL_FRAME,
+    command_limits,
+    make_control_plant,
+    tool_pose,
+)
 from drake_swing.systems.cartesian_filter import CartesianFilter
 from drake_swing.systems.estimate_monitor import EstimateMonitor, HookClearance
 from drake_swing.systems.estimator import EstimatorSetup, ParticleFilterEstimator
+from drake_swing.systems.joint_limiter import JointLimiter
 from drake_swing.systems.predictor import Predictor
 from drake_swing.systems.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
 
@@ -52,12 +59,15 @@ class LoadingStation:
     monitor: EstimateMonitor
     cartesian_filter: CartesianFilter
     ik: DifferentialInverseKinematicsIntegrator
+    limiter: JointLimiter
     control_plant: MultibodyPlant
     program: ProgramSetup
 
     def set_initial_conditions(self, root_context: Context, scenario: Scenario) -> None:
         q_home = np.radians(scenario.robot.home_q_deg)
         self.ik.SetPositions(self.ik.GetMyMutableContextFromRoot(root_context), q_home)
+        self.limiter.set_initial_positions(
+            self.limiter.GetMyMutableContextFromRoot(root_context), q_home)
 
 
 def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[PinholeCamera],
@@ -125,7 +135,11 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     # Open-loop integration of the IK (the servo tracks it); the measured state is not fed back.
     no_feedback = builder.AddSystem(ConstantValueSource(AbstractValue.Make(False)))
     builder.Connect(no_feedback.get_output_port(), ik.GetInputPort("use_robot_state"))
-    builder.Connect(ik.GetOutputPort("joint_positions"), world.GetInputPort("q_desired"))
+    # Every command within the checks of the live driver and the simulated controller.
+    limiter = builder.AddNamedSystem("joint_limiter", JointLimiter(
+        q_home, command_limits(scenario), c.joint_limiter))
+    builder.Connect(ik.GetOutputPort("joint_positions"), limiter.GetInputPort("q_ik"))
+    builder.Connect(limiter.GetOutputPort("q_desired"), world.GetInputPort("q_desired"))
     # A hardware world watches the estimate (drake_swing.hardware.ur_driver's watchdog).
     for name in ("t_hat", "spread"):
         if world.HasInputPort(name):
@@ -133,7 +147,7 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     diagram = builder.Build()
     diagram.set_name("loading_station")
     return LoadingStation(diagram, world, estimator, predictor, trajectory, monitor, cartesian,
-                          ik, plant, program)
+                          ik, limiter, plant, program)
 
 
 def simulated_station(scenario: Scenario, meshcat: Meshcat | None = None

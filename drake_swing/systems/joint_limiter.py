@@ -1,0 +1,137 @@
+"""Joint command limiter: every command stays within what the UR5 controller accepts.
+
+The differential IK (Drake's `DifferentialInverseKinematicsIntegrator`) maps the Cartesian
+filter's smooth pose into joint positions. Near a wrist singularity (wrist 2 near zero, wrist 1
+and wrist 3 axes aligned) its joint velocities can reverse within one period although the pose
+moves smoothly: envelope trial 1 (seed 0) retreating on a lost yaw estimate, wrist 1 went from
+-0.17 to +0.16 rad/s in 8 ms, 41 rad/s^2 against the controller's 30, and the simulated robot
+protective-stopped (drake_swing.systems.command_limits). Whatever the IK asks, the limiter
+sends only commands the checks accept, so the robot is never stopped by its own command.
+
+Each period T, per joint, with the IK's command q_ik[k], the limiter's last command q[k-1] and
+its velocity v[k-1]:
+
+1. pass-through: with v_req = (q_ik[k] - q[k-1]) / T and the target's velocity
+   v_t = (q_ik[k] - q_ik[k-1]) / T, if |v_req| <= v_max, |v_req - v[k-1]| <= a_max T and
+   |v_req - v_t| <= a_max T (so the next period can match the target again), then
+   q[k] = q_ik[k] exactly: the usual case, where q[k-1] = q_ik[k-1] and v_req = v_t;
+2. otherwise the limiter tracks the IK's command time-optimally: with the distance
+   d = q_ik[k] - q[k-1], it asks
+   v_des = v_t + sign(d) min(|d| / T, v_b(|d|)) -- close the gap this period, or no faster
+   than it can brake to a stop at the target, period by period, with a_b = a_max / 2 (the
+   margin absorbs the target's own motion): v_b^2 / (2 a_b) + v_b T / 2 = |d|, the distance
+   covered by v_b, v_b - a_b T, ... -- and takes v = clip(v_des, v[k-1] +- a_max T),
+   |v| <= v_max, q[k] = q[k-1] + v T.
+
+v_max and a_max are the command checks' limits times `velocity_fraction` and
+`acceleration_fraction`, so the commands clear the checks with that margin. The `limited`
+output counts the periods in which step 2 acted: a shaped command is a deviation from the IK,
+which the run reports (the tube is then off its reference by what the shaping costs, which
+the clearance check sees).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from drake_swing.systems.command_limits import CommandLimits
+
+
+@dataclass
+class JointLimiterConfig:
+    """The limiter's margins below the command checks' velocity and acceleration limits."""
+
+    velocity_fraction: float = 0.95
+    acceleration_fraction: float = 0.8
+
+    def validate(self) -> None:
+        """Raises ValueError starting with the name of the first bad field."""
+        for name in ("velocity_fraction", "acceleration_fraction"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and 0 < value <= 1):
+                raise ValueError(f"{name} = {value!r}: must be in (0, 1]")
+
+
+def limit_step(q_ik: np.ndarray, q_ik_prev: np.ndarray, q_prev: np.ndarray,
+               v_prev: np.ndarray, T: float, v_max: np.ndarray, a_max: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, bool]:
+    """One period of the module docstring's law: (q[k], v[k], whether step 2 acted)."""
+    v_req = (q_ik - q_prev) / T
+    v_target = (q_ik - q_ik_prev) / T
+    if (np.all(np.abs(v_req) <= v_max) and np.all(np.abs(v_req - v_prev) <= a_max * T)
+            and np.all(np.abs(v_req - v_target) <= a_max * T)):
+        return np.array(q_ik, dtype=float), v_req, False
+    d = q_ik - q_prev
+    a_b = 0.5 * a_max
+    # The speed from which braking at a_b, one period at a time, stops exactly at |d|.
+    braking = np.sqrt((0.5 * a_b * T) ** 2 + 2.0 * a_b * np.abs(d)) - 0.5 * a_b * T
+    closing = np.minimum(np.abs(d) / T, braking)
+    v = np.clip(v_target + np.sign(d) * closing, v_prev - a_max * T, v_prev + a_max * T)
+    v = np.clip(v, -v_max, v_max)
+    return q_prev + v * T, v, True
+
+
+class JointLimiter(LeafSystem):
+    """Shapes the IK's joint command into one the UR5 controller accepts (module docstring).
+
+    .. pydrake_system::
+
+        name: JointLimiter
+        input_ports:
+        - q_ik
+        output_ports:
+        - q_desired
+        - limited
+
+    ``q_ik`` (n) is the IK's command, ``q_desired`` (n) the command sent to the robot,
+    ``limited`` (1) the number of periods shaped so far. ``q_desired`` is computed from the
+    input and the state of the last period (direct feedthrough), so the limiter adds no delay:
+    the robot samples it at the period's event, where the update stores the same value.
+    """
+
+    def __init__(self, q_initial: np.ndarray, limits: CommandLimits,
+                 config: JointLimiterConfig) -> None:
+        super().__init__()
+        q0 = np.asarray(q_initial, dtype=float)
+        n = q0.size
+        self._T = limits.period_s
+        self._v_max = config.velocity_fraction * np.asarray(limits.velocity_limit_rad_s)
+        self._a_max = config.acceleration_fraction * np.asarray(limits.acceleration_limit_rad_s2)
+        self.DeclareVectorInputPort("q_ik", n)
+        # [q (n), v (n), q_ik of the last period (n), periods shaped]
+        self._state = self.DeclareDiscreteState(np.r_[q0, np.zeros(n), q0, 0.0])
+        self._n = n
+        self.DeclarePeriodicDiscreteUpdateEvent(self._T, 0.0, self._update)
+        self.DeclareVectorOutputPort("q_desired", n, self._calc_q,
+                                     prerequisites_of_calc={self.xd_ticket(),
+                                                            self.all_input_ports_ticket()})
+        self.DeclareVectorOutputPort("limited", 1, self._calc_limited,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def set_initial_positions(self, context: Context, q: np.ndarray) -> None:
+        """Starts at rest at `q` (the robot's measured start pose)."""
+        q = np.asarray(q, dtype=float)
+        context.SetDiscreteState(0, np.r_[q, np.zeros(self._n), q, 0.0])
+
+    def _split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        n = self._n
+        return x[:n], x[n:2 * n], x[2 * n:3 * n], float(x[-1])
+
+    def _step(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        q_prev, v_prev, q_ik_prev, count = self._split(
+            context.get_discrete_state(self._state).value())
+        q_ik = np.array(self.get_input_port(0).Eval(context))
+        q, v, shaped = limit_step(q_ik, q_ik_prev, q_prev, v_prev, self._T, self._v_max,
+                                  self._a_max)
+        return q, v, q_ik, count + shaped
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        q, v, q_ik, count = self._step(context)
+        discrete_state.set_value(self._state, np.r_[q, v, q_ik, count])
+
+    def _calc_q(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._step(context)[0])
+
+    def _calc_limited(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector([self._split(context.get_discrete_state(self._state).value())[3]])
