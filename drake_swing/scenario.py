@@ -32,12 +32,17 @@ from drake_swing.systems.estimator import EstimatorConfig
 from drake_swing.systems.servo import ServoConfig
 from drake_swing.systems.trajectory_source import ProgramConfig
 
+RENDERERS = ("vtk", "raster")  # simulation.renderer
+
 
 @dataclass
 class SimulationConfig:
     time_step_s: float = 0.001  # MultibodyPlant discrete step; also the camera trigger resolution
     duration_s: float = 10.0  # of `drake-swing world`
     realtime_rate: float = 0.0  # 0 = as fast as possible
+    # The cameras' render engine (drake_swing.stations.scene_renderer): vtk is Drake's
+    # RenderEngineVtk, the reference; raster the projection-and-fill engine made for the scene.
+    renderer: str = "vtk"
 
 
 @dataclass
@@ -242,6 +247,8 @@ def validate(s: Scenario) -> None:
     _check(sim.duration_s > 0, "simulation.duration_s", sim.duration_s, "must be > 0 s")
     _check(sim.realtime_rate >= 0, "simulation.realtime_rate", sim.realtime_rate,
            "must be >= 0 (0 runs as fast as possible)")
+    _check(sim.renderer in RENDERERS, "simulation.renderer", sim.renderer,
+           f"must be one of {', '.join(RENDERERS)}")
 
     t = s.trolley
     _vector(t.p_WP, "trolley.p_WP", 3)

@@ -16,6 +16,8 @@ from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from drake_swing.math.pinhole import PinholeCamera, intrinsics, look_at
 from drake_swing.scenario import Scenario, ScenarioError, StationCameraConfig
+from drake_swing.stations.scene_renderer import RENDERER_NAME as RASTER
+from drake_swing.stations.scene_renderer import RasterCamera
 from drake_swing.systems.estimator import CameraErrorConfig
 
 RENDERER = "vtk"
@@ -30,20 +32,25 @@ def camera_model(config: StationCameraConfig) -> PinholeCamera:
                                    config.width, config.height)
 
 
-def add_camera(builder: DiagramBuilder, scene_graph, config: StationCameraConfig) -> RgbdSensor:
-    """A scenario camera as an RgbdSensor rendering with the station's VTK renderer."""
+def add_camera(builder: DiagramBuilder, scene_graph, config: StationCameraConfig,
+               renderer: str = RENDERER) -> RgbdSensor | RasterCamera:
+    """A scenario camera: an RgbdSensor rendering with the scene graph's VTK renderer, or with
+    `renderer` = "raster" drake_swing.stations.scene_renderer's RasterCamera (same ports, same
+    camera description, and it reads CameraInfo as VTK does)."""
     fx, fy = config.focal_px
     # The scenario's principal point is in OpenCV's pixel convention (integers at pixel
     # centres, drake_swing.math.pinhole). Drake 1.51's VTK renderer puts integers at pixel corners:
     # an image rendered with CameraInfo cx shows the optical axis at cx - 0.5 in OpenCV
     # coordinates (measured: tests/test_simulated_world.py and the chessboard calibration).
     cx, cy = (c + RENDER_PIXEL_OFFSET for c in config.principal_point_px)
-    core = RenderCameraCore(RENDERER, CameraInfo(config.width, config.height, fx, fy, cx, cy),
+    core = RenderCameraCore(renderer, CameraInfo(config.width, config.height, fx, fy, cx, cy),
                             ClippingRange(0.05, 20.0), RigidTransform())
     X_WC = RigidTransform(RotationMatrix(look_at(config.p_WC, config.p_WT)), config.p_WC)
-    sensor = builder.AddNamedSystem(config.name, RgbdSensor(
+    camera_type = RasterCamera if renderer == RASTER else RgbdSensor
+    extra = {"clear_color": BACKGROUND_RGB} if renderer == RASTER else {}
+    sensor = builder.AddNamedSystem(config.name, camera_type(
         scene_graph.world_frame_id(), X_WC, ColorRenderCamera(core, False),
-        DepthRenderCamera(core, DepthRange(0.06, 19.0))))
+        DepthRenderCamera(core, DepthRange(0.06, 19.0)), **extra))
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
     return sensor
 

@@ -16,7 +16,8 @@
 Inside: a discrete MultibodyPlant (point contact, SAP) with the UR5 (gravity compensated, stiff
 joint PD drives fed by the `UrServo` model of servoJ), the trolley hanging from its pivot through
 the x -> y -> z revolute joints, an optional steel-sphere load welded to the trolley, and one
-`RgbdSensor` per camera rendering with `RenderEngineVtk`, polled by the `CameraSource`.
+`RgbdSensor` per camera rendering with the engine `simulation.renderer` names (`RenderEngineVtk`,
+or drake_swing.stations.scene_renderer's), polled by the `CameraSource`.
 """
 
 from dataclasses import dataclass
@@ -187,9 +188,12 @@ def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
     if meshcat is not None:
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
                                        MeshcatVisualizerParams(publish_period=1 / 30))
-    params = RenderEngineVtkParams()
-    params.default_clear_color = list(BACKGROUND_RGB)
-    scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(params))
+    renderer = scenario.simulation.renderer
+    if renderer == RENDERER:
+        params = RenderEngineVtkParams()
+        params.default_clear_color = list(BACKGROUND_RGB)
+        scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(params))
+    # (The raster cameras draw from the QueryObject themselves: no SceneGraph engine.)
 
     servo_config = scenario.robot.servo
     q_home = np.radians(scenario.robot.home_q_deg)
@@ -203,7 +207,7 @@ def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
         [c.name for c in scenario.cameras], scenario.camera_timing,
         scenario.simulation.time_step_s, scenario.random_seed, scenario.camera_faults))
     for config in scenario.cameras:
-        sensor = add_camera(builder, scene_graph, config)
+        sensor = add_camera(builder, scene_graph, config, renderer)
         builder.Connect(sensor.color_image_output_port(),
                         source.GetInputPort(f"{config.name}_rgba"))
 

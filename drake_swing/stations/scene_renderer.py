@@ -1,0 +1,510 @@
+"""A renderer made for the station's scene: SceneGraph's primitives by projection and polygon fill.
+
+`RenderEngineVtk` over EGL on a software OpenGL (Mesa llvmpipe) costs 50-70 ms per 1024 x 768
+image, most of a closed-loop run's wall time. The scene is a few dozen convex primitives
+(boxes, cylinders, spheres; drake_swing/models), so this engine draws it the way a pinhole camera
+sees it, with OpenCV's polygon fill, in a few milliseconds. It is a `pydrake.geometry.RenderEngine`
+subclass registered with `SceneGraph.AddRenderer` (`make_render_engine`): `RgbdSensor` and the
+station are unchanged, and `simulation.renderer: vtk | raster` chooses the engine per scenario.
+
+**Shapes as convex polytopes.** Each registered shape becomes a convex polytope in its geometry
+frame G: a box its 8 corners and 6 faces; a cylinder a prism of `CYLINDER_SIDES` planar side
+quads and two caps; a sphere (and an ellipsoid, scaled) a latitude-longitude polytope of planar
+quads; a capsule its cylinder and two spheres; a mesh or convex shape its convex hull. A polygon
+inscribed in a circle of radius r has mean radius r sin(pi/n) / (pi/n) ... between r cos(pi/n)
+(edge middles) and r (corners); its vertices are put at r / cos(pi/n)^(1/2), the geometric mean,
+so a tessellated silhouette is within r (1 - cos(pi/n)) / 2 of the true outline on either side
+(0.09 % of r at n = 24: 0.03 px for a 60 mm UR5 link 2 m away).
+
+**Projection.** With X_CW from `UpdateViewpoint` and X_WG from the poses, a vertex p_G maps to
+p_C = R_CW (R_WG p_G + p_WG) + p_CoWo_C, and to pixel coordinates (OpenCV convention: integers
+at pixel centres, that of `drake_swing.math.pinhole` and of cv2's fill)
+
+    u = fx x / z + cx - 1/2,   v = fy y / z + cy - 1/2,
+
+where (cx, cy) is the `CameraInfo` principal point. The half pixel is VTK's convention: Drake
+1.51's RenderEngineVtk puts integers at pixel corners, so the station hands both engines
+cx + 1/2, cy + 1/2 (drake_swing.stations.cameras) and both put the optical axis at the
+scenario's (cx, cy). A planar convex face projects to a convex polygon as long as it is in front
+of the camera, so it is filled with `cv2.fillConvexPoly`; a face crossing the near plane z = n
+is first clipped to z >= n in C (Sutherland-Hodgman against that one plane), one beyond the far
+plane is left out. The silhouette of a convex body is the union of its front faces, so a box's
+silhouette is the convex hull of its projected corners and a cylinder's the hull of its two
+projected end circles (ellipses), as they must be.
+
+**Visibility.** A face with outward normal n_C and a point c_C is a front face when
+n_C . c_C < 0 (it faces the optical centre); the others are culled. Front faces of all bodies are
+then painted far to near by the distance of their centroids from the optical centre (the
+painter's algorithm). For a convex body its front faces never overlap; between bodies the order
+is exact unless two bodies interpenetrate or their faces interleave in depth (the tube around a
+hook), where a few pixels at the crossing can take the wrong body's colour.
+
+**Sub-pixel edges.** Vertices go to cv2 in 1/2^SHIFT px fixed point and the faces are filled
+with OpenCV's anti-aliased rasteriser, so an edge moving by 0.1 px changes the grey levels of
+the pixels it crosses: a 4 px bar's silhouette centre follows the projection to a few hundredths
+of a pixel (tests/test_scene_renderer.py), where a point-sampled fill would round it to whole
+pixels. Faces of one body are filled anti-aliased too; where two of its front faces meet, the
+second face's anti-aliased edge blends with the first face rather than with the background.
+
+**Shading** (Lambert with a headlight, as Drake's VTK default light: one directional light along
+the optical axis +z_C, white, intensity 1). A face of diffuse colour d (the `("phong",
+"diffuse")` perception property, else `default_diffuse`) and camera-frame normal n_C gets
+
+    rgb = 255 d (ambient + (1 - ambient) max(0, -n_C . z_C)),
+
+flat over the face (VTK interpolates the normals of a cylinder or sphere; the facets here step
+through the same values). `ambient` was fitted to VTK's images of the station
+(tests/test_scene_renderer.py compares the two). The background is `clear_color`.
+
+**Depth and label images**, for an RgbdSensor whose other ports are read: the same painter's
+fill writes each front face's index into an index image; depth is the distance along z of the
+face plane n_C . p = n_C . c_C on each pixel's ray, label the face's body label. Neither is used
+by the station (its CameraSource reads colour only).
+"""
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (
+    Box,
+    Capsule,
+    ColorRenderCamera,
+    Convex,
+    Cylinder,
+    DepthRenderCamera,
+    Ellipsoid,
+    Mesh,
+    QueryObject,
+    RenderLabel,
+    Rgba,
+    Role,
+    Shape,
+    Sphere,
+)
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, ImageRgba8U
+
+RENDERER_NAME = "raster"  # simulation.renderer
+SHIFT = 8  # fractional bits of the vertex coordinates handed to cv2 (1/256 px)
+CYLINDER_SIDES = 24
+SPHERE_LATITUDES, SPHERE_LONGITUDES = 10, 20
+DEFAULT_DIFFUSE = (0.9, 0.7, 0.2)  # RenderEngineVtkParams' default_diffuse
+AMBIENT = 0.0  # see the module docstring; fitted to VTK
+
+
+@dataclass(frozen=True)
+class Polytope:
+    """A convex polytope in its own frame: vertices, faces (vertex indices, in order around the
+    face) and outward unit face normals."""
+
+    vertices: np.ndarray  # (n, 3)
+    faces: tuple[np.ndarray, ...]
+    normals: np.ndarray  # (f, 3)
+
+    def transformed(self, X: np.ndarray) -> "Polytope":
+        """The polytope moved by the 3 x 4 [R | p] (e.g. a capsule's end spheres)."""
+        R, p = X[:, :3], X[:, 3]
+        return Polytope(self.vertices @ R.T + p, self.faces, self.normals @ R.T)
+
+    def scaled(self, s: np.ndarray) -> "Polytope":
+        """The polytope stretched by s (3) along its axes (an ellipsoid from a sphere)."""
+        normals = self.normals / np.asarray(s, float)
+        return Polytope(self.vertices * s, self.faces,
+                        normals / np.linalg.norm(normals, axis=1, keepdims=True))
+
+
+def _ring_radius(r: float, n: int) -> float:
+    """Vertex radius of an n-gon standing in for a circle of radius r (module docstring)."""
+    return r / np.sqrt(np.cos(np.pi / n))
+
+
+def box_polytope(size: np.ndarray) -> Polytope:
+    """A box of edge lengths `size` centred on its frame."""
+    h = 0.5 * np.asarray(size, float)
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
+                       float) * h
+    # Corner index = 4 ix + 2 iy + iz; each face listed around its boundary.
+    faces = (np.array([0, 1, 3, 2]), np.array([4, 6, 7, 5]),   # -x, +x
+             np.array([0, 4, 5, 1]), np.array([2, 3, 7, 6]),   # -y, +y
+             np.array([0, 2, 6, 4]), np.array([1, 5, 7, 3]))   # -z, +z
+    normals = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]],
+                       float)
+    return Polytope(corners, faces, normals)
+
+
+def cylinder_polytope(radius: float, length: float, sides: int = CYLINDER_SIDES) -> Polytope:
+    """A cylinder about z, centred on its frame, as a prism of `sides` side faces."""
+    a = 2 * np.pi * np.arange(sides) / sides
+    rho = _ring_radius(radius, sides)
+    ring = np.column_stack([rho * np.cos(a), rho * np.sin(a)])
+    h = 0.5 * length
+    vertices = np.vstack([np.column_stack([ring, np.full(sides, -h)]),
+                          np.column_stack([ring, np.full(sides, h)])])
+    k = np.arange(sides)
+    sides_faces = tuple(np.array([i, (i + 1) % sides, sides + (i + 1) % sides, sides + i])
+                        for i in k)
+    mid = a + np.pi / sides
+    normals = np.vstack([np.column_stack([np.cos(mid), np.sin(mid), np.zeros(sides)]),
+                         [[0, 0, -1], [0, 0, 1]]])
+    return Polytope(vertices, sides_faces + (k[::-1].copy(), sides + k), normals)
+
+
+def sphere_polytope(radius: float, latitudes: int = SPHERE_LATITUDES,
+                    longitudes: int = SPHERE_LONGITUDES) -> Polytope:
+    """A sphere centred on its frame as latitude-longitude planar quads (triangles at the
+    poles)."""
+    rho = _ring_radius(radius, max(2 * latitudes, longitudes))
+    theta = np.pi * np.arange(1, latitudes) / latitudes  # ring polar angles
+    a = 2 * np.pi * np.arange(longitudes) / longitudes
+    rings = [rho * np.column_stack([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a),
+                                    np.full(longitudes, np.cos(t))]) for t in theta]
+    vertices = np.vstack([[[0, 0, rho]], *rings, [[0, 0, -rho]]])
+    south = len(vertices) - 1
+    faces, normals = [], []
+
+    def ring(i: int, j: int) -> int:
+        return 1 + i * longitudes + j % longitudes
+
+    for j in range(longitudes):
+        faces.append(np.array([0, ring(0, j), ring(0, j + 1)]))
+        faces.append(np.array([south, ring(latitudes - 2, j + 1), ring(latitudes - 2, j)]))
+        for i in range(latitudes - 2):
+            faces.append(np.array([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1),
+                                   ring(i, j + 1)]))
+    for f in faces:
+        c = vertices[f].mean(axis=0)
+        n = np.cross(vertices[f[1]] - vertices[f[0]], vertices[f[2]] - vertices[f[0]])
+        n /= np.linalg.norm(n)
+        normals.append(n if n @ c > 0 else -n)
+    return Polytope(vertices, tuple(faces), np.array(normals))
+
+
+def hull_polytope(points: np.ndarray, faces: list[np.ndarray]) -> Polytope:
+    """A convex polytope from a convex hull's vertices and faces (a mesh's stand-in)."""
+    points = np.asarray(points, float)
+    centre = points.mean(axis=0)
+    normals = []
+    for f in faces:
+        p = points[f]
+        n = np.cross(p[1] - p[0], p[2] - p[0])
+        n /= np.linalg.norm(n)
+        normals.append(n if n @ (p.mean(axis=0) - centre) > 0 else -n)
+    return Polytope(points, tuple(np.asarray(f) for f in faces), np.array(normals))
+
+
+def shape_polytopes(shape: Shape) -> list[Polytope]:
+    """The convex polytopes standing in for a SceneGraph shape (module docstring); [] for a shape
+    this engine does not draw (a half space)."""
+    if isinstance(shape, Box):
+        return [box_polytope([shape.width(), shape.depth(), shape.height()])]
+    if isinstance(shape, Cylinder):
+        return [cylinder_polytope(shape.radius(), shape.length())]
+    if isinstance(shape, Sphere):
+        return [sphere_polytope(shape.radius())]
+    if isinstance(shape, Ellipsoid):
+        return [sphere_polytope(1.0).scaled([shape.a(), shape.b(), shape.c()])]
+    if isinstance(shape, Capsule):
+        r, h = shape.radius(), 0.5 * shape.length()
+        end = sphere_polytope(r)
+        return [cylinder_polytope(r, shape.length()),
+                end.transformed(np.hstack([np.eye(3), [[0], [0], [h]]])),
+                end.transformed(np.hstack([np.eye(3), [[0], [0], [-h]]]))]
+    if isinstance(shape, Mesh | Convex):
+        hull = shape.GetConvexHull()
+        faces, i = [], 0
+        data = hull.face_data()
+        while i < len(data):
+            faces.append(np.array(data[i + 1:i + 1 + data[i]]))
+            i += 1 + data[i]
+        return [hull_polytope(np.array([hull.vertex(k) for k in range(hull.num_vertices())]),
+                              faces)]
+    return []
+
+
+@dataclass
+class _Scene:
+    """Every registered geometry's polytope faces stacked, for vectorised projection."""
+
+    vertices: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    vertex_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    faces: list[np.ndarray] = field(default_factory=list)  # global vertex indices
+    normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    centroids: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    face_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    diffuse: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # per face, 0-1
+    label: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int16))  # per face
+
+
+@dataclass(frozen=True)
+class _Visual:
+    polytopes: tuple[Polytope, ...]  # in the coordinates of the frame the geometry is on
+    diffuse: tuple[float, float, float]
+    label: int
+    body: int  # index of that frame among the scene's
+
+
+def _stack(visuals: dict) -> _Scene:
+    scene = _Scene()
+    vertices, vertex_body, normals, centroids, face_body, diffuse, label = ([] for _ in range(7))
+    offset = 0
+    for visual in visuals.values():
+        for poly in visual.polytopes:
+            vertices.append(poly.vertices)
+            vertex_body.append(np.full(len(poly.vertices), visual.body))
+            for f in poly.faces:
+                scene.faces.append(f + offset)
+                centroids.append(poly.vertices[f].mean(axis=0))
+            normals.append(poly.normals)
+            face_body.append(np.full(len(poly.faces), visual.body))
+            diffuse.append(np.tile(visual.diffuse, (len(poly.faces), 1)))
+            label.append(np.full(len(poly.faces), visual.label, np.int16))
+            offset += len(poly.vertices)
+    if vertices:
+        scene.vertices, scene.vertex_body = np.vstack(vertices), np.concatenate(vertex_body)
+        scene.normals, scene.centroids = np.vstack(normals), np.array(centroids)
+        scene.face_body, scene.diffuse = np.concatenate(face_body), np.vstack(diffuse)
+        scene.label = np.concatenate(label)
+    return scene
+
+
+def clip_near(polygon_C: np.ndarray, near: float) -> np.ndarray:
+    """The part z >= near of a planar polygon (k, 3) in C (Sutherland-Hodgman, one plane)."""
+    out = []
+    for a, b in zip(polygon_C, np.roll(polygon_C, -1, axis=0), strict=True):
+        if a[2] >= near:
+            out.append(a)
+        if (a[2] >= near) != (b[2] >= near):
+            t = (near - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out).reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class FrontFaces:
+    """The front faces of a view, far to near: pixel polygons (1/2^SHIFT px fixed point), their
+    shaded colours (0-255 RGB), index into the scene's faces."""
+
+    polygons: list[np.ndarray]
+    rgb: np.ndarray  # (k, 3) float
+    index: np.ndarray  # (k,)
+
+
+def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far: float,
+                size: tuple[int, int], ambient: float = AMBIENT) -> FrontFaces:
+    """Projects, culls, shades and orders the faces of `scene` for one view (module docstring).
+
+    X_CG (bodies, 3, 4) are the bodies' poses in C; K the OpenCV-convention intrinsics; size
+    (width, height)."""
+    R, p = X_CG[..., :3], X_CG[..., 3]
+    v = np.einsum("nij,nj->ni", R[scene.vertex_body], scene.vertices) + p[scene.vertex_body]
+    n = np.einsum("nij,nj->ni", R[scene.face_body], scene.normals)
+    c = np.einsum("nij,nj->ni", R[scene.face_body], scene.centroids) + p[scene.face_body]
+    front = np.einsum("ij,ij->i", n, c) < 0
+    z = v[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (v[:, :2] / z[:, None]) * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+    scale = float(1 << SHIFT)
+    # Keep fixed-point coordinates well inside int32 (points near the near plane project far).
+    fixed = np.round(np.clip(np.nan_to_num(uv), -1e6, 1e6) * scale).astype(np.int32)
+    width, height = size
+    candidates = np.flatnonzero(front)
+    order = np.argsort(-np.linalg.norm(c[candidates], axis=1), kind="stable")
+    polygons, kept = [], []
+    for f in candidates[order]:
+        idx = scene.faces[f]
+        zf = z[idx]
+        if zf.min() > far:
+            continue
+        if zf.min() < near:
+            if zf.max() < near:
+                continue
+            clipped = clip_near(v[idx], near)
+            puv = clipped[:, :2] / clipped[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+            poly = np.round(np.clip(puv, -1e6, 1e6) * scale).astype(np.int32)
+        else:
+            poly = fixed[idx]
+        lo, hi = poly.min(axis=0), poly.max(axis=0)
+        if hi[0] < -scale or hi[1] < -scale or lo[0] > width * scale or lo[1] > height * scale:
+            continue
+        polygons.append(poly)
+        kept.append(f)
+    kept = np.array(kept, int)
+    lambert = np.clip(-n[kept, 2], 0.0, 1.0)
+    rgb = 255.0 * scene.diffuse[kept] * (ambient + (1.0 - ambient) * lambert)[:, None]
+    return FrontFaces(polygons, rgb, kept)
+
+
+def _intrinsics(camera_core) -> tuple[np.ndarray, tuple[int, int], float, float]:
+    """OpenCV-convention K (module docstring: VTK's half pixel), image size, clipping range."""
+    info = camera_core.intrinsics()
+    K = np.array([[info.focal_x(), 0.0, info.center_x() - 0.5],
+                  [0.0, info.focal_y(), info.center_y() - 0.5], [0.0, 0.0, 1.0]])
+    clipping = camera_core.clipping()
+    return K, (info.width(), info.height()), clipping.near(), clipping.far()
+
+
+def scene_from_inspector(inspector, name: str = RENDERER_NAME,
+                         default_diffuse: tuple[float, float, float] = DEFAULT_DIFFUSE
+                         ) -> tuple[_Scene, list]:
+    """Every perception geometry of a SceneGraph as polytopes in its frame's coordinates, and
+    the frame ids the scene's bodies move with (one body per frame)."""
+    frames: dict = {}
+    visuals: dict = {}
+    for gid in inspector.GetAllGeometryIds(Role.kPerception):
+        props = inspector.GetPerceptionProperties(gid)
+        if props.HasProperty("renderer", "accepting") and name not in props.GetProperty(
+                "renderer", "accepting"):
+            continue
+        polytopes = shape_polytopes(inspector.GetShape(gid))
+        if not polytopes:
+            continue
+        X_FG = inspector.GetPoseInFrame(gid).GetAsMatrix34()
+        rgba = props.GetPropertyOrDefault("phong", "diffuse", Rgba(*default_diffuse))
+        label = props.GetPropertyOrDefault("label", "id", RenderLabel.kDontCare)
+        frame = inspector.GetFrameId(gid)
+        body = frames.setdefault(frame, len(frames))
+        visuals[gid] = _Visual(tuple(p.transformed(X_FG) for p in polytopes),
+                               (rgba.r(), rgba.g(), rgba.b()), int(label), body)
+    return _stack(visuals), list(frames)
+
+
+class RasterCamera(LeafSystem):
+    """A camera that draws SceneGraph's perception geometry by projection and polygon fill
+    (module docstring), with RgbdSensor's ports and camera description.
+
+    .. pydrake_system::
+
+        name: RasterCamera
+        input_ports:
+        - geometry_query
+        output_ports:
+        - color_image
+        - depth_image_32f
+        - label_image
+
+    The camera C sits at X_PB (times the core's sensor pose) in SceneGraph frame `parent_id`.
+    The scene is read from the Context's SceneGraph inspector and rebuilt only when its
+    perception geometry changes (a cache of a pure function of the geometry version).
+    """
+
+    def __init__(self, parent_id, X_PB: RigidTransform, color_camera: ColorRenderCamera,
+                 depth_camera: DepthRenderCamera, ambient: float = AMBIENT,
+                 clear_color: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        super().__init__()
+        self._parent = parent_id
+        self._X_PC = (X_PB @ color_camera.core().sensor_pose_in_camera_body()).GetAsMatrix4()
+        self._X_PD = (X_PB @ depth_camera.core().sensor_pose_in_camera_body()).GetAsMatrix4()
+        self._color, self._depth = color_camera, depth_camera
+        self._ambient = float(ambient)
+        self._clear = (*(round(255 * c) for c in clear_color), 255)
+        self._cache: tuple | None = None  # (GeometryVersion, _Scene, frame ids)
+        self._query = self.DeclareAbstractInputPort("geometry_query",
+                                                    AbstractValue.Make(QueryObject()))
+        w, h = color_camera.core().intrinsics().width(), color_camera.core().intrinsics().height()
+        dw = depth_camera.core().intrinsics().width()
+        dh = depth_camera.core().intrinsics().height()
+        self._color_port = self.DeclareAbstractOutputPort(
+            "color_image", lambda: AbstractValue.Make(ImageRgba8U(w, h)), self._calc_color)
+        self._depth_port = self.DeclareAbstractOutputPort(
+            "depth_image_32f", lambda: AbstractValue.Make(ImageDepth32F(dw, dh)),
+            self._calc_depth)
+        self._label_port = self.DeclareAbstractOutputPort(
+            "label_image", lambda: AbstractValue.Make(ImageLabel16I(w, h)), self._calc_label)
+
+    def query_object_input_port(self):
+        return self._query
+
+    def color_image_output_port(self):
+        return self._color_port
+
+    def depth_image_32F_output_port(self):
+        return self._depth_port
+
+    def label_image_output_port(self):
+        return self._label_port
+
+    def _view(self, context: Context, X_PC: np.ndarray, core) -> tuple[_Scene, FrontFaces,
+                                                                        np.ndarray, np.ndarray]:
+        query = self._query.Eval(context)
+        inspector = query.inspector()
+        version = inspector.geometry_version()
+        if self._cache is None or not self._cache[0].IsSameAs(version, Role.kPerception):
+            self._cache = (version, *scene_from_inspector(inspector))
+        _, scene, frames = self._cache
+        X_WP = query.GetPoseInWorld(self._parent).GetAsMatrix4()
+        X_CW = np.linalg.inv(X_WP @ X_PC)
+        X_WF = np.array([query.GetPoseInWorld(f).GetAsMatrix34() for f in frames]
+                        ).reshape(-1, 3, 4)
+        X_CF = X_CW[:3, :3] @ X_WF
+        X_CF[..., 3] += X_CW[:3, 3]
+        K, size, near, far = _intrinsics(core)
+        return scene, front_faces(scene, X_CF, K, near, far, size, self._ambient), X_CF, K
+
+    def _calc_color(self, context: Context, output: AbstractValue) -> None:
+        _, faces, _, _ = self._view(context, self._X_PC, self._color.core())
+        image = output.get_mutable_value().mutable_data
+        paint(image, faces, self._clear)
+
+    def _calc_depth(self, context: Context, output: AbstractValue) -> None:
+        scene, faces, X_CF, K = self._view(context, self._X_PD, self._depth.core())
+        image = output.get_mutable_value().mutable_data
+        index = face_index_image(faces, image.shape[1::-1])
+        depth = plane_depth(index, face_planes(scene, faces, X_CF), K)
+        depth_range = self._depth.depth_range()
+        depth[depth < depth_range.min_depth()] = 0.0  # Drake's "too close"
+        depth[depth > depth_range.max_depth()] = np.inf  # "too far" (and the background)
+        image[..., 0] = depth
+
+    def _calc_label(self, context: Context, output: AbstractValue) -> None:
+        scene, faces, _, _ = self._view(context, self._X_PC, self._color.core())
+        image = output.get_mutable_value().mutable_data
+        index = face_index_image(faces, image.shape[1::-1])
+        labels = np.append(scene.label[faces.index], np.int16(int(RenderLabel.kEmpty)))
+        image[..., 0] = labels[index]
+
+
+def paint(image: np.ndarray, faces: FrontFaces, clear: tuple[int, int, int, int]) -> None:
+    """Fills the H x W x 4 `image` with the clear colour, then the faces far to near."""
+    image[...] = clear
+    for polygon, rgb in zip(faces.polygons, faces.rgb.tolist(), strict=True):
+        cv2.fillConvexPoly(image, polygon, (*rgb, 255.0), cv2.LINE_AA, SHIFT)
+
+
+def face_index_image(faces: FrontFaces, size: tuple[int, int]) -> np.ndarray:
+    """Each pixel's front face (its position in `faces`); len(faces) for the background."""
+    width, height = size
+    index = np.full((height, width), len(faces.polygons), np.int32)
+    for k, polygon in enumerate(faces.polygons):
+        cv2.fillConvexPoly(index, polygon, k, cv2.LINE_8, SHIFT)
+    return index
+
+
+def face_planes(scene: _Scene, faces: FrontFaces, X_CF: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The planes n_C . p = d of the front faces, in C."""
+    body = scene.face_body[faces.index]
+    R, p = X_CF[body, :, :3], X_CF[body, :, 3]
+    n = np.einsum("nij,nj->ni", R, scene.normals[faces.index])
+    c = np.einsum("nij,nj->ni", R, scene.centroids[faces.index]) + p
+    return n, np.einsum("ij,ij->i", n, c)
+
+
+def plane_depth(index: np.ndarray, plane: tuple[np.ndarray, np.ndarray], K: np.ndarray
+                ) -> np.ndarray:
+    """z of each pixel's face plane n . p = d along the pixel's ray (inf for the background)."""
+    n, d = plane
+    height, width = index.shape
+    x = (np.arange(width) - K[0, 2]) / K[0, 0]
+    y = (np.arange(height) - K[1, 2]) / K[1, 1]
+    n_all = np.vstack([n, [0.0, 0.0, 1.0]])
+    d_all = np.append(d, np.inf)
+    nk = n_all[index]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = d_all[index] / (nk[..., 0] * x[None, :] + nk[..., 1] * y[:, None] + nk[..., 2])
+    z[~np.isfinite(z) | (z <= 0)] = np.inf
+    return z.astype(np.float32)
+
+
