@@ -89,6 +89,12 @@ from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, ImageRgba8U
 
 RENDERER_NAME = "raster"  # simulation.renderer
 SHIFT = 8  # fractional bits of the vertex coordinates handed to cv2 (1/256 px)
+# How far OpenCV 4's fills reach beyond a polygon's edges (measured: tests/test_scene_renderer.py
+# ::test_opencv_fills_grow_as_the_strokes_assume): the anti-aliased fill's coverage ramp is
+# centred 0.7 px outside the edge, the point-sampled fill sets every pixel whose centre is
+# within 0.5 px outside it.
+AA_GROWTH_PX = 0.7
+SAMPLE_GROWTH_PX = 0.5
 CYLINDER_SIDES = 24
 SPHERE_LATITUDES, SPHERE_LONGITUDES = 10, 20
 DEFAULT_DIFFUSE = (0.9, 0.7, 0.2)  # RenderEngineVtkParams' default_diffuse
@@ -231,9 +237,15 @@ class _Scene:
     vertices: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     vertex_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     faces: list[np.ndarray] = field(default_factory=list)  # global vertex indices
+    padded: np.ndarray = field(default_factory=lambda: np.zeros((0, 1), int))  # faces, last
+    # index repeated to the longest face's length (for vectorised bounds)
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     centroids: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     face_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    face_polytope: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    polytope_centre: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # in F
+    polytope_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    polytope_vertices: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))  # slices
     diffuse: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # per face, 0-1
     label: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int16))  # per face
 
@@ -249,9 +261,14 @@ class _Visual:
 def _stack(visuals: dict) -> _Scene:
     scene = _Scene()
     vertices, vertex_body, normals, centroids, face_body, diffuse, label = ([] for _ in range(7))
+    face_polytope, polytope_centre, polytope_body, scene_slices = [], [], [], []
     offset = 0
     for visual in visuals.values():
         for poly in visual.polytopes:
+            face_polytope.append(np.full(len(poly.faces), len(polytope_centre)))
+            polytope_centre.append(poly.vertices.mean(axis=0))
+            polytope_body.append(visual.body)
+            scene_slices.append((offset, offset + len(poly.vertices)))
             vertices.append(poly.vertices)
             vertex_body.append(np.full(len(poly.vertices), visual.body))
             for f in poly.faces:
@@ -267,6 +284,13 @@ def _stack(visuals: dict) -> _Scene:
         scene.normals, scene.centroids = np.vstack(normals), np.array(centroids)
         scene.face_body, scene.diffuse = np.concatenate(face_body), np.vstack(diffuse)
         scene.label = np.concatenate(label)
+        scene.face_polytope = np.concatenate(face_polytope)
+        scene.polytope_centre = np.array(polytope_centre)
+        scene.polytope_body = np.array(polytope_body)
+        scene.polytope_vertices = np.array(scene_slices)
+        longest = max(len(f) for f in scene.faces)
+        scene.padded = np.array([np.pad(f, (0, longest - len(f)), mode="edge")
+                                 for f in scene.faces])
     return scene
 
 
@@ -284,12 +308,16 @@ def clip_near(polygon_C: np.ndarray, near: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FrontFaces:
-    """The front faces of a view, far to near: pixel polygons (1/2^SHIFT px fixed point), their
-    shaded colours (0-255 RGB), index into the scene's faces."""
+    """The front faces of a view in painting order (convex bodies far to near): pixel polygons
+    (float, OpenCV convention), shaded colours (0-255 RGB), index into the scene's faces, and
+    the convex body (polytope) each belongs to."""
 
     polygons: list[np.ndarray]
     rgb: np.ndarray  # (k, 3) float
     index: np.ndarray  # (k,)
+    polytope: np.ndarray  # (k,)
+    starts: np.ndarray  # where each body's run of faces starts
+    hulls: list[np.ndarray]  # each body's silhouette (pixel polygon), in the same order
 
 
 def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far: float,
@@ -306,35 +334,115 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     z = v[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = (v[:, :2] / z[:, None]) * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
-    scale = float(1 << SHIFT)
-    # Keep fixed-point coordinates well inside int32 (points near the near plane project far).
-    fixed = np.round(np.clip(np.nan_to_num(uv), -1e6, 1e6) * scale).astype(np.int32)
+    # Points at or behind the optical centre only occur in faces clipped below.
+    uv = np.clip(np.nan_to_num(uv), -1e6, 1e6)
     width, height = size
-    candidates = np.flatnonzero(front)
-    order = np.argsort(-np.linalg.norm(c[candidates], axis=1), kind="stable")
-    polygons, kept = [], []
-    for f in candidates[order]:
-        idx = scene.faces[f]
-        zf = z[idx]
-        if zf.min() > far:
-            continue
-        if zf.min() < near:
-            if zf.max() < near:
-                continue
-            clipped = clip_near(v[idx], near)
-            puv = clipped[:, :2] / clipped[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
-            poly = np.round(np.clip(puv, -1e6, 1e6) * scale).astype(np.int32)
-        else:
-            poly = fixed[idx]
-        lo, hi = poly.min(axis=0), poly.max(axis=0)
-        if hi[0] < -scale or hi[1] < -scale or lo[0] > width * scale or lo[1] > height * scale:
-            continue
-        polygons.append(poly)
-        kept.append(f)
-    kept = np.array(kept, int)
+    zf = z[scene.padded]
+    zmin, zmax = zf.min(axis=1), zf.max(axis=1)
+    crossing = zmin < near
+    pf = uv[scene.padded]
+    lo, hi = pf.min(axis=1), pf.max(axis=1)
+    on_image = ((hi[:, 0] >= -1) & (hi[:, 1] >= -1) & (lo[:, 0] <= width) & (lo[:, 1] <= height))
+    # A face crossing the near plane is clipped below; its unclipped bounds mean nothing.
+    keep = front & (zmin <= far) & (zmax >= near) & (on_image | crossing)
+    kept = np.flatnonzero(keep)
+    # Painter's order by convex body: its centre's distance from the optical centre.
+    poly = scene.face_polytope[kept]
+    P = scene.polytope_body
+    centre = np.einsum("nij,nj->ni", R[P], scene.polytope_centre) + p[P]
+    kept = kept[np.argsort(-np.linalg.norm(centre[poly], axis=1), kind="stable")]
+    polygons = [uv[scene.faces[f]] for f in kept]
+    for i in np.flatnonzero(crossing[kept]):
+        clipped = clip_near(v[scene.faces[kept[i]]], near)
+        puv = clipped[:, :2] / clipped[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+        polygons[i] = np.clip(puv, -1e6, 1e6)
     lambert = np.clip(-n[kept, 2], 0.0, 1.0)
     rgb = 255.0 * scene.diffuse[kept] * (ambient + (1.0 - ambient) * lambert)[:, None]
-    return FrontFaces(polygons, rgb, kept)
+    poly = scene.face_polytope[kept]
+    starts = np.flatnonzero(np.r_[True, poly[1:] != poly[:-1]]) if len(kept) else np.zeros(0, int)
+    # A convex body's silhouette is the hull of all its projected vertices, unless the near
+    # plane cuts it: then of its clipped front faces.
+    cut = np.zeros(len(scene.polytope_centre), bool)
+    np.logical_or.at(cut, scene.face_polytope[kept[crossing[kept]]], True)
+    uv32 = uv.astype(np.float32)
+    hulls = []
+    for i, start in enumerate(starts):
+        j = poly[start]
+        if cut[j]:
+            stop = starts[i + 1] if i + 1 < len(starts) else len(kept)
+            points = np.vstack(polygons[start:stop]).astype(np.float32)
+        else:
+            a, b = scene.polytope_vertices[j]
+            points = uv32[a:b]
+        hulls.append(cv2.convexHull(points)[:, 0, :].astype(float))
+    return FrontFaces(polygons, rgb, kept, poly, starts, hulls)
+
+
+def inset_polygons(P: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
+    """Convex polygons P (m, k, 2) with every edge moved inwards by d, and whether each is still
+    a polygon (a polygon narrower than 2 d turns inside out).
+
+    Vertex i moves by v with v . n_(i-1) = v . n_i = d for the inward unit normals of its two
+    edges: v = d (n_(i-1) + n_i) / (1 + n_(i-1) . n_i)."""
+    k = P.shape[1]
+    after, before = (np.arange(k) + 1) % k, (np.arange(k) - 1) % k
+    Q = P[:, after]
+    e = Q - P
+    length = np.sqrt(e[..., 0] ** 2 + e[..., 1] ** 2)[..., None]
+    area2 = np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], axis=1)
+    sign = np.where(area2 >= 0, 1.0, -1.0)[:, None, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        n = sign * np.concatenate([-e[..., 1:], e[..., :1]], axis=2) / length
+        n_prev = n[:, before]
+        cosine = np.sum(n * n_prev, axis=2, keepdims=True)
+        moved = P + d * (n + n_prev) / (1.0 + cosine)
+    e_new = moved[:, after] - moved
+    valid = (np.all(np.sum(e_new * e, axis=2) > 0, axis=1) & np.all(length[..., 0] > 1e-9, 1)
+             & np.all(np.isfinite(moved), axis=(1, 2)))
+    return moved, valid
+
+
+def _fixed(P: np.ndarray) -> np.ndarray:
+    return np.round(P * (1 << SHIFT)).astype(np.int32)
+
+
+def _inset_each(polygons: list[np.ndarray], d: float) -> list[np.ndarray | None]:
+    """inset_polygons over polygons of any sizes (vectorised per size), in fixed point; None
+    where the polygon turned inside out."""
+    out: list[np.ndarray | None] = [None] * len(polygons)
+    sizes = [len(q) for q in polygons]
+    rows_of: dict[int, list[int]] = {}
+    for i, k in enumerate(sizes):
+        rows_of.setdefault(k, []).append(i)
+    for rows in rows_of.values():
+        moved, valid = inset_polygons(np.array([polygons[i] for i in rows]), d)
+        fixed = _fixed(moved)
+        for i, m, ok in zip(rows, fixed, valid.tolist(), strict=True):
+            if ok:
+                out[i] = m
+    return out
+
+
+def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
+    """What `paint` fills, in order: per convex body its silhouette anti-aliased and moved in by
+    `AA_GROWTH_PX`, so that its edge pixels get their area coverage, in the mean colour of its
+    faces; then each face point-sampled and moved in by `SAMPLE_GROWTH_PX` + 1/2 px, so that it
+    sets only the pixels it covers whole (module docstring). Each stroke is (fixed-point
+    polygon, RGBA, cv2 line type)."""
+    if not faces.polygons:
+        return []
+    inner = _inset_each(faces.polygons, SAMPLE_GROWTH_PX + 0.5)
+    silhouettes = _inset_each(faces.hulls, AA_GROWTH_PX)
+    counts = np.diff(np.r_[faces.starts, len(faces.polygons)])
+    mean = (np.add.reduceat(faces.rgb, faces.starts, axis=0) / counts[:, None]).tolist()
+    rgb = faces.rgb.tolist()
+    out = []
+    for i, start in enumerate(faces.starts.tolist()):
+        hull = silhouettes[i] if silhouettes[i] is not None else _fixed(faces.hulls[i])
+        out.append((hull, (*mean[i], 255.0), cv2.LINE_AA))
+        out.extend((inner[f], (*rgb[f], 255.0), cv2.LINE_8)
+                   for f in range(start, start + counts[i]) if inner[f] is not None)
+    return out
 
 
 def _intrinsics(camera_core) -> tuple[np.ndarray, tuple[int, int], float, float]:
@@ -468,9 +576,10 @@ class RasterCamera(LeafSystem):
 
 def paint(image: np.ndarray, faces: FrontFaces, clear: tuple[int, int, int, int]) -> None:
     """Fills the H x W x 4 `image` with the clear colour, then the faces far to near."""
-    image[...] = clear
-    for polygon, rgb in zip(faces.polygons, faces.rgb.tolist(), strict=True):
-        cv2.fillConvexPoly(image, polygon, (*rgb, 255.0), cv2.LINE_AA, SHIFT)
+    # One 32-bit store per pixel: numpy broadcasting a 4-tuple is ~10x slower.
+    image.view(np.uint32)[...] = np.array(clear, np.uint8).view(np.uint32)[0]
+    for polygon, rgba, line_type in strokes(faces):
+        cv2.fillConvexPoly(image, polygon, rgba, line_type, SHIFT)
 
 
 def face_index_image(faces: FrontFaces, size: tuple[int, int]) -> np.ndarray:
@@ -478,7 +587,7 @@ def face_index_image(faces: FrontFaces, size: tuple[int, int]) -> np.ndarray:
     width, height = size
     index = np.full((height, width), len(faces.polygons), np.int32)
     for k, polygon in enumerate(faces.polygons):
-        cv2.fillConvexPoly(index, polygon, k, cv2.LINE_8, SHIFT)
+        cv2.fillConvexPoly(index, _fixed(polygon), k, cv2.LINE_8, SHIFT)
     return index
 
 

@@ -1,0 +1,253 @@
+"""The raster renderer (drake_swing.stations.scene_renderer) held to VTK, the reference.
+
+Silhouettes (IoU) and grey levels against RenderEngineVtk's images of the same scene, bar
+centres against the pinhole projection of the segment model (as tests/test_simulated_world.py
+holds VTK), the estimator's accuracy on both renderers, and the polytope maths alone.
+"""
+
+import cv2
+import numpy as np
+import pytest
+from pydrake.geometry import Box, Capsule, Cylinder, Ellipsoid, Sphere
+
+from drake_swing.math.euler import rotation_xyz
+from drake_swing.math.pinhole import line_normals, segments_in_world
+from drake_swing.scenario import ScenarioError, load_scenario
+from drake_swing.stations.scene_renderer import (
+    AA_GROWTH_PX,
+    SAMPLE_GROWTH_PX,
+    SHIFT,
+    box_polytope,
+    clip_near,
+    cylinder_polytope,
+    inset_polygons,
+    shape_polytopes,
+    sphere_polytope,
+)
+from drake_swing.stations.simulated_world import build_world
+from drake_swing.systems.camera_source import to_grey
+
+# --- the maths, no rendering ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("poly", [box_polytope([0.1, 0.2, 0.3]), cylinder_polytope(0.05, 0.2),
+                                  sphere_polytope(0.07)], ids=["box", "cylinder", "sphere"])
+def test_polytopes_are_convex_with_planar_outward_faces(poly):
+    centre = poly.vertices.mean(axis=0)
+    for face, n in zip(poly.faces, poly.normals, strict=True):
+        p = poly.vertices[face]
+        d = (p - p[0]) @ n
+        assert np.allclose(d, 0.0, atol=1e-12), "face not planar"
+        assert (p[0] - centre) @ n > 0, "normal points inwards"
+        # Every vertex lies on the inner side of every face plane: convex.
+        assert np.all((poly.vertices - p[0]) @ n <= 1e-12)
+    assert np.allclose(np.linalg.norm(poly.normals, axis=1), 1.0)
+
+
+def test_tessellated_circles_straddle_the_true_radius():
+    # Vertices outside, edge middles inside, by the same fraction (module docstring).
+    r, n = 0.06, 24
+    poly = cylinder_polytope(r, 0.1, n)
+    rho = np.linalg.norm(poly.vertices[:, :2], axis=1)
+    inner = rho[0] * np.cos(np.pi / n)
+    assert rho[0] > r > inner
+    assert np.isclose(rho[0] / r, r / inner)
+
+
+def test_every_shape_of_the_models_has_a_polytope():
+    for shape in (Box(1, 2, 3), Cylinder(0.1, 0.5), Sphere(0.2), Ellipsoid(0.1, 0.2, 0.3),
+                  Capsule(0.1, 0.4)):
+        assert shape_polytopes(shape), shape
+
+
+def test_near_plane_clipping_keeps_the_part_in_front():
+    square = np.array([[-1, -1, -0.5], [1, -1, -0.5], [1, 1, 1.5], [-1, 1, 1.5]], float)
+    clipped = clip_near(square, 0.5)
+    assert np.all(clipped[:, 2] >= 0.5 - 1e-12)
+    assert len(clipped) == 4 and np.isclose(clipped[:, 1].min(), 0.0)
+
+
+def test_opencv_fills_grow_as_the_strokes_assume():
+    # AA_GROWTH_PX, SAMPLE_GROWTH_PX: what the renderer corrects for, on a 4 px wide strip at
+    # several sub-pixel phases (a different OpenCV might fill differently).
+    for x0 in np.arange(10.0625, 11.0, 0.125):  # (no ties: a centre on the edge may go either way)
+        strip = np.array([[x0, 5.3], [x0 + 4.0, 5.3], [x0 + 4.0, 35.3], [x0, 35.3]])
+        aa = np.zeros((40, 30), np.uint8)
+        cv2.fillConvexPoly(aa, np.round(strip * 256).astype(np.int32), 255, cv2.LINE_AA, SHIFT)
+        assert np.isclose(aa[20].sum() / 255, 4.0 + 2 * AA_GROWTH_PX, atol=0.08)
+        sampled = np.zeros((40, 30), np.uint8)
+        cv2.fillConvexPoly(sampled, np.round(strip * 256).astype(np.int32), 1, cv2.LINE_8,
+                           SHIFT)
+        centres = np.flatnonzero(sampled[20])
+        inside = np.flatnonzero(np.abs(np.arange(30) - (x0 + 2.0)) <= 2.0 + SAMPLE_GROWTH_PX)
+        assert np.array_equal(centres, inside), x0
+
+
+def test_inset_moves_every_edge_in_by_d():
+    square = np.array([[[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]]])
+    moved, ok = inset_polygons(square, 0.5)
+    assert ok[0] and np.allclose(moved[0], [[0.5, 0.5], [3.5, 0.5], [3.5, 3.5], [0.5, 3.5]])
+    moved, ok = inset_polygons(square[:, ::-1], 0.5)  # either winding
+    assert ok[0] and np.allclose(np.sort(moved[0], axis=0), [[0.5, 0.5], [0.5, 0.5],
+                                                             [3.5, 3.5], [3.5, 3.5]])
+    _, ok = inset_polygons(square, 2.5)  # narrower than 2 d: turned inside out
+    assert not ok[0]
+
+
+def test_an_unknown_renderer_names_the_key():
+    with pytest.raises(ScenarioError, match=r"^scenario key simulation.renderer = 'opengl': "
+                                            r"must be one of vtk, raster$"):
+        load_scenario(scenario_text="{simulation: {renderer: opengl}}")
+
+
+# --- against VTK -------------------------------------------------------------------------------
+
+slow = pytest.mark.slow  # renders the station's cameras
+
+# Robot far away so nothing occludes the trolley; no image noise.
+FAR_ROBOT = "robot: {p_WR: [4.0, 4.0, 0.5]}\ncamera_timing: {noise_std: 0.0}\n"
+
+
+def _render(renderer: str, overlay: str = "", phi_deg=(3.0, -2.0, 4.0), load: str = "null"
+            ) -> tuple[dict[str, np.ndarray], object, object]:
+    scenario = load_scenario(scenario_text=f"""
+simulation: {{renderer: {renderer}}}
+camera_timing: {{noise_std: 0.0}}
+trolley: {{initial_angles_deg: {list(phi_deg)}, load: {load}}}
+{overlay}""")
+    world = build_world(scenario)
+    context = world.diagram.CreateDefaultContext()
+    world.set_initial_conditions(context, scenario)
+    images = {}
+    for config in scenario.cameras:
+        sensor = world.diagram.GetSubsystemByName(config.name)
+        images[config.name] = sensor.color_image_output_port().Eval(
+            sensor.GetMyContextFromRoot(context)).data[..., :3].copy()
+    return images, world, scenario
+
+
+def _bar_centre_offset(grey: np.ndarray, uv: np.ndarray, n: np.ndarray) -> float | None:
+    """Offset along n of the middle of the dark run across a bar at uv (half-depth crossings,
+    interpolated), or None if unseen or ambiguous."""
+    s = np.arange(-10.0, 10.01, 0.25)
+    pts = uv + s[:, None] * n
+    x, y = pts[:, 0], pts[:, 1]
+    if x.min() < 1 or y.min() < 1 or x.max() > grey.shape[1] - 2 or y.max() > grey.shape[0] - 2:
+        return None
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    g = grey.astype(float)
+    values = ((1 - fx) * (1 - fy) * g[y0, x0] + fx * (1 - fy) * g[y0, x0 + 1]
+              + (1 - fx) * fy * g[y0 + 1, x0] + fx * fy * g[y0 + 1, x0 + 1])
+    background = np.median(grey)
+    level = background - 0.5 * (background - values.min())
+    dark = values < level
+    if values.min() > background - 40 or not dark.any():
+        return None
+    idx = np.flatnonzero(dark)
+    if idx[-1] - idx[0] + 1 != idx.size or idx[0] == 0 or idx[-1] == len(s) - 1:
+        return None
+    # The two crossings of the half level, linearly interpolated between samples.
+    a, b = idx[0], idx[-1]
+    left = s[a - 1] + (values[a - 1] - level) / (values[a - 1] - values[a]) * (s[a] - s[a - 1])
+    right = s[b] + (values[b] - level) / (values[b] - values[b + 1]) * (s[b + 1] - s[b])
+    return 0.5 * (left + right)
+
+
+def _bar_offsets(renderer: str, phi_true_deg, phi_model_deg) -> dict[str, np.ndarray]:
+    """Per camera, the silhouette centre of each bar sample minus the projection of the segment
+    model posed at phi_model, along the bar's image normal (px); NaN where unseen."""
+    images, world, scenario = _render(renderer, FAR_ROBOT, phi_true_deg)
+    segments_W = segments_in_world(rotation_xyz(np.radians(phi_model_deg)),
+                                   scenario.trolley.p_WP, world.geometry.segments_B)
+    result = {}
+    for name, rgb in images.items():
+        grey = to_grey(np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)]))
+        uv = world.cameras[name].project(segments_W)
+        offsets = []
+        for j in range(len(uv)):
+            n = line_normals(uv[j, 0], uv[j, 1])
+            others = [k for k in range(len(uv)) if k != j]
+            a, b = uv[others, 0], uv[others, 1]
+            for f in np.linspace(0.1, 0.9, 17):
+                point = (1 - f) * uv[j, 0] + f * uv[j, 1]
+                # Skip samples near another segment's image (junctions, hooks, crossings).
+                t = np.clip(np.sum((point - a) * (b - a), 1) / np.sum((b - a) ** 2, 1), 0, 1)
+                if np.min(np.linalg.norm(a + t[:, None] * (b - a) - point, axis=1)) < 12:
+                    offsets.append(np.nan)
+                    continue
+                offset = _bar_centre_offset(grey, point, n)
+                offsets.append(np.nan if offset is None else offset)
+        result[name] = np.array(offsets)
+    return result
+
+
+@pytest.fixture(scope="module")
+def bar_offsets() -> dict[str, dict[str, np.ndarray]]:
+    phi = (3.0, -2.0, 4.0)
+    return {r: _bar_offsets(r, phi, phi) for r in ("vtk", "raster")}
+
+
+@slow
+def test_raster_bar_centres_lie_on_the_projection(bar_offsets):
+    for name, offsets in bar_offsets["raster"].items():
+        seen = offsets[np.isfinite(offsets)]
+        assert seen.size >= 80, f"{name}: too few bar samples ({seen.size})"
+        print(f"raster {name}: {seen.size} samples, mean {seen.mean():+.3f} px, "
+              f"max |offset| {np.abs(seen).max():.3f} px")
+        # Every sample within 0.1 px of the projection (measured: at most 0.096 px).
+        assert abs(seen.mean()) < 0.03, f"{name}: mean offset {seen.mean():+.3f} px"
+        assert np.abs(seen).max() < 0.12, f"{name}: {np.abs(seen).max():.3f} px"
+
+
+@slow
+def test_raster_and_vtk_bar_centres_agree(bar_offsets):
+    for name in bar_offsets["vtk"]:
+        vtk, raster = bar_offsets["vtk"][name], bar_offsets["raster"][name]
+        both = np.isfinite(vtk) & np.isfinite(raster)
+        assert both.sum() >= 80, f"{name}: too few common samples ({both.sum()})"
+        d = raster[both] - vtk[both]
+        print(f"{name}: raster - vtk over {both.sum()} samples: mean {d.mean():+.3f} px, "
+              f"VTK mean {vtk[both].mean():+.3f}, max |vtk| {np.abs(vtk[both]).max():.3f} px")
+        # VTK samples without anti-aliasing (its centres are off by up to 0.5 px one by one);
+        # on average over the bars the two agree.
+        assert abs(d.mean()) < 0.1, f"{name}: mean difference {d.mean():+.3f} px"
+
+
+@slow
+def test_raster_sees_a_half_degree_error():
+    for name, offsets in _bar_offsets("raster", (3.0, -2.0, 4.0), (3.5, -2.0, 4.0)).items():
+        seen = offsets[np.isfinite(offsets)]
+        assert np.abs(seen).max() > 1.5, f"{name}: {np.abs(seen).max():.2f} px"
+
+
+def _mask(rgb: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """Pixels more than half covered by geometry: nearer the geometry's colour than the
+    background's (40 grey levels is under half the contrast of every object here)."""
+    return np.abs(rgb.astype(float) - background).max(axis=-1) > 40
+
+
+@slow
+@pytest.mark.parametrize("phi_deg", [(3.0, -2.0, 4.0), (-6.0, 5.0, -10.0)])
+def test_silhouettes_and_grey_levels_match_vtk(phi_deg):
+    # The whole scene: trolley, load, robot, gripper, tube, pedestal.
+    load = "{mass_kg: 3.0, p_BL: [0.20, 0.0, -0.55]}"
+    vtk, _, _ = _render("vtk", "", phi_deg, load)
+    raster, _, _ = _render("raster", "", phi_deg, load)
+    for name in vtk:
+        background = vtk[name][0, 0].astype(float)
+        assert np.array_equal(raster[name][0, 0], vtk[name][0, 0]), "background colour"
+        a, b = _mask(vtk[name], background), _mask(raster[name], background)
+        iou = (a & b).sum() / (a | b).sum()
+        # Grey levels away from the edges (where VTK's point sampling and the raster's coverage
+        # differ by design).
+        inside = cv2.erode((a & b).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        grey_v = vtk[name][inside].astype(float).mean(axis=1)
+        grey_r = raster[name][inside].astype(float).mean(axis=1)
+        d = grey_r - grey_v
+        print(f"{name} phi {phi_deg}: IoU {iou:.4f}, grey raster - vtk inside: mean "
+              f"{d.mean():+.2f}, mean |.| {np.abs(d).mean():.2f}, p90 |.| "
+              f"{np.percentile(np.abs(d), 90):.1f}")
+        assert iou > 0.97, f"{name}: IoU {iou:.4f}"
+        assert abs(np.mean(grey_r - grey_v)) < 4.0
+        assert np.mean(np.abs(grey_r - grey_v)) < 10.0
