@@ -237,6 +237,8 @@ class _Scene:
     vertices: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     vertex_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     faces: list[np.ndarray] = field(default_factory=list)  # global vertex indices
+    # Per face, the face across each of its edges (edge i: vertex i to i + 1), -1 for none.
+    neighbours: np.ndarray = field(default_factory=lambda: np.zeros((0, 1), int))
     padded: np.ndarray = field(default_factory=lambda: np.zeros((0, 1), int))  # faces, last
     # index repeated to the longest face's length (for vectorised bounds)
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -291,7 +293,21 @@ def _stack(visuals: dict) -> _Scene:
         longest = max(len(f) for f in scene.faces)
         scene.padded = np.array([np.pad(f, (0, longest - len(f)), mode="edge")
                                  for f in scene.faces])
+        scene.neighbours = _neighbours(scene.faces, longest)
     return scene
+
+
+def _neighbours(faces: list[np.ndarray], longest: int) -> np.ndarray:
+    """The face across each edge of each face (faces sharing an edge's two vertices)."""
+    by_edge: dict[tuple[int, int], list[int]] = {}
+    for i, f in enumerate(faces):
+        for a, b in zip(f.tolist(), np.roll(f, -1).tolist(), strict=True):
+            by_edge.setdefault((min(a, b), max(a, b)), []).append(i)
+    out = np.full((len(faces), longest), -1)
+    for i, f in enumerate(faces):
+        for j, (a, b) in enumerate(zip(f.tolist(), np.roll(f, -1).tolist(), strict=True)):
+            out[i, j] = next((g for g in by_edge[(min(a, b), max(a, b))] if g != i), -1)
+    return out
 
 
 def clip_near(polygon_C: np.ndarray, near: float) -> np.ndarray:
@@ -316,6 +332,7 @@ class FrontFaces:
     rgb: np.ndarray  # (k, 3) float
     index: np.ndarray  # (k,)
     polytope: np.ndarray  # (k,)
+    silhouette: list[np.ndarray]  # per face and edge: on the body's outline (bool)
     starts: np.ndarray  # where each body's run of faces starts
     hulls: list[np.ndarray]  # each body's silhouette (pixel polygon), in the same order
 
@@ -352,10 +369,15 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     centre = np.einsum("nij,nj->ni", R[P], scene.polytope_centre) + p[P]
     kept = kept[np.argsort(-np.linalg.norm(centre[poly], axis=1), kind="stable")]
     polygons = [uv[scene.faces[f]] for f in kept]
+    # An edge is on the outline when the face across it faces away (or there is none).
+    nb = scene.neighbours[kept]
+    outline = (nb < 0) | ~front[np.maximum(nb, 0)]
+    silhouette = [outline[i, :len(q)] for i, q in enumerate(polygons)]
     for i in np.flatnonzero(crossing[kept]):
         clipped = clip_near(v[scene.faces[kept[i]]], near)
         puv = clipped[:, :2] / clipped[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
         polygons[i] = np.clip(puv, -1e6, 1e6)
+        silhouette[i] = np.ones(len(puv), bool)
     lambert = np.clip(-n[kept, 2], 0.0, 1.0)
     rgb = 255.0 * scene.diffuse[kept] * (ambient + (1.0 - ambient) * lambert)[:, None]
     poly = scene.face_polytope[kept]
@@ -375,15 +397,17 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
             a, b = scene.polytope_vertices[j]
             points = uv32[a:b]
         hulls.append(cv2.convexHull(points)[:, 0, :].astype(float))
-    return FrontFaces(polygons, rgb, kept, poly, starts, hulls)
+    return FrontFaces(polygons, rgb, kept, poly, silhouette, starts, hulls)
 
 
-def inset_polygons(P: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
-    """Convex polygons P (m, k, 2) with every edge moved inwards by d, and whether each is still
-    a polygon (a polygon narrower than 2 d turns inside out).
+def inset_polygons(P: np.ndarray, d: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Convex polygons P (m, k, 2) with edge i (vertex i to i + 1) moved inwards by d (scalar or
+    (m, k)), and whether each is still a polygon (one narrower than the insets turns inside
+    out).
 
-    Vertex i moves by v with v . n_(i-1) = v . n_i = d for the inward unit normals of its two
-    edges: v = d (n_(i-1) + n_i) / (1 + n_(i-1) . n_i)."""
+    Vertex i moves by v with v . n_p = d_p (its edge before) and v . n = d (its edge after), for
+    inward unit normals n_p, n with c = n_p . n: v = a n_p + b n, a = (d_p - d c) / (1 - c^2),
+    b = (d - d_p c) / (1 - c^2); when both move by the same d, v = d (n_p + n) / (1 + c)."""
     k = P.shape[1]
     after, before = (np.arange(k) + 1) % k, (np.arange(k) - 1) % k
     Q = P[:, after]
@@ -391,11 +415,16 @@ def inset_polygons(P: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
     length = np.sqrt(e[..., 0] ** 2 + e[..., 1] ** 2)[..., None]
     area2 = np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], axis=1)
     sign = np.where(area2 >= 0, 1.0, -1.0)[:, None, None]
+    d = np.broadcast_to(np.asarray(d, float), P.shape[:2])[..., None]
+    d_prev = d[:, before]
     with np.errstate(divide="ignore", invalid="ignore"):
         n = sign * np.concatenate([-e[..., 1:], e[..., :1]], axis=2) / length
         n_prev = n[:, before]
-        cosine = np.sum(n * n_prev, axis=2, keepdims=True)
-        moved = P + d * (n + n_prev) / (1.0 + cosine)
+        c = np.sum(n * n_prev, axis=2, keepdims=True)
+        s2 = 1.0 - c * c
+        general = ((d_prev - d * c) * n_prev + (d - d_prev * c) * n) / s2
+        # Nearly parallel edges: the general form is ill-conditioned; their mean inset.
+        moved = P + np.where(s2 > 1e-9, general, 0.5 * (d + d_prev) * (n + n_prev) / (1.0 + c))
     e_new = moved[:, after] - moved
     valid = (np.all(np.sum(e_new * e, axis=2) > 0, axis=1) & np.all(length[..., 0] > 1e-9, 1)
              & np.all(np.isfinite(moved), axis=(1, 2)))
@@ -406,7 +435,8 @@ def _fixed(P: np.ndarray) -> np.ndarray:
     return np.round(P * (1 << SHIFT)).astype(np.int32)
 
 
-def _inset_each(polygons: list[np.ndarray], d: float) -> list[np.ndarray | None]:
+def _inset_each(polygons: list[np.ndarray], d: float | list[np.ndarray]
+                ) -> list[np.ndarray | None]:
     """inset_polygons over polygons of any sizes (vectorised per size), in fixed point; None
     where the polygon turned inside out."""
     out: list[np.ndarray | None] = [None] * len(polygons)
@@ -415,7 +445,8 @@ def _inset_each(polygons: list[np.ndarray], d: float) -> list[np.ndarray | None]
     for i, k in enumerate(sizes):
         rows_of.setdefault(k, []).append(i)
     for rows in rows_of.values():
-        moved, valid = inset_polygons(np.array([polygons[i] for i in rows]), d)
+        group = d if np.isscalar(d) else np.array([d[i] for i in rows])
+        moved, valid = inset_polygons(np.array([polygons[i] for i in rows]), group)
         fixed = _fixed(moved)
         for i, m, ok in zip(rows, fixed, valid.tolist(), strict=True):
             if ok:
@@ -431,7 +462,18 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
     polygon, RGBA, cv2 line type)."""
     if not faces.polygons:
         return []
-    inner = _inset_each(faces.polygons, SAMPLE_GROWTH_PX + 0.5)
+    # Outline edges in by the fill's growth + 1/2 px (whole pixels only, the silhouette stroke
+    # has the rest); edges between two front faces by the growth alone (the faces meet there as
+    # point-sampled faces do, without a seam).
+    inner = _inset_each(faces.polygons, [np.where(o, SAMPLE_GROWTH_PX + 0.5, SAMPLE_GROWTH_PX)
+                                         for o in faces.silhouette])
+    # A face too narrow for that (a bar's side seen edge-on) is point-sampled as it is: its
+    # own shade then reaches the outline, instead of the body's mean colour.
+    thin = [i for i, q in enumerate(inner) if q is None]
+    if thin:
+        for i, q in zip(thin, _inset_each([faces.polygons[i] for i in thin], SAMPLE_GROWTH_PX),
+                        strict=True):
+            inner[i] = q
     silhouettes = _inset_each(faces.hulls, AA_GROWTH_PX)
     counts = np.diff(np.r_[faces.starts, len(faces.polygons)])
     mean = (np.add.reduceat(faces.rgb, faces.starts, axis=0) / counts[:, None]).tolist()
