@@ -257,3 +257,68 @@ def test_silhouettes_and_grey_levels_match_vtk(phi_deg):
         assert iou > 0.98, f"{name}: IoU {iou:.4f}"
         assert abs(d.mean()) < 3.0
         assert np.abs(d).mean() < 8.0
+
+
+# --- the estimator on both renderers ---------------------------------------------------------
+
+ESTIMATOR_SEEDS = (0, 1, 2)
+ESTIMATOR_DURATION_S = 6.0
+
+
+def _estimator_rmse_deg(renderer: str, experiment: str, seed: int) -> np.ndarray:
+    """RMSE (deg) of the filter's phi_x, phi_y after its first 2 s, the robot at home."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+    from drake_swing.apps.simulate import EXPERIMENTS
+    from drake_swing.systems.estimator import EstimatorSetup, ParticleFilterEstimator
+
+    scenario = load_scenario(EXPERIMENTS[experiment], f"""
+random_seed: {seed}
+simulation: {{renderer: {renderer}}}
+estimator: {{cutoff_s: {ESTIMATOR_DURATION_S}}}""")
+    world = build_world(scenario)
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("world", world.diagram)
+    hold = builder.AddSystem(ConstantVectorSource(np.radians(scenario.robot.home_q_deg)))
+    builder.Connect(hold.get_output_port(), world.diagram.GetInputPort("q_desired"))
+    setup = EstimatorSetup.create(scenario.estimator, world.geometry.segments_B,
+                                  scenario.trolley.p_WP,
+                                  [world.cameras[c.name] for c in scenario.cameras], seed)
+    dut = builder.AddNamedSystem("dut", ParticleFilterEstimator(
+        setup, scenario.simulation.time_step_s))
+    builder.Connect(world.diagram.GetOutputPort("camera_frame"), dut.get_input_port(0))
+    log = LogVectorOutput(world.diagram.GetOutputPort("trolley_state"), builder, 0.001)
+    simulator = Simulator(builder.Build())
+    world.set_initial_conditions(simulator.get_mutable_context(), scenario)
+    context = dut.GetMyContextFromRoot(simulator.get_context())
+    rows, last = [], -1
+    for t in np.arange(0.01, ESTIMATOR_DURATION_S + 1e-9, 0.01):
+        simulator.AdvanceTo(t)
+        s = dut.estimator_state(context)
+        if s.last_seq != last:
+            last = s.last_seq
+            rows.append(np.r_[s.t_frame, s.x_hat[:2]])
+    rows = np.array(rows)
+    truth = log.FindLog(simulator.get_context())
+    true_phi = np.stack([np.interp(rows[:, 0], truth.sample_times(), truth.data()[i])
+                         for i in range(2)], 1)
+    after = rows[:, 0] > 2.0
+    return np.degrees(np.sqrt(np.mean((rows[after, 1:] - true_phi[after]) ** 2, axis=0)))
+
+
+@slow
+@pytest.mark.parametrize("experiment", ["moving", "stationary"])
+def test_estimator_is_as_accurate_on_both_renderers(experiment):
+    # The run-to-run spread is that of the seeds (image noise, frame timing, the filter's
+    # draws); the renderers' mean RMSEs must differ by less than it.
+    rmse = {r: np.array([_estimator_rmse_deg(r, experiment, seed) for seed in ESTIMATOR_SEEDS])
+            for r in ("vtk", "raster")}
+    spread = np.maximum(np.ptp(rmse["vtk"], axis=0), np.ptp(rmse["raster"], axis=0))
+    gap = np.abs(rmse["raster"].mean(axis=0) - rmse["vtk"].mean(axis=0))
+    for r, values in rmse.items():
+        print(f"{experiment} {r}: RMSE phi_x, phi_y after 2 s (deg), seeds {ESTIMATOR_SEEDS}: "
+              f"{values.round(4).tolist()}")
+    print(f"{experiment}: gap of the means {gap.round(4)} deg, seed spread {spread.round(4)} deg")
+    assert np.all(gap <= spread), f"gap {gap} > spread {spread}"

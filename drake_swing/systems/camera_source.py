@@ -7,6 +7,9 @@ and each frame k goes through
     t_del[k]   = max(t_acq[k] + l_k, t_del[k-1]),  l_k ~ N(latency_mean, latency_std^2)
     image_c[k] = grey(render_c(t_acq[k])) + noise,  or dropped with probability p per camera
 
+(the noise: rounded Gaussian draws taken from a precomputed bank at a random offset per image,
+see `noise_bank`).
+
 The max keeps delivery in acquisition order (frames share one link). Faults (`camera_faults`,
 for tests and sweeps) act on the frames acquired inside their window [start_s, start_s +
 duration_s): `blackout` delivers no image from the camera (as a drop), `freeze` delivers again
@@ -98,18 +101,35 @@ def to_grey(rgba: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(np.ascontiguousarray(rgba), cv2.COLOR_RGBA2GRAY)
 
 
-def add_noise(grey: np.ndarray, noise_std: float, rng: np.random.Generator) -> np.ndarray:
-    """Additive Gaussian sensor noise, rounded to grey levels; saturates at 0 and 255 like a sensor.
+NOISE_BANK_IMAGES = 4  # the noise bank holds this many images' worth of draws
 
-    OpenCV's generator is ~3x faster than numpy's for a full frame; it is reseeded from `rng`
-    for every image, so the noise stays a pure function of (random_seed, frame, camera).
+
+def noise_bank(size: int, noise_std: float, random_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian sensor noise, rounded to grey levels, for NOISE_BANK_IMAGES images of `size`
+    pixels: its positive and negative parts as uint8 (each pixel has one of them non-zero).
+
+    Drawing 0.8 M normal deviates costs several ms per image, more than rendering it; an image
+    instead takes a window of the bank at a random offset (`add_noise`). Every pixel's noise is
+    still a N(0, noise_std^2) draw rounded to a grey level, independent of its neighbours; two
+    images share values only where their windows overlap, shifted by the offsets' difference
+    (never aligned pixel for pixel unless two offsets coincide, p = 1 / (3 size) per pair).
     """
-    if noise_std == 0.0:
-        return grey
-    cv2.setRNGSeed(int(rng.integers(2**31)))
-    noise = np.empty(grey.shape, np.int16)
-    cv2.randn(noise, 0.0, noise_std)
-    return cv2.add(grey, noise, dtype=cv2.CV_8U)
+    rng = np.random.default_rng([random_seed, _STREAM, 0x0B4A])
+    n = np.clip(np.rint(noise_std * rng.standard_normal(NOISE_BANK_IMAGES * size,
+                                                        np.float32)), -255, 255)
+    return np.maximum(n, 0).astype(np.uint8), np.maximum(-n, 0).astype(np.uint8)
+
+
+def add_noise(grey: np.ndarray, bank: tuple[np.ndarray, np.ndarray],
+              rng: np.random.Generator) -> np.ndarray:
+    """Additive sensor noise from `bank` (`noise_bank`) at an offset drawn from `rng` (one draw,
+    so the frame's other draws do not depend on the noise), rounded to grey levels; saturates at
+    0 and 255 like a sensor: clip(grey + n) = (grey (+) n+) (-) n- in saturating uint8."""
+    positive, negative = bank
+    offset = int(rng.integers(2**31)) % (positive.size - grey.size + 1)
+    window = slice(offset, offset + grey.size)
+    noisy = cv2.add(grey, positive[window].reshape(grey.shape))
+    return cv2.subtract(noisy, negative[window].reshape(grey.shape), dst=noisy)
 
 
 class CameraSource(LeafSystem):
@@ -141,6 +161,7 @@ class CameraSource(LeafSystem):
                                  f"camera 'all' or one of {', '.join(self._names)}")
         self._tick = tick_s
         self._seed = random_seed
+        self._banks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for name in self._names:
             self.DeclareAbstractInputPort(f"{name}_rgba", AbstractValue.Make(ImageRgba8U()))
         self._state = self.DeclareAbstractState(
@@ -156,6 +177,12 @@ class CameraSource(LeafSystem):
             "stats", 3, self._calc_stats,
             prerequisites_of_calc={self.abstract_state_ticket(self._state)},
         )
+
+    def _noise_bank(self, size: int) -> tuple[np.ndarray, np.ndarray]:
+        # A constant of (size, noise_std, random_seed), made once: not state.
+        if size not in self._banks:
+            self._banks[size] = noise_bank(size, self._timing.noise_std, self._seed)
+        return self._banks[size]
 
     def _source_state(self, context: Context) -> _SourceState:
         return context.get_abstract_state(self._state).get_value()
@@ -174,7 +201,9 @@ class CameraSource(LeafSystem):
                 images.append(None)
                 continue
             rgba = self.get_input_port(i).Eval(context).data
-            image = add_noise(to_grey(rgba), timing.noise_std, rng)
+            image = to_grey(rgba)
+            if timing.noise_std > 0.0:
+                image = add_noise(image, self._noise_bank(image.size), rng)
             image.flags.writeable = False
             images.append(image)
         images, latency, last_images = self._apply_faults(t, images, latency, last_images)
