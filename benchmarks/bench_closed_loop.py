@@ -4,7 +4,8 @@ Run: `.venv/bin/python benchmarks/bench_closed_loop.py [--experiment moving] [--
 [--duration S] [--meshcat]`. Builds the main job's loading station (drake_swing.apps.simulate:
 same diagram, same robot-rate recorder as a Simulator monitor), pins the process to one CPU with
 one numba thread, and simulates the experiment's whole program (or `--duration` s). Prints the
-realtime factor (simulated / wall seconds) and the wall time of each part:
+realtime factor (simulated seconds over the process's CPU seconds, i.e. on a core of its own;
+and by the wall clock, which on a shared machine is lower) and the CPU time of each part:
 
     rendering         colour images of both cameras (inside the camera source's acquisition)
     conversion/noise  RGBA -> grey and the sensor noise (camera_source.to_grey, add_noise)
@@ -15,7 +16,7 @@ realtime factor (simulated / wall seconds) and the wall time of each part:
 
 The parts are measured by timing wrappers installed on the drake_swing classes before the
 diagram is built (each Python callback is timed once, at its outermost call); their own cost is
-under a microsecond per call.
+about a microsecond per call (two CPU-clock reads).
 """
 
 import argparse
@@ -28,26 +29,33 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 
 class _Clock:
-    """Wall time per part; a part's nested calls count in the innermost part only."""
+    """CPU time of the process per part (all its threads: VTK renders on llvmpipe's), so that
+    the shares hold on a machine shared with other jobs; a part's nested calls count in the
+    innermost part only."""
 
     def __init__(self) -> None:
         self.total: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
+        self.by_function: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])
         self._stack: list[list] = []  # [part, start, time of nested parts]
 
     def wrap(self, part: str, fn):
         clock = self
+        name = fn.__qualname__
 
         def timed(*args, **kwargs):
-            start = time.perf_counter()
+            start = time.process_time()
             clock._stack.append([part, start, 0.0])
             try:
                 return fn(*args, **kwargs)
             finally:
                 _, _, nested = clock._stack.pop()
-                elapsed = time.perf_counter() - start
+                elapsed = time.process_time() - start
                 clock.total[part] += elapsed - nested
                 clock.calls[part] += 1
+                entry = clock.by_function[name]
+                entry[0] += elapsed - nested
+                entry[1] += 1
                 if clock._stack:
                     clock._stack[-1][2] += elapsed
 
@@ -90,7 +98,8 @@ def _instrument(clock: _Clock) -> None:
     camera_source.to_grey = clock.wrap("conversion/noise", camera_source.to_grey)
     camera_source.add_noise = clock.wrap("conversion/noise", camera_source.add_noise)
     raster = scene_renderer.RasterCamera
-    raster._calc_color = clock.wrap("rendering", raster._calc_color.__wrapped__)
+    for name in ("_calc_color", "_view"):
+        setattr(raster, name, clock.wrap("rendering", getattr(raster, name).__wrapped__))
     simulate.LoadingRecorder.monitor = clock.wrap("other LeafSystems",
                                                   simulate.LoadingRecorder.monitor)
 
@@ -104,6 +113,8 @@ def main() -> None:
                         help="simulated seconds (default: the whole program)")
     parser.add_argument("--meshcat", action="store_true", help="also record to Meshcat, as "
                         "`drake-swing simulate` does")
+    parser.add_argument("--functions", type=int, default=8, help="list this many of the "
+                        "costliest timed functions (default 8)")
     parser.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: "
                         "the first allowed)")
     args = parser.parse_args()
@@ -132,6 +143,7 @@ def main() -> None:
         meshcat.StartRecording(frames_per_second=30.0, set_visualizations_while_recording=False)
     clock.total.clear()
     clock.calls.clear()
+    clock.by_function.clear()
     start = time.perf_counter()
     cpu_start = time.process_time()
     simulator.AdvanceTo(duration)
@@ -146,13 +158,14 @@ def main() -> None:
           f"{len(scenario.cameras)} cameras, {duration:.1f} s simulated, {frames} frames; "
           f"CPU {cpu} only, load average {load:.2f} on {os.cpu_count()} cores; "
           f"build {start - build_start:.1f} s")
-    print(f"realtime factor {duration / wall:.3f}  (wall {wall:.1f} s, process CPU "
-          f"{cpu_time:.1f} s)")
+    print(f"realtime factor {duration / cpu_time:.3f} on a core of its own (simulated / CPU "
+          f"seconds: {cpu_time:.1f} s), {duration / wall:.3f} by the wall clock here "
+          f"({wall:.1f} s)")
     python = sum(clock.total.values())
     parts = dict(clock.total)
-    parts["plant + framework"] = wall - python
+    parts["plant + framework"] = cpu_time - python
     images = max(frames * len(scenario.cameras), 1)
-    print(f"{'part':<18} {'wall s':>8} {'share':>7} {'per sim s':>10}  per call")
+    print(f"{'part':<18} {'CPU s':>8} {'share':>7} {'per sim s':>10}  per call")
     for part in ("rendering", "conversion/noise", "estimator", "other LeafSystems",
                  "plant + framework"):
         seconds = parts.get(part, 0.0)
@@ -163,8 +176,15 @@ def main() -> None:
             per = f"{1e3 * seconds / steps:.3f} ms per plant step"
         else:
             per = f"{1e6 * seconds / max(clock.calls[part], 1):.0f} us x {clock.calls[part]}"
-        print(f"{part:<18} {seconds:8.2f} {100 * seconds / wall:6.1f}% "
+        print(f"{part:<18} {seconds:8.2f} {100 * seconds / cpu_time:6.1f}% "
               f"{1e3 * seconds / duration:8.1f}ms  {per}")
+
+    if args.functions:
+        print(f"costliest timed functions (own time; {args.functions} of them)")
+        ranked = sorted(clock.by_function.items(), key=lambda kv: -kv[1][0])
+        for name, (seconds, calls) in ranked[:args.functions]:
+            print(f"  {name:<48} {seconds:7.2f} s  {calls:7d} calls  "
+                  f"{1e6 * seconds / max(calls, 1):7.1f} us")
 
 
 if __name__ == "__main__":

@@ -239,8 +239,6 @@ class _Scene:
     faces: list[np.ndarray] = field(default_factory=list)  # global vertex indices
     # Per face, the face across each of its edges (edge i: vertex i to i + 1), -1 for none.
     neighbours: np.ndarray = field(default_factory=lambda: np.zeros((0, 1), int))
-    padded: np.ndarray = field(default_factory=lambda: np.zeros((0, 1), int))  # faces, last
-    # index repeated to the longest face's length (for vectorised bounds)
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     centroids: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     face_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
@@ -291,8 +289,6 @@ def _stack(visuals: dict) -> _Scene:
         scene.polytope_body = np.array(polytope_body)
         scene.polytope_vertices = np.array(scene_slices)
         longest = max(len(f) for f in scene.faces)
-        scene.padded = np.array([np.pad(f, (0, longest - len(f)), mode="edge")
-                                 for f in scene.faces])
         scene.neighbours = _neighbours(scene.faces, longest)
     return scene
 
@@ -354,15 +350,19 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     # Points at or behind the optical centre only occur in faces clipped below.
     uv = np.clip(np.nan_to_num(uv), -1e6, 1e6)
     width, height = size
-    zf = z[scene.padded]
-    zmin, zmax = zf.min(axis=1), zf.max(axis=1)
-    crossing = zmin < near
-    pf = uv[scene.padded]
-    lo, hi = pf.min(axis=1), pf.max(axis=1)
+    # Culling by convex body: behind the near plane, beyond the far one, or off the image.
+    first = scene.polytope_vertices[:, 0]
+    zmin, zmax = np.minimum.reduceat(z, first), np.maximum.reduceat(z, first)
+    lo, hi = np.minimum.reduceat(uv, first), np.maximum.reduceat(uv, first)
+    cut = zmin < near  # the near plane cuts the body: its faces are checked one by one
     on_image = ((hi[:, 0] >= -1) & (hi[:, 1] >= -1) & (lo[:, 0] <= width) & (lo[:, 1] <= height))
-    # A face crossing the near plane is clipped below; its unclipped bounds mean nothing.
-    keep = front & (zmin <= far) & (zmax >= near) & (on_image | crossing)
-    kept = np.flatnonzero(keep)
+    seen = (zmax >= near) & (zmin <= far) & (on_image | cut)
+    kept = np.flatnonzero(front & seen[scene.face_polytope])
+    crossing = np.zeros(len(scene.faces), bool)
+    for f in kept[cut[scene.face_polytope[kept]]]:
+        crossing[f] = z[scene.faces[f]].min() < near
+    behind = np.array([crossing[f] and z[scene.faces[f]].max() < near for f in kept], bool)
+    kept = kept[~behind.reshape(-1)]
     # Painter's order by convex body: its centre's distance from the optical centre.
     poly = scene.face_polytope[kept]
     P = scene.polytope_body
@@ -384,13 +384,11 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     starts = np.flatnonzero(np.r_[True, poly[1:] != poly[:-1]]) if len(kept) else np.zeros(0, int)
     # A convex body's silhouette is the hull of all its projected vertices, unless the near
     # plane cuts it: then of its clipped front faces.
-    cut = np.zeros(len(scene.polytope_centre), bool)
-    np.logical_or.at(cut, scene.face_polytope[kept[crossing[kept]]], True)
     uv32 = uv.astype(np.float32)
     hulls = []
     for i, start in enumerate(starts):
         j = poly[start]
-        if cut[j]:
+        if cut[j] and zmin[j] < near:
             stop = starts[i + 1] if i + 1 < len(starts) else len(kept)
             points = np.vstack(polygons[start:stop]).astype(np.float32)
         else:
