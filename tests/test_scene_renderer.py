@@ -94,6 +94,72 @@ def test_inset_moves_every_edge_in_by_d():
     assert not ok[0]
 
 
+def _box_scene(renderer: str):
+    """A 0.2 m red box 2 m in front of a 64 x 48 camera (fx = 50), from either renderer."""
+    from pydrake.geometry import (
+        ClippingRange,
+        ColorRenderCamera,
+        DepthRange,
+        DepthRenderCamera,
+        GeometryInstance,
+        MakeRenderEngineVtk,
+        PerceptionProperties,
+        RenderCameraCore,
+        RenderEngineVtkParams,
+        RenderLabel,
+        Rgba,
+        SceneGraph,
+    )
+    from pydrake.math import RigidTransform
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.sensors import CameraInfo, RgbdSensor
+
+    from drake_swing.stations.scene_renderer import RasterCamera
+
+    builder = DiagramBuilder()
+    scene_graph = builder.AddSystem(SceneGraph())
+    if renderer == "vtk":
+        scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
+    source = scene_graph.RegisterSource("test")
+    box = GeometryInstance(RigidTransform([0.0, 0.0, 2.0]), Box(0.2, 0.2, 0.2), "box")
+    properties = PerceptionProperties()
+    properties.AddProperty("phong", "diffuse", Rgba(1.0, 0.0, 0.0, 1.0))
+    properties.AddProperty("label", "id", RenderLabel(7))
+    box.set_perception_properties(properties)
+    scene_graph.RegisterAnchoredGeometry(source, box)
+    # CameraInfo's principal point as the station passes it (OpenCV's + 1/2, module docstring).
+    core = RenderCameraCore(renderer, CameraInfo(64, 48, 50.0, 50.0, 32.0, 24.0),
+                            ClippingRange(0.05, 20.0), RigidTransform())
+    camera_type = RasterCamera if renderer == "raster" else RgbdSensor
+    camera = builder.AddSystem(camera_type(scene_graph.world_frame_id(), RigidTransform(),
+                                           ColorRenderCamera(core, False),
+                                           DepthRenderCamera(core, DepthRange(0.1, 10.0))))
+    builder.Connect(scene_graph.get_query_output_port(), camera.query_object_input_port())
+    diagram = builder.Build()
+    context = camera.GetMyContextFromRoot(diagram.CreateDefaultContext())
+    return (camera.color_image_output_port().Eval(context).data,
+            camera.depth_image_32F_output_port().Eval(context).data[..., 0],
+            camera.label_image_output_port().Eval(context).data[..., 0])
+
+
+def test_raster_camera_draws_colour_depth_and_label_as_vtk_does():
+    vtk, raster = _box_scene("vtk"), _box_scene("raster")
+    # The front face, 0.2 m at 1.9 m: 50 * 0.2 / 1.9 = 5.26 px wide, centred on the optical
+    # axis at OpenCV (31.5, 23.5).
+    red = raster[0][..., 0].astype(float) / 255
+    assert np.isclose(red.sum(axis=1).max(), 50 * 0.2 / 1.9, atol=0.05)
+    ys, xs = np.mgrid[:48, :64]
+    assert np.isclose((red * xs).sum() / red.sum(), 31.5, atol=0.01)
+    assert np.isclose((red * ys).sum() / red.sum(), 23.5, atol=0.01)
+    # Depth and label point-sampled, as VTK's: the same pixels, the same values.
+    (_, depth_v, label_v), (_, depth_r, label_r) = vtk, raster
+    np.testing.assert_array_equal(label_r, label_v)
+    assert set(np.unique(label_r)) == {7, label_v[0, 0]}
+    np.testing.assert_array_equal(np.isinf(depth_r), np.isinf(depth_v))
+    finite = np.isfinite(depth_v)
+    np.testing.assert_allclose(depth_r[finite], depth_v[finite], atol=1e-4)
+
+
 def test_an_unknown_renderer_names_the_key():
     with pytest.raises(ScenarioError, match=r"^scenario key simulation.renderer = 'opengl': "
                                             r"must be one of vtk, raster$"):

@@ -1,65 +1,89 @@
 """A renderer made for the station's scene: SceneGraph's primitives by projection and polygon fill.
 
 `RenderEngineVtk` over EGL on a software OpenGL (Mesa llvmpipe) costs 50-70 ms per 1024 x 768
-image, most of a closed-loop run's wall time. The scene is a few dozen convex primitives
-(boxes, cylinders, spheres; drake_swing/models), so this engine draws it the way a pinhole camera
-sees it, with OpenCV's polygon fill, in a few milliseconds. It is a `pydrake.geometry.RenderEngine`
-subclass registered with `SceneGraph.AddRenderer` (`make_render_engine`): `RgbdSensor` and the
-station are unchanged, and `simulation.renderer: vtk | raster` chooses the engine per scenario.
+image, most of a closed-loop run's wall time. The scene is a few dozen convex primitives (boxes,
+cylinders, spheres; drake_swing/models), so `RasterCamera` draws it the way a pinhole camera
+sees it, with OpenCV's polygon fill, in about 3 ms (`benchmarks/bench_render.py`).
+`simulation.renderer: vtk | raster` chooses per scenario; VTK stays the reference
+(tests/test_scene_renderer.py holds this one to it).
 
-**Shapes as convex polytopes.** Each registered shape becomes a convex polytope in its geometry
-frame G: a box its 8 corners and 6 faces; a cylinder a prism of `CYLINDER_SIDES` planar side
-quads and two caps; a sphere (and an ellipsoid, scaled) a latitude-longitude polytope of planar
-quads; a capsule its cylinder and two spheres; a mesh or convex shape its convex hull. A polygon
-inscribed in a circle of radius r has mean radius r sin(pi/n) / (pi/n) ... between r cos(pi/n)
-(edge middles) and r (corners); its vertices are put at r / cos(pi/n)^(1/2), the geometric mean,
-so a tessellated silhouette is within r (1 - cos(pi/n)) / 2 of the true outline on either side
-(0.09 % of r at n = 24: 0.03 px for a 60 mm UR5 link 2 m away).
+**Why a camera system and not a RenderEngine.** A Python `pydrake.geometry.RenderEngine`
+subclass cannot be given shapes in Drake 1.51: SceneGraph's call of `DoRegisterVisual` copies
+its `const Shape&` argument into Python and fails ("return_value_policy = copy, but type is
+non-copyable"), so no geometry can ever register with it. `RasterCamera` is instead a LeafSystem
+with RgbdSensor's constructor arguments, ports (`geometry_query` in, `color_image`,
+`depth_image_32f`, `label_image` out) and port accessors; it reads the perception geometry from
+the QueryObject's inspector (once per geometry version) and the frames' poses from the
+QueryObject, so the station wires it exactly as it wires an RgbdSensor.
 
-**Projection.** With X_CW from `UpdateViewpoint` and X_WG from the poses, a vertex p_G maps to
-p_C = R_CW (R_WG p_G + p_WG) + p_CoWo_C, and to pixel coordinates (OpenCV convention: integers
-at pixel centres, that of `drake_swing.math.pinhole` and of cv2's fill)
+**Shapes as convex polytopes.** Each perception shape becomes a convex polytope in the frame it
+is on: a box its 8 corners and 6 faces; a cylinder a prism of `CYLINDER_SIDES` planar side quads
+and two caps; a sphere (and an ellipsoid, scaled) a latitude-longitude polytope of planar quads;
+a capsule its cylinder and two spheres; a mesh or convex shape its convex hull (a half space is
+not drawn; the station has none). An n-gon standing in for a circle of radius r has its
+vertices at r / sqrt(cos(pi/n)) and so its edge middles at r sqrt(cos(pi/n)): the outline is
+within about r (1 - cos(pi/n)) / 2 of the circle on either side (0.43 % of r at n = 24, 0.14 px
+for a 60 mm UR5 link 2 m away).
+
+**Projection.** With X_CW the camera's pose inverted and X_WF the poses of the frames, a vertex
+p_F maps to p_C = X_CW X_WF p_F and to pixel coordinates in OpenCV's convention (integers at
+pixel centres, that of `drake_swing.math.pinhole` and of cv2's fill)
 
     u = fx x / z + cx - 1/2,   v = fy y / z + cy - 1/2,
 
 where (cx, cy) is the `CameraInfo` principal point. The half pixel is VTK's convention: Drake
-1.51's RenderEngineVtk puts integers at pixel corners, so the station hands both engines
+1.51's RenderEngineVtk puts integers at pixel corners, so the station hands both renderers
 cx + 1/2, cy + 1/2 (drake_swing.stations.cameras) and both put the optical axis at the
-scenario's (cx, cy). A planar convex face projects to a convex polygon as long as it is in front
-of the camera, so it is filled with `cv2.fillConvexPoly`; a face crossing the near plane z = n
-is first clipped to z >= n in C (Sutherland-Hodgman against that one plane), one beyond the far
-plane is left out. The silhouette of a convex body is the union of its front faces, so a box's
-silhouette is the convex hull of its projected corners and a cylinder's the hull of its two
-projected end circles (ellipses), as they must be.
+scenario's (cx, cy). A planar convex face in front of the camera projects to a convex polygon;
+a face crossing the near plane z = n is first clipped to z >= n in C (Sutherland-Hodgman against
+that one plane); a body wholly beyond the far plane or off the image is left out. The silhouette
+of a convex body is the union of its front faces and the convex hull of its projected vertices
+(for a box, of its 8 corners; for a cylinder, of its two end circles' ellipses).
 
-**Visibility.** A face with outward normal n_C and a point c_C is a front face when
-n_C . c_C < 0 (it faces the optical centre); the others are culled. Front faces of all bodies are
-then painted far to near by the distance of their centroids from the optical centre (the
-painter's algorithm). For a convex body its front faces never overlap; between bodies the order
-is exact unless two bodies interpenetrate or their faces interleave in depth (the tube around a
-hook), where a few pixels at the crossing can take the wrong body's colour.
+**Visibility.** A face with outward normal n_C through c_C is a front face when n_C . c_C < 0
+(it faces the optical centre); the others are culled. Convex bodies are painted far to near by
+the distance of their centres from the optical centre (the painter's algorithm); a convex body's
+front faces never overlap. The order is exact for bodies that are apart in depth; where two
+bodies interpenetrate (a UR5 link's end inside its joint cylinder) or interleave in depth, the
+pixels where they overlap can take the wrong body's colour.
 
-**Sub-pixel edges.** Vertices go to cv2 in 1/2^SHIFT px fixed point and the faces are filled
-with OpenCV's anti-aliased rasteriser, so an edge moving by 0.1 px changes the grey levels of
-the pixels it crosses: a 4 px bar's silhouette centre follows the projection to a few hundredths
-of a pixel (tests/test_scene_renderer.py), where a point-sampled fill would round it to whole
-pixels. Faces of one body are filled anti-aliased too; where two of its front faces meet, the
-second face's anti-aliased edge blends with the first face rather than with the background.
+**Sub-pixel edges: area coverage of the outline.** Vertices go to cv2 in 1/2^SHIFT px fixed
+point. OpenCV's anti-aliased fill gives the pixels an edge crosses a linear coverage ramp, but
+centred `AA_GROWTH_PX` = 0.7 px outside the polygon (a strip w wide fills w + 1.4 px), and its
+point-sampled fill sets every pixel whose centre lies within `SAMPLE_GROWTH_PX` = 0.5 px
+outside it (both measured, tests/test_scene_renderer.py). So each body is drawn as (`strokes`):
+
+1. its silhouette (the convex hull), every edge moved in by 0.7 px (`inset_polygons`: vertex i
+   moves by v with v . n = d for both its edges' inward normals), anti-aliased: each pixel it
+   crosses gets the colour in proportion to the area it covers, in the mean colour of the body's
+   front faces;
+2. each front face point-sampled over it, its outline edges moved in by 0.5 + 0.5 px (only
+   whole pixels) and its edges shared with another front face (face adjacency of the polytope)
+   by 0.5 px (faces meet there as point-sampled faces do, without a seam or a gap). A face too
+   narrow for that (a bar's side seen edge-on) is point-sampled as it is, or, under a pixel,
+   left to the silhouette's colour.
+
+An edge moving by 0.1 px thus changes the grey levels of the pixels it crosses by 10 % of the
+contrast: a bar's silhouette centre follows the projection to a few hundredths of a pixel where
+VTK's point sampling rounds each row to whole pixels (its samples are up to 0.57 px off; on
+average over a bar both agree).
 
 **Shading** (Lambert with a headlight, as Drake's VTK default light: one directional light along
 the optical axis +z_C, white, intensity 1). A face of diffuse colour d (the `("phong",
-"diffuse")` perception property, else `default_diffuse`) and camera-frame normal n_C gets
+"diffuse")` perception property, else `DEFAULT_DIFFUSE`, VTK's default) and camera-frame normal
+n_C gets
 
     rgb = 255 d (ambient + (1 - ambient) max(0, -n_C . z_C)),
 
-flat over the face (VTK interpolates the normals of a cylinder or sphere; the facets here step
-through the same values). `ambient` was fitted to VTK's images of the station
-(tests/test_scene_renderer.py compares the two). The background is `clear_color`.
+flat over the face (VTK interpolates the normals of a cylinder or sphere; the facets step
+through the same values). ambient = 0 fits VTK's images of the station (grey levels inside
+objects within 6 on average, tests/test_scene_renderer.py). The background is `clear_color`.
 
-**Depth and label images**, for an RgbdSensor whose other ports are read: the same painter's
-fill writes each front face's index into an index image; depth is the distance along z of the
-face plane n_C . p = n_C . c_C on each pixel's ray, label the face's body label. Neither is used
-by the station (its CameraSource reads colour only).
+**Depth and label images**, for users of those ports: the same painter's order, point-sampled,
+writes each front face's index into an index image; depth is z of the face plane
+n_C . p = n_C . c_C along each pixel's ray, the label the geometry's ("label", "id") property.
+The station reads colour only (its CameraSource), so these are tested for shape, not against
+VTK.
 """
 
 from dataclasses import dataclass, field
@@ -626,8 +650,11 @@ def face_index_image(faces: FrontFaces, size: tuple[int, int]) -> np.ndarray:
     """Each pixel's front face (its position in `faces`); len(faces) for the background."""
     width, height = size
     index = np.full((height, width), len(faces.polygons), np.int32)
-    for k, polygon in enumerate(faces.polygons):
-        cv2.fillConvexPoly(index, _fixed(polygon), k, cv2.LINE_8, SHIFT)
+    # Each pixel whose centre a face covers (point sampling, as VTK's).
+    sampled = _inset_each(faces.polygons, SAMPLE_GROWTH_PX)
+    for k, polygon in enumerate(sampled):
+        if polygon is not None:
+            cv2.fillConvexPoly(index, polygon, k, cv2.LINE_8, SHIFT)
     return index
 
 
