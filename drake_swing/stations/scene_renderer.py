@@ -263,6 +263,11 @@ class _Scene:
     faces: list[np.ndarray] = field(default_factory=list)  # global vertex indices
     # Per face, the face across each of its edges (edge i: vertex i to i + 1), -1 for none.
     neighbours: np.ndarray = field(default_factory=lambda: np.zeros((0, 1), int))
+    # Faces by vertex count k, for vectorised work: k -> (vertex indices, neighbours), (F_k, k)
+    # each; and each face's row there.
+    by_size: dict = field(default_factory=dict)
+    face_size: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    face_row: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     centroids: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     face_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
@@ -314,6 +319,13 @@ def _stack(visuals: dict) -> _Scene:
         scene.polytope_vertices = np.array(scene_slices)
         longest = max(len(f) for f in scene.faces)
         scene.neighbours = _neighbours(scene.faces, longest)
+        scene.face_size = np.array([len(f) for f in scene.faces])
+        scene.face_row = np.zeros(len(scene.faces), int)
+        for k in np.unique(scene.face_size):
+            ids = np.flatnonzero(scene.face_size == k)
+            scene.face_row[ids] = np.arange(len(ids))
+            scene.by_size[int(k)] = (np.array([scene.faces[i] for i in ids]),
+                                     scene.neighbours[ids, :k])
     return scene
 
 
@@ -352,7 +364,9 @@ class FrontFaces:
     rgb: np.ndarray  # (k, 3) float
     index: np.ndarray  # (k,)
     polytope: np.ndarray  # (k,)
-    silhouette: list[np.ndarray]  # per face and edge: on the body's outline (bool)
+    # The same faces by vertex count: (positions in the painting order, polygons (m, k, 2),
+    # per edge on the body's outline (m, k)); a face clipped by the near plane is its own group.
+    groups: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     starts: np.ndarray  # where each body's run of faces starts
     hulls: list[np.ndarray]  # each body's silhouette (pixel polygon), in the same order
 
@@ -392,16 +406,25 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     P = scene.polytope_body
     centre = np.einsum("nij,nj->ni", R[P], scene.polytope_centre) + p[P]
     kept = kept[np.argsort(-np.linalg.norm(centre[poly], axis=1), kind="stable")]
-    polygons = [uv[scene.faces[f]] for f in kept]
-    # An edge is on the outline when the face across it faces away (or there is none).
-    nb = scene.neighbours[kept]
-    outline = (nb < 0) | ~front[np.maximum(nb, 0)]
-    silhouette = [outline[i, :len(q)] for i, q in enumerate(polygons)]
-    for i in np.flatnonzero(crossing[kept]):
-        clipped = clip_near(v[scene.faces[kept[i]]], near)
-        puv = clipped[:, :2] / clipped[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
-        polygons[i] = np.clip(puv, -1e6, 1e6)
-        silhouette[i] = np.ones(len(puv), bool)
+    # The faces' pixel polygons, by vertex count. An edge is on the outline when the face
+    # across it faces away (or there is none).
+    sizes = scene.face_size[kept]
+    clipped = crossing[kept]
+    groups = []
+    for k in np.unique(sizes[~clipped]).tolist():
+        pos = np.flatnonzero(~clipped & (sizes == k))
+        vertices, neighbours = scene.by_size[k]
+        rows = scene.face_row[kept[pos]]
+        nb = neighbours[rows]
+        groups.append((pos, uv[vertices[rows]], (nb < 0) | ~front[np.maximum(nb, 0)]))
+    for i in np.flatnonzero(clipped):
+        polygon_C = clip_near(v[scene.faces[kept[i]]], near)
+        puv = polygon_C[:, :2] / polygon_C[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+        groups.append((np.array([i]), np.clip(puv, -1e6, 1e6)[None], np.ones((1, len(puv)), bool)))
+    polygons: list[np.ndarray] = [np.zeros((0, 2))] * len(kept)
+    for pos, P, _ in groups:
+        for j, i in enumerate(pos.tolist()):
+            polygons[i] = P[j]
     lambert = np.clip(-n[kept, 2], 0.0, 1.0)
     rgb = 255.0 * scene.diffuse[kept] * (ambient + (1.0 - ambient) * lambert)[:, None]
     poly = scene.face_polytope[kept]
@@ -419,7 +442,7 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
             a, b = scene.polytope_vertices[j]
             points = uv32[a:b]
         hulls.append(cv2.convexHull(points)[:, 0, :].astype(float))
-    return FrontFaces(polygons, rgb, kept, poly, silhouette, starts, hulls)
+    return FrontFaces(polygons, rgb, kept, poly, groups, starts, hulls)
 
 
 def inset_polygons(P: np.ndarray, d: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -487,15 +510,18 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
     # Outline edges in by the fill's growth + 1/2 px (whole pixels only, the silhouette stroke
     # has the rest); edges between two front faces by the growth alone (the faces meet there as
     # point-sampled faces do, without a seam).
-    inner = _inset_each(faces.polygons, [np.where(o, SAMPLE_GROWTH_PX + 0.5, SAMPLE_GROWTH_PX)
-                                         for o in faces.silhouette])
-    # A face too narrow for that (a bar's side seen edge-on) is point-sampled as it is: its
-    # own shade then reaches the outline, instead of the body's mean colour.
-    thin = [i for i, q in enumerate(inner) if q is None]
-    if thin:
-        for i, q in zip(thin, _inset_each([faces.polygons[i] for i in thin], SAMPLE_GROWTH_PX),
-                        strict=True):
-            inner[i] = q
+    inner: list[np.ndarray | None] = [None] * len(faces.polygons)
+    for pos, P, outline in faces.groups:
+        moved, valid = inset_polygons(P, np.where(outline, SAMPLE_GROWTH_PX + 0.5,
+                                                  SAMPLE_GROWTH_PX))
+        if not valid.all():
+            # A face too narrow for that (a bar's side seen edge-on) is point-sampled as it is:
+            # its own shade then reaches the outline, instead of the body's mean colour.
+            thin = ~valid
+            moved[thin], valid[thin] = inset_polygons(P[thin], SAMPLE_GROWTH_PX)
+        fixed = _fixed(moved)
+        for j in np.flatnonzero(valid).tolist():
+            inner[pos[j]] = fixed[j]
     silhouettes = _inset_each(faces.hulls, AA_GROWTH_PX)
     counts = np.diff(np.r_[faces.starts, len(faces.polygons)])
     mean = (np.add.reduceat(faces.rgb, faces.starts, axis=0) / counts[:, None]).tolist()
