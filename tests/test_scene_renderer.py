@@ -387,4 +387,8 @@ def test_estimator_is_as_accurate_on_both_renderers(experiment):
         print(f"{experiment} {r}: RMSE phi_x, phi_y after 2 s (deg), seeds {ESTIMATOR_SEEDS}: "
               f"{values.round(4).tolist()}")
     print(f"{experiment}: gap of the means {gap.round(4)} deg, seed spread {spread.round(4)} deg")
+    # Every run tracks (a diverged run would widen the spread until anything passes) ...
+    for r, values in rmse.items():
+        assert np.all(values < 0.5), f"{experiment} on {r}: a run lost the trolley: {values}"
+    # ... and the renderers' accuracies differ by no more than the runs of one of them do.
     assert np.all(gap <= spread), f"gap {gap} > spread {spread}"

@@ -511,7 +511,10 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
     # has the rest); edges between two front faces by the growth alone (the faces meet there as
     # point-sampled faces do, without a seam).
     inner: list[np.ndarray | None] = [None] * len(faces.polygons)
+    area = np.zeros(len(faces.polygons))
     for pos, P, outline in faces.groups:
+        Q = np.roll(P, -1, axis=1)
+        area[pos] = 0.5 * np.abs(np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], axis=1))
         moved, valid = inset_polygons(P, np.where(outline, SAMPLE_GROWTH_PX + 0.5,
                                                   SAMPLE_GROWTH_PX))
         if not valid.all():
@@ -524,7 +527,11 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
             inner[pos[j]] = fixed[j]
     silhouettes = _inset_each(faces.hulls, AA_GROWTH_PX)
     counts = np.diff(np.r_[faces.starts, len(faces.polygons)])
-    mean = (np.add.reduceat(faces.rgb, faces.starts, axis=0) / counts[:, None]).tolist()
+    # The outline's colour: the faces' mean weighted by their image areas (+ a little, so an
+    # edge-on body still has one).
+    w = area[:, None] + 1e-3
+    mean = (np.add.reduceat(faces.rgb * w, faces.starts, axis=0)
+            / np.add.reduceat(w, faces.starts, axis=0)).tolist()
     rgb = faces.rgb.tolist()
     out = []
     for i, start in enumerate(faces.starts.tolist()):
