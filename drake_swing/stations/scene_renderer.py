@@ -99,16 +99,19 @@ from pydrake.geometry import (
     Cylinder,
     DepthRenderCamera,
     Ellipsoid,
+    FrameId,
     Mesh,
     QueryObject,
+    RenderCameraCore,
     RenderLabel,
     Rgba,
     Role,
+    SceneGraphInspector,
     Shape,
     Sphere,
 )
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.framework import Context, InputPort, LeafSystem, OutputPort
 from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, ImageRgba8U
 
 RENDERER_NAME = "raster"  # simulation.renderer
@@ -121,7 +124,7 @@ AA_GROWTH_PX = 0.7
 SAMPLE_GROWTH_PX = 0.5
 CYLINDER_SIDES = 24
 SPHERE_LATITUDES, SPHERE_LONGITUDES = 10, 20
-DEFAULT_DIFFUSE = (0.9, 0.7, 0.2)  # RenderEngineVtkParams' default_diffuse
+DEFAULT_DIFFUSE = (0.9, 0.45, 0.1)  # RenderEngineVtk's for a shape without one (measured)
 AMBIENT = 0.0  # see the module docstring; fitted to VTK
 
 
@@ -542,7 +545,7 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
     return out
 
 
-def _intrinsics(camera_core) -> tuple[np.ndarray, tuple[int, int], float, float]:
+def _intrinsics(camera_core: RenderCameraCore) -> tuple[np.ndarray, tuple[int, int], float, float]:
     """OpenCV-convention K (module docstring: VTK's half pixel), image size, clipping range."""
     info = camera_core.intrinsics()
     K = np.array([[info.focal_x(), 0.0, info.center_x() - 0.5],
@@ -551,7 +554,7 @@ def _intrinsics(camera_core) -> tuple[np.ndarray, tuple[int, int], float, float]
     return K, (info.width(), info.height()), clipping.near(), clipping.far()
 
 
-def scene_from_inspector(inspector, name: str = RENDERER_NAME,
+def scene_from_inspector(inspector: SceneGraphInspector, name: str = RENDERER_NAME,
                          default_diffuse: tuple[float, float, float] = DEFAULT_DIFFUSE
                          ) -> tuple[_Scene, list]:
     """Every perception geometry of a SceneGraph as polytopes in its frame's coordinates, and
@@ -595,7 +598,7 @@ class RasterCamera(LeafSystem):
     perception geometry changes (a cache of a pure function of the geometry version).
     """
 
-    def __init__(self, parent_id, X_PB: RigidTransform, color_camera: ColorRenderCamera,
+    def __init__(self, parent_id: FrameId, X_PB: RigidTransform, color_camera: ColorRenderCamera,
                  depth_camera: DepthRenderCamera, ambient: float = AMBIENT,
                  clear_color: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         super().__init__()
@@ -619,20 +622,20 @@ class RasterCamera(LeafSystem):
         self._label_port = self.DeclareAbstractOutputPort(
             "label_image", lambda: AbstractValue.Make(ImageLabel16I(w, h)), self._calc_label)
 
-    def query_object_input_port(self):
+    def query_object_input_port(self) -> InputPort:
         return self._query
 
-    def color_image_output_port(self):
+    def color_image_output_port(self) -> OutputPort:
         return self._color_port
 
-    def depth_image_32F_output_port(self):
+    def depth_image_32F_output_port(self) -> OutputPort:
         return self._depth_port
 
-    def label_image_output_port(self):
+    def label_image_output_port(self) -> OutputPort:
         return self._label_port
 
-    def _view(self, context: Context, X_PC: np.ndarray, core) -> tuple[_Scene, FrontFaces,
-                                                                        np.ndarray, np.ndarray]:
+    def _view(self, context: Context, X_PC: np.ndarray, core: RenderCameraCore
+              ) -> tuple[_Scene, FrontFaces, np.ndarray, np.ndarray]:
         query = self._query.Eval(context)
         inspector = query.inspector()
         version = inspector.geometry_version()
