@@ -1,0 +1,73 @@
+"""Where the estimator's eq. 29 likelihood peaks on a noiseless rendered image, per renderer.
+
+Run: `.venv/bin/python benchmarks/likelihood_peaks.py [--renderers vtk raster] [--robot-home]`.
+Renders both cameras with the trolley at a few poses (robot far away unless --robot-home, no
+image noise), then scores poses moved along each of phi_x, phi_y, phi_z around the truth with the
+estimator's observation model (blur, contrast, tempered log-likelihood) and prints how far the
+peak of each axis' profile (a parabola through the samples around the best one) lies from the
+true angle, in degrees. A renderer the model agrees with would give 0; the spread between
+renderers says how much the image's sub-pixel appearance moves the estimate.
+"""
+
+import argparse
+
+import cv2
+import numpy as np
+
+from drake_swing.estimation.observation import ObservationModel
+from drake_swing.scenario import RENDERERS, load_scenario
+from drake_swing.stations.simulated_world import build_world
+
+POSES_DEG = ((0.249, 4.0, 0.0), (0.249, -2.0, 0.0), (1.0, 0.0, 0.5))
+HALF_RANGE_DEG, SAMPLES = 0.15, 61
+
+
+def peaks(renderer: str, phi_deg: tuple[float, float, float], robot_home: bool) -> np.ndarray:
+    """Peak offsets (deg) of the likelihood along each axis for the image of pose phi_deg."""
+    robot = "" if robot_home else "robot: {p_WR: [4.0, 4.0, 0.5]}\n"
+    scenario = load_scenario(scenario_text=f"""
+simulation: {{renderer: {renderer}}}
+camera_timing: {{noise_std: 0.0}}
+trolley: {{initial_angles_deg: {list(phi_deg)}}}
+{robot}""")
+    world = build_world(scenario)
+    context = world.diagram.CreateDefaultContext()
+    world.set_initial_conditions(context, scenario)
+    greys = []
+    for config in scenario.cameras:
+        sensor = world.diagram.GetSubsystemByName(config.name)
+        rgba = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context)).data
+        greys.append(cv2.cvtColor(np.ascontiguousarray(rgba), cv2.COLOR_RGBA2GRAY))
+    model = ObservationModel(world.geometry.segments_B, scenario.trolley.p_WP,
+                             [world.cameras[c.name] for c in scenario.cameras],
+                             scenario.estimator.observation)
+    images = model.prepare(greys)
+    d = np.linspace(-HALF_RANGE_DEG, HALF_RANGE_DEG, SAMPLES)
+    out = []
+    for axis in range(3):
+        phi = np.tile(np.radians(phi_deg), (SAMPLES, 1))
+        phi[:, axis] += np.radians(d)
+        ll = model.log_likelihood(phi, images)
+        best = int(np.argmax(ll))
+        near = slice(max(best - 6, 0), best + 7)
+        a, b, _ = np.polyfit(d[near], ll[near], 2)
+        out.append(-b / (2 * a))
+    return np.array(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--renderers", nargs="+", choices=RENDERERS, default=list(RENDERERS))
+    parser.add_argument("--robot-home", action="store_true",
+                        help="leave the robot at home (it occludes part of the trolley)")
+    args = parser.parse_args()
+    print(f"likelihood peak - true angle (deg), phi_x phi_y phi_z; robot "
+          f"{'at home' if args.robot_home else 'far away'}")
+    for phi in POSES_DEG:
+        for renderer in args.renderers:
+            offsets = peaks(renderer, phi, args.robot_home)
+            print(f"pose {phi} {renderer:>6}: " + " ".join(f"{x:+.4f}" for x in offsets))
+
+
+if __name__ == "__main__":
+    main()
