@@ -458,25 +458,30 @@ def inset_polygons(P: np.ndarray, d: float | np.ndarray) -> tuple[np.ndarray, np
     b = (d - d_p c) / (1 - c^2); when both move by the same d, v = d (n_p + n) / (1 + c)."""
     k = P.shape[1]
     after, before = (np.arange(k) + 1) % k, (np.arange(k) - 1) % k
-    Q = P[:, after]
-    e = Q - P
-    length = np.sqrt(e[..., 0] ** 2 + e[..., 1] ** 2)[..., None]
-    area2 = np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], axis=1)
-    sign = np.where(area2 >= 0, 1.0, -1.0)[:, None, None]
-    d = np.broadcast_to(np.asarray(d, float), P.shape[:2])[..., None]
-    d_prev = d[:, before]
+    x, y = P[..., 0], P[..., 1]
+    ex, ey = x[:, after] - x, y[:, after] - y
+    length = np.hypot(ex, ey)
+    area2 = np.sum(x * y[:, after] - x[:, after] * y, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        n = sign * np.concatenate([-e[..., 1:], e[..., :1]], axis=2) / length
-        n_prev = n[:, before]
-        c = np.sum(n * n_prev, axis=2, keepdims=True)
-        s2 = 1.0 - c * c
-        general = ((d_prev - d * c) * n_prev + (d - d_prev * c) * n) / s2
-        # Nearly parallel edges: the general form is ill-conditioned; their mean inset.
-        moved = P + np.where(s2 > 1e-9, general, 0.5 * (d + d_prev) * (n + n_prev) / (1.0 + c))
-    e_new = moved[:, after] - moved
-    valid = (np.all(np.sum(e_new * e, axis=2) > 0, axis=1) & np.all(length[..., 0] > 1e-9, 1)
-             & np.all(np.isfinite(moved), axis=(1, 2)))
-    return moved, valid
+        inverse = np.where(area2 >= 0, 1.0, -1.0)[:, None] / length
+        nx, ny = -ey * inverse, ex * inverse  # inward unit normals of the edges
+        px, py = nx[:, before], ny[:, before]  # of each vertex's edge before
+        c = nx * px + ny * py
+        if np.isscalar(d):
+            scale = d / (1.0 + c)
+            mx, my = x + scale * (nx + px), y + scale * (ny + py)
+        else:
+            d = np.asarray(d, float)
+            dp = d[:, before]
+            s2 = 1.0 - c * c
+            # Nearly parallel edges: the general form is ill-conditioned; their mean inset.
+            ok = s2 > 1e-9
+            a_ = np.where(ok, (dp - d * c) / s2, 0.5 * (d + dp) / (1.0 + c))
+            b_ = np.where(ok, (d - dp * c) / s2, 0.5 * (d + dp) / (1.0 + c))
+            mx, my = x + a_ * px + b_ * nx, y + a_ * py + b_ * ny
+    valid = (np.all((mx[:, after] - mx) * ex + (my[:, after] - my) * ey > 0, axis=1)
+             & np.all(length > 1e-9, axis=1) & np.all(np.isfinite(mx) & np.isfinite(my), axis=1))
+    return np.stack([mx, my], axis=-1), valid
 
 
 def _fixed(P: np.ndarray) -> np.ndarray:
