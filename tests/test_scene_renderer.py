@@ -142,6 +142,7 @@ def _box_scene(renderer: str):
             camera.label_image_output_port().Eval(context).data[..., 0])
 
 
+@pytest.mark.slow  # renders (a small image, with both renderers)
 def test_raster_camera_draws_colour_depth_and_label_as_vtk_does():
     vtk, raster = _box_scene("vtk"), _box_scene("raster")
     # The front face, 0.2 m at 1.9 m: 50 * 0.2 / 1.9 = 5.26 px wide, centred on the optical
