@@ -63,10 +63,14 @@ outside it (both measured, tests/test_scene_renderer.py). So each body is drawn 
    narrow for that (a bar's side seen edge-on) is point-sampled as it is, or, under a pixel,
    left to the silhouette's colour.
 
-An edge moving by 0.1 px thus changes the grey levels of the pixels it crosses by 10 % of the
-contrast: a bar's silhouette centre follows the projection to a few hundredths of a pixel where
-VTK's point sampling rounds each row to whole pixels (its samples are up to 0.57 px off; on
-average over a bar both agree).
+The growth is not quite constant (measured on 4 px strips at eight sub-pixel phases): 0.62-0.73
+px with the edge's direction, least at 45 deg; and OpenCV fills edges within a few degrees of
+horizontal scan line by scan line, so there the coverage steps with the sub-pixel phase (a
+horizontal strip's centroid up to 0.15 px off, 0.03 px on average) where a slanted one is within
+0.04 px. The station's bars are slanted in both images. An edge moving by 0.1 px thus changes
+the grey levels of the pixels it crosses by about 10 % of the contrast: a bar's silhouette
+centre follows the projection to about a tenth of a pixel where VTK's point sampling rounds each
+row to whole pixels (its samples are up to 0.57 px off; on average over a bar both agree).
 
 **Shading** (Lambert with a headlight, as Drake's VTK default light: one directional light along
 the optical axis +z_C, white, intensity 1). A face of diffuse colour d (the `("phong",
