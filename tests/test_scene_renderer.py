@@ -94,8 +94,10 @@ def test_inset_moves_every_edge_in_by_d():
     assert not ok[0]
 
 
-def _box_scene(renderer: str):
-    """A 0.2 m red box 2 m in front of a 64 x 48 camera (fx = 50), from either renderer."""
+def _box_scene(renderer: str, p_CB: tuple[float, float, float] = (0.0, 0.0, 2.0),
+               size: float = 0.2):
+    """A red cube (`size` m) at p_CB in front of a 64 x 48 camera (fx = 50), from either
+    renderer."""
     from pydrake.geometry import (
         ClippingRange,
         ColorRenderCamera,
@@ -121,7 +123,7 @@ def _box_scene(renderer: str):
     if renderer == "vtk":
         scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
     source = scene_graph.RegisterSource("test")
-    box = GeometryInstance(RigidTransform([0.0, 0.0, 2.0]), Box(0.2, 0.2, 0.2), "box")
+    box = GeometryInstance(RigidTransform(list(p_CB)), Box(size, size, size), "box")
     properties = PerceptionProperties()
     properties.AddProperty("phong", "diffuse", Rgba(1.0, 0.0, 0.0, 1.0))
     properties.AddProperty("label", "id", RenderLabel(7))
@@ -159,6 +161,26 @@ def test_raster_camera_draws_colour_depth_and_label_as_vtk_does():
     np.testing.assert_array_equal(np.isinf(depth_r), np.isinf(depth_v))
     finite = np.isfinite(depth_v)
     np.testing.assert_allclose(depth_r[finite], depth_v[finite], atol=1e-4)
+
+
+@pytest.mark.slow  # renders (a small image, with both renderers)
+def test_a_body_through_the_near_plane_is_clipped_to_it():
+    # A 1 m cube around the optical centre (z from -0.3 to 0.7 m).
+    vtk, raster = _box_scene("vtk", (0.0, 0.0, 0.2), 1.0), _box_scene("raster", (0.0, 0.0, 0.2),
+                                                                      1.0)
+    (_, depth_v, _), (_, depth_r, _) = vtk, raster
+    # Inside a body all its faces face away: the raster culls them and sees through, where VTK
+    # draws the inner walls (module docstring).
+    assert np.all(np.isinf(depth_r)) and np.all(np.isfinite(depth_v))
+    # A cube beside the camera, from z = -0.2 to 0.6 m: the near plane cuts its face towards
+    # the camera (x = 0.1 m), which fills the right of the image.
+    vtk, raster = _box_scene("vtk", (0.5, 0.0, 0.2), 0.8), _box_scene("raster", (0.5, 0.0, 0.2),
+                                                                      0.8)
+    finite_v, finite_r = np.isfinite(vtk[1]), np.isfinite(raster[1])
+    assert finite_r.sum() > 0
+    assert (finite_v & finite_r).sum() / (finite_v | finite_r).sum() > 0.95
+    both = finite_v & finite_r
+    np.testing.assert_allclose(raster[1][both], vtk[1][both], rtol=1e-3, atol=1e-3)
 
 
 def test_an_unknown_renderer_names_the_key():

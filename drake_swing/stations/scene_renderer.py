@@ -41,11 +41,13 @@ of a convex body is the union of its front faces and the convex hull of its proj
 (for a box, of its 8 corners; for a cylinder, of its two end circles' ellipses).
 
 **Visibility.** A face with outward normal n_C through c_C is a front face when n_C . c_C < 0
-(it faces the optical centre); the others are culled. Convex bodies are painted far to near by
-the distance of their centres from the optical centre (the painter's algorithm); a convex body's
-front faces never overlap. The order is exact for bodies that are apart in depth; where two
-bodies interpenetrate (a UR5 link's end inside its joint cylinder) or interleave in depth, the
-pixels where they overlap can take the wrong body's colour.
+(it faces the optical centre); the others are culled (so a camera inside a body sees through
+it, where VTK draws its inner walls; no camera of the station is inside anything). Convex
+bodies are painted far to near by the distance of their centres from the optical centre (the
+painter's algorithm); a convex body's front faces never overlap. The order is exact for bodies
+that are apart in depth; where two bodies interpenetrate (a UR5 link's end inside its joint
+cylinder) or interleave in depth, the pixels where they overlap can take the wrong body's
+colour.
 
 **Sub-pixel edges: area coverage of the outline.** Vertices go to cv2 in 1/2^SHIFT px fixed
 point. OpenCV's anti-aliased fill gives the pixels an edge crosses a linear coverage ramp, but
