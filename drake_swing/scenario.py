@@ -25,6 +25,7 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
+from drake_swing.estimation.dynamics import MODELS
 from drake_swing.systems.camera_source import FAULT_KINDS, CameraFaultConfig, CameraTimingConfig
 from drake_swing.systems.cartesian_filter import CartesianFilterConfig
 from drake_swing.systems.estimate_monitor import SafetyConfig
@@ -376,6 +377,15 @@ def _validate_estimator(e: EstimatorConfig) -> None:
     _check(10 <= e.num_particles <= 100000, k + "num_particles", e.num_particles,
            "must be in [10, 100000]")
     _check(e.score in ("marginal", "path"), k + "score", e.score, "must be 'marginal' or 'path'")
+    _check(e.model in MODELS, k + "model", e.model, f"must be one of {', '.join(MODELS)}")
+    _check(all(_finite(v) for v in (e.load_fraction_min, e.load_fraction_initial,
+                                    e.load_fraction_max))
+           and 0 < e.load_fraction_min <= e.load_fraction_initial <= e.load_fraction_max < 1,
+           k + "load_fraction_min/initial/max",
+           [e.load_fraction_min, e.load_fraction_initial, e.load_fraction_max],
+           "need 0 < load_fraction_min <= load_fraction_initial <= load_fraction_max < 1")
+    _check(_finite(e.load_fraction_gain) and e.load_fraction_gain >= 0,
+           k + "load_fraction_gain", e.load_fraction_gain, "must be >= 0 (0 fixes it)")
     _check(0 <= e.resample_threshold <= 1, k + "resample_threshold", e.resample_threshold,
            "must be in [0, 1]")
     _check(1 <= e.rk4_substeps <= 100, k + "rk4_substeps", e.rk4_substeps, "must be in [1, 100]")

@@ -4,17 +4,41 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_swing.estimation import pendulum
+from drake_swing.estimation import pendulum, rigid_pendulum
+from drake_swing.estimation.dynamics import default_trolley
 from drake_swing.math.euler import rotation_xyz
 from drake_swing.systems.predictor import Predictor
 
-THETA = np.array([0.02, -0.01, 0.8])
-X0 = np.array([0.05, -0.03, 0.01, 0.1, 0.05, 0.0])
+# The estimator's theta port: theta4 = 1 is the point mass, (0, 1) the rigid body's load fraction.
+PORTS = {"point_mass": np.array([0.02, -0.01, 0.8, 1.0]),
+         "rigid_body": np.array([0.02, -0.01, 0.6, 0.3])}
+X0 = np.array([0.05, -0.03, 0.01, 0.1, 0.05, 0.2])
 P_WP = np.array([0.0, 0.55, 1.65])
+THETA = PORTS["point_mass"]  # each test runs with both (the `model` fixture)
+
+
+@pytest.fixture(params=sorted(PORTS), autouse=True)
+def model(request, monkeypatch):
+    monkeypatch.setitem(globals(), "THETA", PORTS[request.param])
+    return request.param
 
 
 def _exact(x, dt):
-    return pendulum.step(x, THETA, dt, substeps=max(1, int(np.ceil(dt / 1e-4))))
+    n = max(1, int(np.ceil(dt / 1e-4)))
+    if THETA[3] == 1.0:
+        return pendulum.step(x, THETA[:3], dt, substeps=n)
+    t = default_trolley()
+    P = rigid_pendulum.parameter_duals(THETA, t.mass, t.p_BCm, t.I_BP)
+    return rigid_pendulum.step(x, P, dt, substeps=n)
+
+
+def test_the_models_differ_in_yaw():
+    # Guards the parametrisation: a rigid body's yaw is driven by the swing, a point mass's not.
+    x = pendulum.step(X0, PORTS["point_mass"][:3], 0.5)
+    assert x[5] == X0[5]
+    t = default_trolley()
+    P = rigid_pendulum.parameter_duals(PORTS["rigid_body"], t.mass, t.p_BCm, t.I_BP)
+    assert abs(rigid_pendulum.step(X0, P, 0.5)[5] - X0[5]) > 1e-4
 
 
 def _simulator(lookahead):

@@ -5,13 +5,14 @@ import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_swing.control.trajectory import LoadingProgram
-from drake_swing.estimation import pendulum
 from drake_swing.math.euler import rotation_xyz
 from drake_swing.math.trolley import load_geometry
+from drake_swing.systems.predictor import integrate
 from drake_swing.systems.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
 
 P_WP = np.array([0.0, 0.55, 1.65])
-THETA = np.array([0.0, 0.0, 0.9])
+THETA = np.array([0.0, 0.0, 0.9, 1.0])  # the estimator's theta port: the point mass
+THETA_RIGID = np.array([0.0, 0.05, 0.65, 0.2])  # a rigid body with a 20 % load
 LOOKAHEAD = 0.04
 X_WE_HOME = RigidTransform(RotationMatrix(np.column_stack([[1, 0, 0], [0, 0, -1], [0, 1, 0]])),
                            [0.0, 0.3, 1.1])
@@ -23,11 +24,11 @@ def _setup():
     return ProgramSetup(LoadingProgram(4.0, 2.0, 1.0), 1.0, T1, T2, 10.0, X_WE_HOME, P_WP)
 
 
-def _dut(x):
+def _dut(x, theta=THETA):
     dut = TrajectorySource(_setup(), 0.008, LOOKAHEAD)
     context = dut.CreateDefaultContext()
     dut.GetInputPort("x_predicted").FixValue(context, x)
-    dut.GetInputPort("theta").FixValue(context, THETA)
+    dut.GetInputPort("theta").FixValue(context, theta)
     return dut, context
 
 
@@ -84,11 +85,12 @@ def test_desired_pose_is_the_predicted_trolley_pose_times_the_program():
     np.testing.assert_allclose(X.translation(), (X_WB @ setup.T2).translation(), atol=1e-12)
 
 
-def test_feed_forward_matches_the_motion_of_the_reference():
-    # A swinging trolley: the feed-forward equals differences of the reference along the
-    # model's own motion, evaluated by integrating the pendulum.
-    x = np.array([0.03, -0.02, 0.0, 0.15, 0.1, 0.0])
-    dut, context = _dut(x)
+@pytest.mark.parametrize("theta", [THETA, THETA_RIGID], ids=["point_mass", "rigid_body"])
+def test_feed_forward_matches_the_motion_of_the_reference(theta):
+    # A swinging, turning trolley: the feed-forward equals differences of the reference along
+    # the model's own motion (the one the theta port selects), evaluated by integrating it.
+    x = np.array([0.03, -0.02, 0.1, 0.15, 0.1, 0.2])
+    dut, context = _dut(x, theta)
     _start(dut, context, 1.0)
     t, h = 5.3, 1e-4
     context.SetTime(t)
@@ -96,8 +98,8 @@ def test_feed_forward_matches_the_motion_of_the_reference():
     A = dut.GetOutputPort("A_WE_desired").Eval(context).copy()
     positions = []
     for tau in (-h, 0.0, h):
-        xt = pendulum.step(x, THETA, abs(tau), 8) if tau > 0 else (
-            pendulum.step(x * [1, 1, 1, -1, -1, -1], THETA, h, 8) * [1, 1, 1, -1, -1, -1]
+        xt = integrate(x, theta, abs(tau)) if tau > 0 else (
+            integrate(x * [1, 1, 1, -1, -1, -1], theta, h) * [1, 1, 1, -1, -1, -1]
             if tau < 0 else x)
         dut.GetInputPort("x_predicted").FixValue(context, xt)
         context.SetTime(t + tau)

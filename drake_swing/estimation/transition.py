@@ -25,6 +25,10 @@ with Xi = Q^{-1} over all six components:
 
 The scenario gives the rate noise as sigma_a, the rate std over one nominal frame T0 = 1/35 s,
 so q_a = sigma_a^2 / T0.
+
+F_d is the paper's point mass by default, or any model of drake_swing.estimation.dynamics
+(`dynamics`, e.g. the rigid body); the noise model is the same for both, with p = the model's
+number of parameters in eq. 19.
 """
 
 from dataclasses import dataclass
@@ -32,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_swing.estimation import pendulum
+from drake_swing.estimation.dynamics import TrolleyDynamics
 
 
 def cwna_covariance(q: np.ndarray, dt: float) -> np.ndarray:
@@ -55,20 +60,24 @@ class PendulumTransition:
     dt: float
     q: np.ndarray  # (3,) rad^2 / s^3
     substeps: int = 4
+    dynamics: TrolleyDynamics | None = None  # None: the paper's point mass (pendulum)
 
     def noise_cholesky(self) -> np.ndarray:
         return np.linalg.cholesky(cwna_covariance(self.q, self.dt))
 
     def transition_mean(self, x_prev: np.ndarray, theta: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray]:
-        """F_d(x_prev, theta) (M, 6) and dF_d/dtheta (M, 6, 3)."""
+        """F_d(x_prev, theta) (M, 6) and dF_d/dtheta (M, 6, p)."""
         x_prev = np.asarray(x_prev, dtype=float)
-        return pendulum.step_with_sensitivity(x_prev, np.zeros(x_prev.shape + (3,)), theta,
-                                              self.dt, self.substeps)
+        S0 = np.zeros(x_prev.shape + (np.size(theta),))
+        if self.dynamics is None:
+            return pendulum.step_with_sensitivity(x_prev, S0, theta, self.dt, self.substeps)
+        return self.dynamics.step_with_sensitivity(x_prev, S0, theta, self.dt, self.substeps)
 
     def propagate(self, x_prev: np.ndarray, theta: np.ndarray, rng: np.random.Generator
                   ) -> np.ndarray:
-        mean = pendulum.step(x_prev, theta, self.dt, self.substeps)
+        mean = (pendulum.step(x_prev, theta, self.dt, self.substeps) if self.dynamics is None
+                else self.dynamics.step(x_prev, theta, self.dt, self.substeps))
         return mean + rng.standard_normal(mean.shape) @ self.noise_cholesky().T
 
     def _residuals(self, x: np.ndarray, x_prev: np.ndarray, theta: np.ndarray):
@@ -84,7 +93,7 @@ class PendulumTransition:
 
     def grad_log_transition(self, x: np.ndarray, x_prev: np.ndarray, theta: np.ndarray
                             ) -> np.ndarray:
-        """eq. 19 for every pair, (N, M, 3)."""
+        """eq. 19 for every pair, (N, M, p)."""
         r, dmean = self._residuals(x, x_prev, theta)
         Q_inv = np.linalg.inv(cwna_covariance(self.q, self.dt))
         return np.einsum("nma,ab,mbp->nmp", r, Q_inv, dmean)

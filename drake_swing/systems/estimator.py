@@ -31,10 +31,12 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from drake_swing.estimation import pendulum, score_kernels, smc
+from drake_swing.estimation import score_kernels, smc
+from drake_swing.estimation.dynamics import PORT_SIZE, TrolleyDynamics, default_trolley
 from drake_swing.estimation.observation import ObservationConfig, ObservationModel
 from drake_swing.estimation.transition import PendulumTransition, TrolleyModel
 from drake_swing.math.pinhole import PinholeCamera
+from drake_swing.math.trolley import MassProperties
 from drake_swing.systems.camera_source import CameraFrame
 from drake_swing.systems.context_value import ContextValue
 
@@ -60,6 +62,10 @@ class EstimatorConfig:
     """The particle-filter state and parameter estimator (module docstring); product defaults."""
 
     num_particles: int = 1000
+    # The trolley model (drake_swing.estimation.dynamics): "point_mass" (the paper's eq. 13,
+    # theta = CoM offsets and equivalent length) or "rigid_body" (the trolley's own inertia plus
+    # an unknown load, theta4 = the load's mass fraction; drake_swing.estimation.rigid_pendulum).
+    model: str = "point_mass"
     score: str = "marginal"  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
     rk4_substeps: int = 4  # per frame, for F_d and its sensitivity
@@ -76,6 +82,13 @@ class EstimatorConfig:
     # identifiable and would drift (paper 5.3), slowing theta1, theta2.
     theta_min: list[float] = field(default_factory=lambda: [-20.0, -20.0, 0.3])  # deg, deg, m
     theta_max: list[float] = field(default_factory=lambda: [20.0, 20.0, 1.3])
+    # rigid_body only: theta4, the load's share of the total mass, its start, bounds, gain (eq. 7).
+    # Bounded away from 0: a centre of mass off the empty trolley's needs a load, and a small one
+    # far away (rigid_pendulum R2); 0.8 is 11 kg on the 2.8 kg trolley.
+    load_fraction_initial: float = 0.1
+    load_fraction_min: float = 0.01
+    load_fraction_max: float = 0.8
+    load_fraction_gain: float = 1.0e-2
     cutoff_s: float = 10.0  # theta is frozen for frames acquired after this time (eq. 7)
     observation: ObservationConfig = field(default_factory=ObservationConfig)  # eq. 29
     camera_file: str = ""  # calibration from `drake-swing calibrate` ("": the ideal cameras)
@@ -91,12 +104,22 @@ class EstimatorSetup:
     config: EstimatorConfig
     observation: ObservationModel
     random_seed: int
+    dynamics: TrolleyDynamics
 
     @staticmethod
     def create(config: EstimatorConfig, segments_B: np.ndarray, p_WP: np.ndarray,
-               cameras: list[PinholeCamera], random_seed: int) -> "EstimatorSetup":
+               cameras: list[PinholeCamera], random_seed: int,
+               trolley: MassProperties | None = None) -> "EstimatorSetup":
+        """`trolley`: the empty trolley's mass properties (rigid_body; default: the station's)."""
+        dynamics = TrolleyDynamics(config.model, default_trolley() if trolley is None
+                                   else trolley)
         return EstimatorSetup(config, ObservationModel(segments_B, p_WP, cameras,
-                                                       config.observation), random_seed)
+                                                       config.observation), random_seed,
+                              dynamics)
+
+    @property
+    def rigid(self) -> bool:
+        return self.dynamics.model == "rigid_body"
 
     @property
     def q(self) -> np.ndarray:
@@ -108,24 +131,35 @@ class EstimatorSetup:
     def theta_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         c = self.config
         to_si = np.array([np.pi / 180, np.pi / 180, 1.0])
-        return np.asarray(c.theta_min) * to_si, np.asarray(c.theta_max) * to_si
+        lower, upper = np.asarray(c.theta_min) * to_si, np.asarray(c.theta_max) * to_si
+        if self.rigid:
+            return np.r_[lower, c.load_fraction_min], np.r_[upper, c.load_fraction_max]
+        return lower, upper
 
     @property
     def theta_initial(self) -> np.ndarray:
         c = self.config.theta_initial
-        return np.array([np.radians(c[0]), np.radians(c[1]), c[2]])
+        theta = np.array([np.radians(c[0]), np.radians(c[1]), c[2]])
+        return np.r_[theta, self.config.load_fraction_initial] if self.rigid else theta
+
+    @property
+    def gain(self) -> np.ndarray:
+        """diag Gamma of eq. 7 for the model's theta."""
+        g = np.asarray(self.config.gain, dtype=float)
+        return np.r_[g, self.config.load_fraction_gain] if self.rigid else g
 
     def rng(self, k: int) -> np.random.Generator:
         return np.random.default_rng([self.random_seed, _STREAM, k])
 
     def model(self, dt: float) -> TrolleyModel:
-        return TrolleyModel(PendulumTransition(dt, self.q, self.config.rk4_substeps),
+        return TrolleyModel(PendulumTransition(dt, self.q, self.config.rk4_substeps,
+                                               self.dynamics),
                             lambda x, images: self.observation.log_likelihood(x[:, :3], images))
 
     @functools.cached_property
     def ascent(self) -> smc.OnlineGradient:
         lower, upper = self.theta_bounds
-        return smc.OnlineGradient(np.diag(self.config.gain), lower=lower, upper=upper,
+        return smc.OnlineGradient(np.diag(self.gain), lower=lower, upper=upper,
                                   decay=self.config.gain_decay)
 
 
@@ -264,12 +298,13 @@ class ParticleFilterEstimator(LeafSystem):
         - camera_health
 
     ``camera_frame`` is the latest ``CameraFrame`` (or None), polled every ``poll_period_s``.
-    ``x_hat`` (6) is the posterior mean (eq. 31), ``theta`` (3) = (theta1 rad, theta2 rad,
-    theta3 m), ``t_hat`` (1) the acquisition time of the frame used (NaN before the first),
-    ``ess`` (1), ``spread`` (6) the posterior standard deviations, ``stats`` (3) = [frames
-    processed, frames skipped, last step's wall-clock time in ms], ``camera_health`` (3 C for C
-    cameras) = [each camera's score of x_hat (NaN: no image), each camera's repeated images,
-    each camera's disagreement with x_hat in e-folds].
+    ``x_hat`` (6) is the posterior mean (eq. 31), ``theta`` (4) = (theta1 rad, theta2 rad,
+    theta3 m, theta4), theta4 the rigid body's load fraction or 1 for the point mass
+    (drake_swing.estimation.dynamics), ``t_hat`` (1) the acquisition time of the frame used
+    (NaN before the first), ``ess`` (1), ``spread`` (6) the posterior standard deviations,
+    ``stats`` (3) = [frames processed, frames skipped, last step's wall-clock time in ms],
+    ``camera_health`` (3 C for C cameras) = [each camera's score of x_hat (NaN: no image),
+    each camera's repeated images, each camera's disagreement with x_hat in e-folds].
     """
 
     def __init__(self, setup: EstimatorSetup, poll_period_s: float) -> None:
@@ -278,7 +313,7 @@ class ParticleFilterEstimator(LeafSystem):
         self._cameras = len(setup.observation.cameras)
         # Compile (or load from numba's cache) every kernel now, not on the first live frame.
         setup.observation.warm_up()
-        pendulum.warm_up()
+        setup.dynamics.warm_up()
         score_kernels.warm_up()
         self.DeclareAbstractInputPort("camera_frame", AbstractValue.Make(None))
         self._state = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
@@ -286,7 +321,7 @@ class ParticleFilterEstimator(LeafSystem):
         ticket = {self.abstract_state_ticket(self._state)}
         for name, size, fn in (
                 ("x_hat", 6, lambda s: s.x_hat),
-                ("theta", 3, self._theta),
+                ("theta", PORT_SIZE, self._theta),
                 ("t_hat", 1, lambda s: [s.t_frame]),
                 ("ess", 1, lambda s: [s.ess]),
                 ("spread", 6, lambda s: s.spread),
@@ -301,7 +336,8 @@ class ParticleFilterEstimator(LeafSystem):
         return np.r_[s.camera_score, s.camera_repeats, s.camera_disagreement]
 
     def _theta(self, s: EstimatorState) -> np.ndarray:
-        return self._setup.theta_initial if s.filter is None else s.filter.theta
+        theta = self._setup.theta_initial if s.filter is None else s.filter.theta
+        return self._setup.dynamics.port_theta(theta)
 
     def _out(self, fn):
         def calc(context: Context, output: BasicVector) -> None:

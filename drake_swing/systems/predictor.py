@@ -24,17 +24,33 @@ from pydrake.systems.framework import (
     State,
 )
 
-from drake_swing.estimation import pendulum
+from drake_swing.estimation.dynamics import PORT_SIZE, default_trolley, from_port
 from drake_swing.math.euler import rotation_xyz
+from drake_swing.math.trolley import MassProperties
 
 _MAX_SUBSTEP_S = 0.004  # RK4 substep for catch-up and look-ahead (error < 1e-9 rad)
 
 
-def integrate(x: np.ndarray, theta: np.ndarray, dt: float) -> np.ndarray:
-    """x_hat(t_k + dt) from x_hat(t_k) by eq. 32 (RK4); dt may be 0."""
+def integrate(x: np.ndarray, theta: np.ndarray, dt: float,
+              trolley: MassProperties | None = None) -> np.ndarray:
+    """x_hat(t_k + dt) from x_hat(t_k) by eq. 32 (RK4); dt may be 0.
+
+    theta is the estimator's ``theta`` port value, which also selects the model (point mass or
+    rigid body, drake_swing.estimation.dynamics); `trolley` the empty trolley's mass properties
+    (default: the station's).
+    """
     if dt <= 0.0:
         return np.array(x, dtype=float)
-    return pendulum.step(x, theta, dt, substeps=max(1, int(np.ceil(dt / _MAX_SUBSTEP_S))))
+    dynamics, own = from_port(theta, default_trolley() if trolley is None else trolley)
+    return dynamics.step(np.asarray(x, dtype=float), own, dt,
+                         max(1, int(np.ceil(dt / _MAX_SUBSTEP_S))))
+
+
+def derivatives(x: np.ndarray, theta: np.ndarray, trolley: MassProperties | None = None
+                ) -> np.ndarray:
+    """F(x, theta) (eq. 17) of the model the ``theta`` port value selects (see `integrate`)."""
+    dynamics, own = from_port(theta, default_trolley() if trolley is None else trolley)
+    return dynamics.derivatives(np.asarray(x, dtype=float), own)
 
 
 class Predictor(LeafSystem):
@@ -53,26 +69,30 @@ class Predictor(LeafSystem):
         - valid
         - x_now
 
-    ``x_hat`` (6) and ``theta`` (3) are the latest estimate and parameters, ``t_hat`` (1) the
+    ``x_hat`` (6) and ``theta`` (4) are the latest estimate and parameters (the estimator's
+    port, which selects the model: drake_swing.estimation.dynamics), ``t_hat`` (1) the
     acquisition time of the frame behind them (NaN before the first). ``x_predicted`` (6) is the
     state at t + lookahead, ``X_WB`` the trolley pose there (origin at the pivot p_WP),
     ``valid`` (1) is 1 once an estimate has arrived, ``x_now`` (6) the state at t itself.
     """
 
     def __init__(self, p_WP: np.ndarray, lookahead_s: float, check_period_s: float,
-                 x_initial: np.ndarray | None = None) -> None:
+                 x_initial: np.ndarray | None = None,
+                 trolley: MassProperties | None = None) -> None:
+        """`trolley`: the empty trolley's mass properties (default: the station's)."""
         super().__init__()
+        self._trolley = default_trolley() if trolley is None else trolley
         if lookahead_s < 0:
             raise ValueError(f"Predictor: lookahead_s = {lookahead_s} must be >= 0")
         self._p_WP = np.asarray(p_WP, dtype=float)
         self._lookahead = float(lookahead_s)
         self.DeclareVectorInputPort("x_hat", 6)
-        self.DeclareVectorInputPort("theta", 3)
+        self.DeclareVectorInputPort("theta", PORT_SIZE)
         self.DeclareVectorInputPort("t_hat", 1)
         x0 = np.zeros(6) if x_initial is None else np.asarray(x_initial, float)
         self.DeclareContinuousState(BasicVector(x0))
-        # [theta (3), t_hat of the estimate in use (NaN: none yet)].
-        self._info = self.DeclareDiscreteState(np.r_[np.nan, np.nan, np.nan, np.nan])
+        # [theta (PORT_SIZE), t_hat of the estimate in use (NaN: none yet)].
+        self._info = self.DeclareDiscreteState(np.full(PORT_SIZE + 1, np.nan))
         self.DeclarePeriodicUnrestrictedUpdateEvent(check_period_s, 0.0, self._take_estimate)
         deps = {self.xc_ticket(), self.xd_ticket(), self.time_ticket()}
         self.DeclareVectorOutputPort("x_predicted", 6, self._calc_x, prerequisites_of_calc=deps)
@@ -85,29 +105,28 @@ class Predictor(LeafSystem):
 
     def _theta(self, context: Context) -> np.ndarray | None:
         info = context.get_discrete_state(self._info).value()
-        return None if np.isnan(info[3]) else info[:3]
+        return None if np.isnan(info[PORT_SIZE]) else info[:PORT_SIZE]
 
     def _take_estimate(self, context: Context, state: State) -> None:
         t_hat = float(self.get_input_port(2).Eval(context)[0])
         info = context.get_discrete_state(self._info).value()
-        if np.isnan(t_hat) or (not np.isnan(info[3]) and t_hat <= info[3]):
+        if np.isnan(t_hat) or (not np.isnan(info[PORT_SIZE]) and t_hat <= info[PORT_SIZE]):
             return
         theta = np.array(self.get_input_port(1).Eval(context))
         x_now = integrate(self.get_input_port(0).Eval(context), theta,
-                          context.get_time() - t_hat)
+                          context.get_time() - t_hat, self._trolley)
         state.get_mutable_continuous_state().SetFromVector(x_now)
         state.get_mutable_discrete_state(self._info).set_value(np.r_[theta, t_hat])
 
-    def DoCalcTimeDerivatives(self, context: Context, derivatives: ContinuousState) -> None:
+    def DoCalcTimeDerivatives(self, context: Context, xdot: ContinuousState) -> None:
         theta = self._theta(context)
         x = context.get_continuous_state_vector().CopyToVector()
-        derivatives.SetFromVector(np.zeros(6) if theta is None
-                                  else pendulum.derivatives(x, theta))
+        xdot.SetFromVector(np.zeros(6) if theta is None else derivatives(x, theta, self._trolley))
 
     def _predicted(self, context: Context) -> np.ndarray:
         x = context.get_continuous_state_vector().CopyToVector()
         theta = self._theta(context)
-        return x if theta is None else integrate(x, theta, self._lookahead)
+        return x if theta is None else integrate(x, theta, self._lookahead, self._trolley)
 
     def _calc_x(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._predicted(context))

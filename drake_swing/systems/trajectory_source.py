@@ -42,11 +42,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
 from drake_swing.control.trajectory import LoadingProgram, beta, interpolate
-from drake_swing.estimation import pendulum
+from drake_swing.estimation.dynamics import PORT_SIZE
 from drake_swing.math.euler import rotation_xyz
 from drake_swing.math.so3 import so3_exp, so3_log
-from drake_swing.math.trolley import Bar
+from drake_swing.math.trolley import Bar, MassProperties
 from drake_swing.systems.context_value import ContextValue
+from drake_swing.systems.predictor import derivatives
 
 _H = 0.002  # s, the central-difference step of the feed-forward
 
@@ -131,20 +132,23 @@ class TrajectorySource(LeafSystem):
         - program
         - status
 
-    ``x_predicted`` (6) and ``theta`` (3) come from the predictor and the estimator, ``health``
+    ``x_predicted`` (6) and ``theta`` (4) come from the predictor and the estimator, ``health``
     (8) from the EstimateMonitor (only its first entry, healthy, is read; unconnected: healthy).
     ``V_WE_desired`` = [omega, v] and ``A_WE_desired`` = [alpha, a] (6) are in W. ``program``
     (3) = [step (1-4, 5 after the program), s of eq. 36, 1 while in step 4]. ``status`` (3) =
     [mode (1 wait, 2 track, 3 retreat, 4 aborted at home), tracking start t0, abort time].
     """
 
-    def __init__(self, setup: ProgramSetup, period_s: float, lookahead_s: float) -> None:
+    def __init__(self, setup: ProgramSetup, period_s: float, lookahead_s: float,
+                 trolley: MassProperties | None = None) -> None:
+        """`trolley`: the empty trolley's mass properties (default: the station's)."""
         super().__init__()
+        self._trolley = trolley
         self._setup = setup
         self._lookahead = lookahead_s
         self._period = period_s
         self.DeclareVectorInputPort("x_predicted", 6)
-        self.DeclareVectorInputPort("theta", 3)
+        self.DeclareVectorInputPort("theta", PORT_SIZE)
         self.DeclareVectorInputPort("health", 8)
         self._state = self.DeclareAbstractState(AbstractValue.Make(ProgramState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
@@ -169,7 +173,7 @@ class TrajectorySource(LeafSystem):
     def _X_WB(self, context: Context, tau: float) -> RigidTransform:
         x = self.get_input_port(0).Eval(context)
         theta = self.get_input_port(1).Eval(context)
-        phi_ddot = pendulum.derivatives(x, theta)[3:]
+        phi_ddot = derivatives(x, theta, self._trolley)[3:]
         phi = x[:3] + tau * x[3:] + 0.5 * tau * tau * phi_ddot
         return RigidTransform(RotationMatrix(rotation_xyz(phi)), self._setup.p_WP)
 
