@@ -100,14 +100,19 @@ def test_every_frame_is_processed_once(moving):
     assert 20.0 * 35 * 0.95 < len(moving["t"]) <= 20.0 * 35 + 2
 
 
-def _synthetic():
-    scenario = load_scenario(scenario_text="estimator: {num_particles: 200, init_rounds: 0}")
+MODELS = ("point_mass", "rigid_body")
+
+
+def _synthetic(model="point_mass"):
+    scenario = load_scenario(scenario_text=f"estimator: {{num_particles: 200, init_rounds: 0, "
+                                           f"model: {model}}}")
     world = build_world(scenario)
     return scenario, _setup(scenario, world)
 
 
-def test_a_frame_without_images_only_propagates():
-    scenario, setup = _synthetic()
+@pytest.mark.parametrize("model", MODELS)
+def test_a_frame_without_images_only_propagates(model):
+    scenario, setup = _synthetic(model)
     empty = CameraFrame(0, 0.0, 0.01, ("camera_left", "camera_right"), (None, None))
     state = estimator_step(setup, EstimatorState(), empty)
     spread0 = state.spread.copy()
@@ -127,10 +132,15 @@ def test_frames_out_of_order_and_gaps():
         estimator_step(setup, state, dataclasses.replace(empty, seq=4, t_acquired=0.1))
 
 
-def test_outputs_before_the_first_frame():
-    scenario, setup = _synthetic()
+@pytest.mark.parametrize("model", MODELS)
+def test_outputs_before_the_first_frame(model):
+    scenario, setup = _synthetic(model)
     dut = ParticleFilterEstimator(setup, 0.001)
     context = dut.CreateDefaultContext()
     dut.get_input_port(0).FixValue(context, None)
     assert np.isnan(dut.GetOutputPort("t_hat").Eval(context)[0])
-    np.testing.assert_allclose(dut.GetOutputPort("theta").Eval(context), setup.theta_initial)
+    # The port carries four numbers for both models; theta4 = 1 is the point mass.
+    theta = dut.GetOutputPort("theta").Eval(context)
+    np.testing.assert_allclose(theta[:3], setup.theta_initial[:3])
+    assert (theta[3] == 1.0) == (model == "point_mass")
+    assert setup.theta_initial.size == (3 if model == "point_mass" else 4)
