@@ -8,7 +8,8 @@ below 1/35 s). The load average and numba's thread count are printed first: the 
 step (eq. 10, eq. 29, RK4) run on numba's thread pool. `--parts` adds, per N, the median time of
 each part of a full-score step (timers around the calls) and the mean eq. 10 window (the share
 of the ancestors each row evaluates, drake_swing.estimation.score_kernels). Run:
-`.venv/bin/python benchmarks/bench_estimator.py [--frames 120] [--n 1000 6000] [--parts]`.
+`.venv/bin/python benchmarks/bench_estimator.py [--frames 120] [--n 1000 6000] [--parts]
+[--model point_mass|rigid_body]` (`estimator.model`, drake_swing.estimation.dynamics).
 """
 
 import argparse
@@ -53,8 +54,11 @@ def render_frames(count: int):
     return scenario, world, frames
 
 
+MODEL = "point_mass"  # --model
+
+
 def time_estimator(scenario, world, frames, n: int, score: str) -> np.ndarray:
-    config = dataclasses.replace(scenario.estimator, num_particles=n, score=score)
+    config = dataclasses.replace(scenario.estimator, num_particles=n, score=score, model=MODEL)
     setup = EstimatorSetup.create(config, world.geometry.segments_B, scenario.trolley.p_WP,
                                   [world.cameras[c.name] for c in scenario.cameras],
                                   scenario.random_seed)
@@ -107,13 +111,17 @@ def main() -> None:
                         default=[250, 500, 1000, 2000, 4000, 6000, 8000, 12000, 16000])
     parser.add_argument("--parts", action="store_true",
                         help="also time the parts of a full-score step")
+    parser.add_argument("--model", choices=("point_mass", "rigid_body"), default="point_mass",
+                        help="the estimator's trolley model (estimator.model)")
     args = parser.parse_args()
+    global MODEL
+    MODEL = args.model
     scenario, world, frames = render_frames(args.frames)
     # Compile every kernel before timing.
     time_estimator(scenario, world, frames[:3], 64, "marginal")
     time_estimator(scenario, world, frames[:3], 64, "path")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores, "
-          f"{numba.get_num_threads()} numba threads")
+          f"{numba.get_num_threads()} numba threads, model {MODEL}")
     print(f"{'N':>6} | {'O(N^2) median':>13} {'p90':>7} {'35 Hz':>5} | "
           f"{'O(N) median':>11} {'p90':>7} {'35 Hz':>5}   (ms per frame, {len(frames) - 1} frames)")
     breakdown = []

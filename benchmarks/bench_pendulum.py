@@ -1,7 +1,7 @@
 """Per-frame propagation cost of the pendulum model (drake_swing.estimation.pendulum), numpy vs
 numba.
 
-Run: python benchmarks/bench_pendulum.py [--repeats 15] [--no-compile] [--busy-core]
+Run: python benchmarks/bench_pendulum.py [--repeats 15] [--no-compile] [--busy-core] [--rigid]
 
 Prints the median over repeats of the time per call (ms), for one camera frame (dt = 1/35 s):
 
@@ -12,7 +12,10 @@ Prints the median over repeats of the time per call (ms), for one camera frame (
   keeping one core busy (--busy-core), as other jobs do on the target machine;
 * the kernel called directly on preallocated outputs (what the public wrapper's validation
   and allocations cost);
-* compile time of all kernels in a fresh process: cold (empty numba cache) and cached.
+* compile time of all kernels in a fresh process: cold (empty numba cache) and cached;
+* with --rigid, the rigid-body model (drake_swing.estimation.rigid_pendulum): state +
+  sensitivity per frame for 1, 2 and 4 RK4 substeps, serial and parallel kernels, its accuracy
+  against 200 substeps, and the point mass at its 4 substeps for comparison.
 """
 
 import argparse
@@ -26,7 +29,8 @@ import time
 
 import numpy as np
 
-from drake_swing.estimation import pendulum
+from drake_swing.estimation import pendulum, rigid_pendulum
+from drake_swing.estimation.dynamics import default_trolley
 
 FRAME_DT = 1.0 / 35.0
 SUBSTEPS = 4
@@ -184,7 +188,8 @@ def preallocated_row(repeats: int, n: int = 1000) -> None:
 _STARTUP = """
 import time
 t0 = time.perf_counter()
-from drake_swing.estimation import pendulum
+from drake_swing.estimation import pendulum, rigid_pendulum
+from drake_swing.estimation.dynamics import default_trolley
 t1 = time.perf_counter()
 pendulum.warm_up()
 t2 = time.perf_counter()
@@ -208,6 +213,50 @@ def compile_times() -> None:
             print(f"  {label:<20} import {float(out[0]):.2f} s, warm_up {float(out[1]):.2f} s")
 
 
+RIGID_THETA = np.array([0.002, -0.17, 0.617, 0.52])  # 3 kg on the upper right (Figure 7a)
+
+
+def rigid_table(repeats: int) -> None:
+    t = default_trolley()
+    P = rigid_pendulum.parameter_duals(RIGID_THETA, t.mass, t.p_BCm, t.I_BP)
+    x, _ = particles(200, seed=1)
+    x_ref, S_ref = rigid_pendulum.step_with_sensitivity(x, 0.0, P, FRAME_DT, 200)
+    print(f"\nrigid body: one frame, state + sensitivity (6 x 4), ms per call, median of "
+          f"{repeats} ({load_average()})")
+    print(f"{'N':>6} {'substeps':>8} {'serial':>8} {'parallel':>9} {'point mass x4':>14}   "
+          f"max error vs 200 substeps (state rad, sensitivity)")
+    for n in SIZES:
+        xs, S3 = particles(n)
+        S = np.zeros((n, 6, 4))
+        for substeps in (1, 2, 4):
+            def run(xs=xs, S=S, substeps=substeps):
+                return rigid_pendulum.step_with_sensitivity(xs, S, P, FRAME_DT, substeps)
+
+            def serial(run=run):
+                saved = rigid_pendulum.PARALLEL_MIN_PARTICLES
+                rigid_pendulum.PARALLEL_MIN_PARTICLES = None
+                try:
+                    return run()
+                finally:
+                    rigid_pendulum.PARALLEL_MIN_PARTICLES = saved
+
+            def parallel(run=run):
+                saved = rigid_pendulum.PARALLEL_MIN_PARTICLES
+                rigid_pendulum.PARALLEL_MIN_PARTICLES = 0
+                try:
+                    return run()
+                finally:
+                    rigid_pendulum.PARALLEL_MIN_PARTICLES = saved
+
+            def point(xs=xs, S3=S3):
+                return pendulum.step_with_sensitivity(xs, S3, THETA, FRAME_DT, SUBSTEPS)
+
+            ser, par, pm = median_ms([serial, parallel, point], repeats)
+            xe, Se = rigid_pendulum.step_with_sensitivity(x, 0.0, P, FRAME_DT, substeps)
+            print(f"{n:>6} {substeps:>8} {ser:>8.3f} {par:>9.3f} {pm:>14.3f}   "
+                  f"{np.abs(xe - x_ref).max():.1e}, {np.abs(Se - S_ref).max():.1e}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
@@ -215,8 +264,12 @@ def main() -> None:
     parser.add_argument(
         "--busy-core", action="store_true", help="also time serial vs parallel under load"
     )
+    parser.add_argument("--rigid", action="store_true", help="also time the rigid-body model")
     args = parser.parse_args()
     pendulum.warm_up()
+    rigid_pendulum.warm_up()
+    if args.rigid:
+        rigid_table(args.repeats)
     propagation_table(args.repeats)
     parallel_table(args.repeats, busy_core=False)
     if args.busy_core:

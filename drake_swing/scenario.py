@@ -384,11 +384,16 @@ def _validate_estimator(e: EstimatorConfig) -> None:
            k + "load_fraction_min/initial/max",
            [e.load_fraction_min, e.load_fraction_initial, e.load_fraction_max],
            "need 0 < load_fraction_min <= load_fraction_initial <= load_fraction_max < 1")
+    _check(0 < e.information_forgetting <= 1, k + "information_forgetting",
+           e.information_forgetting, "must be in (0, 1] (1: keep every frame)")
+    _check(not e.preconditioned or all(g > 0 for g in e.gain), k + "gain", e.gain,
+           "must be > 0 with estimator.preconditioned (its inverse is the prior information)")
     _check(_finite(e.load_fraction_gain) and e.load_fraction_gain >= 0,
            k + "load_fraction_gain", e.load_fraction_gain, "must be >= 0 (0 fixes it)")
     _check(0 <= e.resample_threshold <= 1, k + "resample_threshold", e.resample_threshold,
            "must be in [0, 1]")
-    _check(1 <= e.rk4_substeps <= 100, k + "rk4_substeps", e.rk4_substeps, "must be in [1, 100]")
+    _check(e.rk4_substeps is None or 1 <= e.rk4_substeps <= 100, k + "rk4_substeps",
+           e.rk4_substeps, "must be in [1, 100] (or null: the model's own)")
     for name in ("rate_noise_deg_s", "prior_angles_std_deg", "prior_rates_std_deg_s",
                  "theta_initial", "gain", "theta_min", "theta_max"):
         _vector(getattr(e, name), k + name, 3)

@@ -53,6 +53,13 @@ class TrolleyDynamics:
             raise ValueError(f"model {self.model!r} is unknown; choose one of {', '.join(MODELS)}")
 
     @property
+    def default_substeps(self) -> int:
+        """RK4 substeps per camera frame (1/35 s): the state within 1e-8 rad of the exact flow
+        (point mass 5e-9 at 4, tests/test_pendulum.py; rigid body 1e-8 at 2,
+        benchmarks/bench_pendulum.py --rigid)."""
+        return 4 if self.model == "point_mass" else 2
+
+    @property
     def num_parameters(self) -> int:
         return 3 if self.model == "point_mass" else rigid_pendulum.NUM_PARAMETERS
 

@@ -214,8 +214,10 @@ class FilterState:
     """Weighted particle set at step k (eq. 5) with the score vectors alpha_k^i (eq. 10).
 
     Fields: particles (N, n); log_weights (N,), normalised so that logsumexp == 0; alpha (N, p);
-    theta (p,), the parameter the *next* step will use; k, the number of observations processed.
-    Build it with `initial_state`; `filter_step` returns a new one and never mutates its input.
+    theta (p,), the parameter the *next* step will use; k, the number of observations processed;
+    information (p, p) or None (zero): the running information of a preconditioned ascent
+    (`OnlineGradient.preconditioned`). Build it with `initial_state`; `filter_step` returns a
+    new one and never mutates its input.
     """
 
     particles: np.ndarray
@@ -223,6 +225,7 @@ class FilterState:
     alpha: np.ndarray
     theta: np.ndarray
     k: int
+    information: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -264,6 +267,16 @@ class OnlineGradient:
     gain: Gamma, (p, p) (eq. 8 has p = 3). stop_after: last step k that updates theta (None:
     never stop). lower / upper: optional (p,) bounds (use +-inf for unbounded components); an
     update leaving them is projected back and reported in `StepInfo.theta_clipped`.
+
+    preconditioned: Gamma_k = (gain^-1 + F_k)^-1 instead, with F_k = forgetting F_{k-1}
+    + dS_k dS_k^T the running outer product of the score increments (the empirical Fisher
+    information of the recent frames, `FilterState.information`). With no information yet this
+    is the plain eq. 7 with Gamma = gain (gain^-1 acts as a prior information); as information
+    accumulates the step becomes a Fisher-scoring (natural-gradient) step, which conditions
+    correlated parameters (a diagonal gain cannot: its step runs along the steep directions of
+    the likelihood and crawls along the flat ones). forgetting in (0, 1]: 1 keeps every frame
+    (a recursive Gauss-Newton with ~1/k steps), below 1 a window of ~1 / (1 - forgetting)
+    frames.
     """
 
     gain: np.ndarray
@@ -271,6 +284,8 @@ class OnlineGradient:
     lower: np.ndarray | None = None
     upper: np.ndarray | None = None
     decay: float = 0.0
+    preconditioned: bool = False
+    forgetting: float = 1.0
 
     def __post_init__(self) -> None:
         gain = np.asarray(self.gain, dtype=np.float64)
@@ -293,6 +308,12 @@ class OnlineGradient:
             raise ValueError(f"OnlineGradient.stop_after must be >= 0, got {self.stop_after}")
         if not np.isfinite(self.decay) or self.decay < 0:
             raise ValueError(f"OnlineGradient.decay must be finite and >= 0, got {self.decay}")
+        if not 0.0 < self.forgetting <= 1.0:
+            raise ValueError(f"OnlineGradient.forgetting must be in (0, 1], got "
+                             f"{self.forgetting}")
+        if self.preconditioned and not np.all(np.linalg.eigvalsh(0.5 * (gain + gain.T)) > 0):
+            raise ValueError("OnlineGradient.gain must be positive definite when preconditioned "
+                             "(its inverse is the prior information)")
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -491,7 +512,8 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
     w = np.exp(logw)
     score = w @ alpha
     score_increment = score - np.exp(state.log_weights) @ state.alpha  # eq. 9, telescopes
-    new_theta, updated, clipped = _ascend(state.theta, score_increment, ascent, k)
+    new_theta, updated, clipped, information = _ascend(state.theta, score_increment, ascent, k,
+                                                       state.information)
     mean = w @ proposal.x  # eqs. 6 and 31
     dx = proposal.x - mean
     info = StepInfo(k=k, ess=proposal.ess, resampled=proposal.resampled,
@@ -499,7 +521,7 @@ def filter_step(state: FilterState, observation: Any, model: StateSpaceModel,
                     log_marginal_increment=log_marginal, score_increment=score_increment,
                     score=score, mean=mean, covariance=(dx * w[:, None]).T @ dx,
                     theta_used=state.theta, theta_updated=updated, theta_clipped=clipped)
-    return FilterState(proposal.x, logw, alpha, new_theta, k), info
+    return FilterState(proposal.x, logw, alpha, new_theta, k, information), info
 
 
 def _check_state(state: FilterState, ascent: OnlineGradient | None) -> None:
@@ -586,18 +608,26 @@ def _score_vectors(state: FilterState, proposal: Proposal, model: StateSpaceMode
 
 
 def _ascend(theta: np.ndarray, score_increment: np.ndarray, ascent: OnlineGradient | None,
-            k: int) -> tuple[np.ndarray, bool, bool]:
-    """Step 5, eq. 7: theta + Gamma_k dS_k projected onto the bounds; (theta, updated, clipped)."""
+            k: int, information: np.ndarray | None = None
+            ) -> tuple[np.ndarray, bool, bool, np.ndarray | None]:
+    """Step 5, eq. 7: theta + Gamma_k dS_k projected onto the bounds; (theta, updated, clipped,
+    information)."""
     if ascent is None or (ascent.stop_after is not None and k > ascent.stop_after):
-        return theta, False, False
+        return theta, False, False, information
     gain = ascent.gain * float(k) ** (-ascent.decay) if ascent.decay else ascent.gain
-    proposed = theta + gain @ score_increment
+    if ascent.preconditioned:
+        previous = 0.0 if information is None else ascent.forgetting * information
+        information = previous + np.outer(score_increment, score_increment)
+        step = np.linalg.solve(np.linalg.inv(gain) + information, score_increment)
+    else:
+        step = gain @ score_increment
+    proposed = theta + step
     new_theta = proposed
     if ascent.lower is not None:
         new_theta = np.maximum(new_theta, ascent.lower)
     if ascent.upper is not None:
         new_theta = np.minimum(new_theta, ascent.upper)
-    return new_theta, True, bool(np.any(new_theta != proposed))
+    return new_theta, True, bool(np.any(new_theta != proposed)), information
 
 
 def marginal_alpha(x: np.ndarray, x_prev: np.ndarray, log_w_prev: np.ndarray,

@@ -68,7 +68,9 @@ class EstimatorConfig:
     model: str = "point_mass"
     score: str = "marginal"  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
-    rk4_substeps: int = 4  # per frame, for F_d and its sensitivity
+    # per frame, for F_d and its sensitivity; None: the model's own (point mass 4, rigid body 2,
+    # 1e-8 rad from the exact flow in a frame: benchmarks/bench_pendulum.py --rigid)
+    rk4_substeps: int | None = None
     # sigma_a over 1/35 s (eq. 16), as white acceleration noise (drake_swing.estimation.transition)
     rate_noise_deg_s: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.3])
     prior_angles_std_deg: list[float] = field(default_factory=lambda: [10.0, 10.0, 3.0])
@@ -78,6 +80,10 @@ class EstimatorConfig:
     # diag of Gamma (eq. 7, 8): rad^2, rad^2, m^2
     gain: list[float] = field(default_factory=lambda: [1.0e-4, 1.0e-4, 1.0e-2])
     gain_decay: float = 0.0  # Gamma_k = Gamma k^-decay (0: the paper's constant gain)
+    # Fisher-preconditioned ascent (smc.OnlineGradient.preconditioned): Gamma_k = (Gamma^-1 +
+    # F_k)^-1, F_k the running information of the score increments, forgetting per frame.
+    preconditioned: bool = False
+    information_forgetting: float = 0.99
     # theta3 is bounded by the trolley's size (pivot to bottom bar: 1.2 m); at rest it is not
     # identifiable and would drift (paper 5.3), slowing theta1, theta2.
     theta_min: list[float] = field(default_factory=lambda: [-20.0, -20.0, 0.3])  # deg, deg, m
@@ -152,15 +158,17 @@ class EstimatorSetup:
         return np.random.default_rng([self.random_seed, _STREAM, k])
 
     def model(self, dt: float) -> TrolleyModel:
-        return TrolleyModel(PendulumTransition(dt, self.q, self.config.rk4_substeps,
-                                               self.dynamics),
+        substeps = self.config.rk4_substeps or self.dynamics.default_substeps
+        return TrolleyModel(PendulumTransition(dt, self.q, substeps, self.dynamics),
                             lambda x, images: self.observation.log_likelihood(x[:, :3], images))
 
     @functools.cached_property
     def ascent(self) -> smc.OnlineGradient:
         lower, upper = self.theta_bounds
         return smc.OnlineGradient(np.diag(self.gain), lower=lower, upper=upper,
-                                  decay=self.config.gain_decay)
+                                  decay=self.config.gain_decay,
+                                  preconditioned=self.config.preconditioned,
+                                  forgetting=self.config.information_forgetting)
 
 
 @dataclass(frozen=True)
