@@ -228,3 +228,44 @@ def test_bad_inputs_are_rejected():
         rp.step(np.zeros(6), _P(THETA), 0.0)
     with pytest.raises(ValueError, match="model 'x' is unknown"):
         TrolleyDynamics("x", default_trolley())
+
+
+def _information(x0: np.ndarray, theta: np.ndarray, seconds: float = 10.0) -> np.ndarray:
+    """Fisher information of theta in the angles seen at the camera rate over `seconds`, for
+    angle noise of 0.01 deg per frame: sum_k S_k^T S_k / sigma^2 (S_k = d phi_k / d theta)."""
+    P, sigma = _P(theta), np.radians(0.01)
+    x, S, F = x0, np.zeros((6, 4)), np.zeros((4, 4))
+    for _ in range(int(seconds * 35)):
+        x, S = rp.step_with_sensitivity(x, S, P, FRAME_DT, 2)
+        F += S[:3].T @ S[:3] / sigma**2
+    return F
+
+
+def test_which_motion_identifies_which_parameters():
+    # The stationary experiment's load (3 kg on the upper right): the rest pose is -theta1, -theta2.
+    trolley = default_trolley()
+    load = load_mass_properties(3.0, np.array([0.2, 0.0, -0.55]), 7850.0)
+    both = trolley.combined(load)
+    phi = both.equilibrium_angles()
+    theta = np.r_[-phi, np.linalg.norm(both.p_BCm), load.mass / both.mass]
+    cases = {"at rest": np.r_[phi, 0, 0, 0, 0],
+             "swing about y": np.r_[phi + [0, np.radians(4)], 0, 0, 0, 0],
+             "two-axis swing, twisted": np.r_[phi + np.radians([6, 4]), np.radians(8), 0, 0, 0]}
+    weakest = {}
+    for name, x0 in cases.items():
+        F = _information(x0, theta)
+        w, V = np.linalg.eigh(F)
+        weakest[name] = w / w.max()
+        # Cramer-Rao bounds; a parameter with a component in a null direction has none.
+        null = V[:, w / w.max() < 1e-12]
+        std = [f"{v:.1e}" if np.abs(null[i]).max(initial=0) < 1e-6 else "none"
+               for i, v in enumerate(np.sqrt(np.abs(np.diag(np.linalg.pinv(F, rcond=1e-12)))))]
+        print(f"{name}: eigenvalues / largest {np.array2string(w / w.max(), precision=1)}; "
+              f"weakest direction (theta1..4) {V[:, 0].round(3)}; Cramer-Rao std (rad, rad, m, "
+              f"-) {', '.join(std)}")
+    # At rest only the tilt (theta1, theta2) is seen: rank 2.
+    assert weakest["at rest"][1] < 1e-12 < weakest["at rest"][2]
+    # One swing axis adds one combination of theta3, theta4, barely the other.
+    assert weakest["swing about y"][0] < 1e-6 < weakest["swing about y"][1]
+    # A twisted two-axis swing identifies all four.
+    assert weakest["two-axis swing, twisted"][0] > 1e-5
