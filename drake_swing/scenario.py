@@ -29,7 +29,7 @@ from drake_swing.estimation.dynamics import MODELS
 from drake_swing.systems.camera_source import FAULT_KINDS, CameraFaultConfig, CameraTimingConfig
 from drake_swing.systems.cartesian_filter import CartesianFilterConfig
 from drake_swing.systems.estimate_monitor import SafetyConfig
-from drake_swing.systems.estimator import EstimatorConfig
+from drake_swing.systems.estimator import EstimatorConfig, with_model_defaults
 from drake_swing.systems.servo import ServoConfig
 from drake_swing.systems.trajectory_source import ProgramConfig
 
@@ -386,7 +386,10 @@ def _validate_estimator(e: EstimatorConfig) -> None:
            "need 0 < load_fraction_min <= load_fraction_initial <= load_fraction_max < 1")
     _check(0 < e.information_forgetting <= 1, k + "information_forgetting",
            e.information_forgetting, "must be in (0, 1] (1: keep every frame)")
-    _check(not e.preconditioned or all(g > 0 for g in e.gain), k + "gain", e.gain,
+    resolved = with_model_defaults(e) if e.model in MODELS else e
+    _check(not resolved.preconditioned or all(g > 0 for g in resolved.gain)
+           and resolved.load_fraction_gain > 0, k + "gain", [resolved.gain,
+                                                             resolved.load_fraction_gain],
            "must be > 0 with estimator.preconditioned (its inverse is the prior information)")
     _check(_finite(e.load_fraction_gain) and e.load_fraction_gain >= 0,
            k + "load_fraction_gain", e.load_fraction_gain, "must be >= 0 (0 fixes it)")
@@ -396,11 +399,13 @@ def _validate_estimator(e: EstimatorConfig) -> None:
            e.rk4_substeps, "must be in [1, 100] (or null: the model's own)")
     for name in ("rate_noise_deg_s", "prior_angles_std_deg", "prior_rates_std_deg_s",
                  "theta_initial", "gain", "theta_min", "theta_max"):
-        _vector(getattr(e, name), k + name, 3)
+        if getattr(e, name) is not None:  # None: the model's own value
+            _vector(getattr(e, name), k + name, 3)
     for name in ("rate_noise_deg_s", "prior_angles_std_deg", "prior_rates_std_deg_s"):
-        _check(all(v > 0 for v in getattr(e, name)), k + name, getattr(e, name),
-               "every value must be > 0")
-    _check(all(g >= 0 for g in e.gain), k + "gain", e.gain, "must be >= 0 (0 fixes a parameter)")
+        _check(getattr(e, name) is None or all(v > 0 for v in getattr(e, name)), k + name,
+               getattr(e, name), "every value must be > 0")
+    _check(e.gain is None or all(g >= 0 for g in e.gain), k + "gain", e.gain,
+           "must be >= 0 (0 fixes a parameter)")
     _check(0 <= e.gain_decay <= 1, k + "gain_decay", e.gain_decay,
            "must be in [0, 1] (0: constant gain, eq. 7)")
     _check(all(lo < hi for lo, hi in zip(e.theta_min, e.theta_max, strict=True))

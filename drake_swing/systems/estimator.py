@@ -72,35 +72,61 @@ class EstimatorConfig:
     # 1e-8 rad from the exact flow in a frame: benchmarks/bench_pendulum.py --rigid)
     rk4_substeps: int | None = None
     # sigma_a over 1/35 s (eq. 16), as white acceleration noise (drake_swing.estimation.transition)
-    rate_noise_deg_s: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.3])
-    prior_angles_std_deg: list[float] = field(default_factory=lambda: [10.0, 10.0, 3.0])
-    prior_rates_std_deg_s: list[float] = field(default_factory=lambda: [10.0, 10.0, 3.0])
+    # The keys below that default to None take the model's own value (MODEL_DEFAULTS).
+    rate_noise_deg_s: list[float] | None = None
+    prior_angles_std_deg: list[float] | None = None
+    prior_rates_std_deg_s: list[float] | None = None
     init_rounds: int = 6  # annealed search rounds on the first frame
     theta_initial: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.70])  # deg, deg, m
     # diag of Gamma (eq. 7, 8): rad^2, rad^2, m^2
-    gain: list[float] = field(default_factory=lambda: [1.0e-4, 1.0e-4, 1.0e-2])
+    gain: list[float] | None = None
     gain_decay: float = 0.0  # Gamma_k = Gamma k^-decay (0: the paper's constant gain)
     # Fisher-preconditioned ascent (smc.OnlineGradient.preconditioned): Gamma_k = (Gamma^-1 +
     # F_k)^-1, F_k the running information of the score increments, forgetting per frame.
-    preconditioned: bool = False
+    preconditioned: bool | None = None
     information_forgetting: float = 0.99
     # theta3 is bounded by the trolley's size (pivot to bottom bar: 1.2 m); at rest it is not
-    # identifiable and would drift (paper 5.3), slowing theta1, theta2.
-    theta_min: list[float] = field(default_factory=lambda: [-20.0, -20.0, 0.3])  # deg, deg, m
-    theta_max: list[float] = field(default_factory=lambda: [20.0, 20.0, 1.3])
+    # identifiable and would drift (paper 5.3), slowing theta1, theta2. theta1, theta2: 5 kg at
+    # an upper corner of the frame tilts the rest pose 28 deg (the envelope's loads reach it).
+    theta_min: list[float] = field(default_factory=lambda: [-35.0, -35.0, 0.3])  # deg, deg, m
+    theta_max: list[float] = field(default_factory=lambda: [35.0, 35.0, 1.3])
     # rigid_body only: theta4, the load's share of the total mass, its start, bounds, gain (eq. 7).
     # Bounded away from 0: a centre of mass off the empty trolley's needs a load, and a small one
     # far away (rigid_pendulum R2); 0.8 is 11 kg on the 2.8 kg trolley.
     load_fraction_initial: float = 0.1
     load_fraction_min: float = 0.01
     load_fraction_max: float = 0.8
-    load_fraction_gain: float = 1.0e-2
+    load_fraction_gain: float = 4.0e-3
     cutoff_s: float = 10.0  # theta is frozen for frames acquired after this time (eq. 7)
     observation: ObservationConfig = field(default_factory=ObservationConfig)  # eq. 29
     camera_file: str = ""  # calibration from `drake-swing calibrate` ("": the ideal cameras)
     # Errors applied to the estimator's camera models (the ideal ones or camera_file's), e.g.
     # to test robustness to a calibration 1 mm / 0.05 deg off; empty: none.
     camera_errors: list[CameraErrorConfig] = field(default_factory=list)
+
+
+# Each model's own values of the EstimatorConfig keys left None. The point mass keeps the
+# values tuned on the paper's experiments. The rigid body predicts the turning, so its yaw has
+# the noise and prior of the other axes (the trolley turns tens of degrees in a two-axis
+# swing); it takes twice the rate noise (an initial theta off by a 10 deg rest tilt puts ~4
+# deg/s per frame of model error on the rates before it is learned), the gains scaled by the
+# fourfold noise variance (the score scales with Q^-1), and the preconditioned ascent (its
+# theta3, theta4 are strongly correlated: tests/test_rigid_pendulum.py, identifiability).
+MODEL_DEFAULTS: dict[str, dict[str, object]] = {
+    "point_mass": {"rate_noise_deg_s": [1.0, 1.0, 0.3], "prior_angles_std_deg": [10.0, 10.0, 3.0],
+                   "prior_rates_std_deg_s": [10.0, 10.0, 3.0], "gain": [1.0e-4, 1.0e-4, 1.0e-2],
+                   "preconditioned": False},
+    "rigid_body": {"rate_noise_deg_s": [2.0, 2.0, 2.0],
+                   "prior_angles_std_deg": [10.0, 10.0, 15.0],
+                   "prior_rates_std_deg_s": [10.0, 10.0, 10.0], "gain": [4.0e-4, 4.0e-4, 4.0e-3],
+                   "preconditioned": True},
+}
+
+
+def with_model_defaults(config: EstimatorConfig) -> EstimatorConfig:
+    """`config` with each key left None set to its model's value (MODEL_DEFAULTS)."""
+    own = MODEL_DEFAULTS[config.model]
+    return replace(config, **{k: v for k, v in own.items() if getattr(config, k) is None})
 
 
 @dataclass(frozen=True)
@@ -116,7 +142,9 @@ class EstimatorSetup:
     def create(config: EstimatorConfig, segments_B: np.ndarray, p_WP: np.ndarray,
                cameras: list[PinholeCamera], random_seed: int,
                trolley: MassProperties | None = None) -> "EstimatorSetup":
-        """`trolley`: the empty trolley's mass properties (rigid_body; default: the station's)."""
+        """`trolley`: the empty trolley's mass properties (rigid_body; default: the station's).
+        Keys of `config` left None take the model's values (MODEL_DEFAULTS)."""
+        config = with_model_defaults(config)
         dynamics = TrolleyDynamics(config.model, default_trolley() if trolley is None
                                    else trolley)
         return EstimatorSetup(config, ObservationModel(segments_B, p_WP, cameras,

@@ -1,0 +1,95 @@
+"""The rigid-body estimator on rendered images of randomized twisted two-axis swings with loads.
+
+Each case is a world (robot at home) whose trolley carries a random steel load on a random bar
+point and starts in a random two-axis swing with a yaw twist and yaw rate; the estimator
+(estimator.model: rigid_body) runs on the rendered frames of two small cameras. The point mass
+runs on the same frames for comparison (it cannot predict the turning).
+"""
+
+import numpy as np
+import pytest
+import yaml
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from drake_swing.math.trolley import load_geometry
+from drake_swing.scenario import load_scenario
+from drake_swing.stations.simulated_world import build_world
+from drake_swing.systems.camera_source import CameraFrame
+from drake_swing.systems.estimator import EstimatorSetup, EstimatorState, estimator_step
+from drake_swing.testing.support import small_cameras
+
+pytestmark = pytest.mark.slow  # renders and filters ~4 s of frames per case
+
+DURATION_S, AFTER_S = 4.0, 2.0
+
+
+def _case(seed: int) -> str:
+    """A random load on a bar point and a random twisted two-axis swing, as scenario YAML."""
+    rng = np.random.default_rng([seed, 11])
+    bars = [b for b in load_geometry().bars if not b.hook]
+    bar = bars[rng.integers(len(bars))]
+    p_BL = bar.p_B + rng.uniform(0.0, 1.0) * (bar.q_B - bar.p_B)
+    angles = np.r_[rng.uniform(-6.0, 6.0, 2), rng.uniform(-10.0, 10.0)]
+    rates = rng.uniform(-8.0, 8.0, 3)
+    return yaml.safe_dump({
+        "random_seed": seed,
+        "trolley": {"load": {"mass_kg": float(rng.uniform(0.5, 4.0)), "p_BL": p_BL.tolist()},
+                    "initial_angles_deg": angles.tolist(),
+                    "initial_rates_deg_s": rates.tolist()}}, default_flow_style=True)
+
+
+def _frames_and_truth(scenario_text: str, tmp_path) -> tuple[object, object, list, object]:
+    cameras = tmp_path / "cameras.yaml"
+    cameras.write_text(small_cameras(256, 192))
+    scenario = load_scenario([cameras], scenario_text)
+    world = build_world(scenario)
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("world", world.diagram)
+    hold = builder.AddSystem(ConstantVectorSource(np.radians(scenario.robot.home_q_deg)))
+    builder.Connect(hold.get_output_port(), world.diagram.GetInputPort("q_desired"))
+    log = LogVectorOutput(world.diagram.GetOutputPort("trolley_state"), builder, 0.001)
+    simulator = Simulator(builder.Build())
+    world.set_initial_conditions(simulator.get_mutable_context(), scenario)
+    context = world.diagram.GetMyContextFromRoot(simulator.get_context())
+    frames, last = [], -1
+    for t in np.arange(0.005, DURATION_S, 0.005):
+        simulator.AdvanceTo(t)
+        frame: CameraFrame | None = world.diagram.GetOutputPort("camera_frame").Eval(context)
+        if frame is not None and frame.seq != last:
+            frames.append(frame)
+            last = frame.seq
+    return scenario, world, frames, log.FindLog(simulator.get_context())
+
+
+def _filter(scenario, world, frames, truth_log, model: str) -> np.ndarray:
+    """Angle RMSE (deg, x y z) after AFTER_S of the estimate of `model` on the frames."""
+    config = scenario.estimator
+    config.model = model
+    setup = EstimatorSetup.create(config, world.geometry.segments_B, scenario.trolley.p_WP,
+                                  [world.cameras[c.name] for c in scenario.cameras],
+                                  scenario.random_seed)
+    state, rows = EstimatorState(), []
+    for frame in frames:
+        state = estimator_step(setup, state, frame)
+        rows.append(np.r_[state.t_frame, state.x_hat[:3]])
+    rows = np.array(rows)
+    truth = np.stack([np.interp(rows[:, 0], truth_log.sample_times(), truth_log.data()[i])
+                      for i in range(3)], 1)
+    after = rows[:, 0] > AFTER_S
+    return np.degrees(np.sqrt(np.mean((rows[after, 1:] - truth[after]) ** 2, 0)))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_rigid_body_tracks_a_twisted_two_axis_swing_with_a_load(seed, tmp_path):
+    text = _case(seed)
+    scenario, world, frames, truth = _frames_and_truth(text, tmp_path)
+    yaw = np.degrees(truth.data()[2])
+    rigid = _filter(scenario, world, frames, truth, "rigid_body")
+    point = _filter(scenario, world, frames, truth, "point_mass")
+    print(f"\ncase {seed}: {text.strip()}; yaw turns {yaw.min():.1f}..{yaw.max():.1f} deg; "
+          f"angle RMSE after {AFTER_S} s: rigid body {rigid.round(3)} deg, point mass "
+          f"{point.round(3)} deg")
+    # At 256 x 192 px a pixel is ~0.3 deg of the swing: sub-pixel tracking of every axis.
+    assert np.all(rigid[:2] < 0.3) and rigid[2] < 1.0
