@@ -41,13 +41,12 @@ unknown is a load, a point mass m_L at p_BL, which with the trolley has the cent
 positive definite and satisfying the triangle inequality by construction (a sum of two
 physical inertias). It is the exact model of the simulated station's loads (steel spheres; the
 sphere's own inertia, 0.4 m_L r^2, is left out: under 0.3 % of I_BBo for 5 kg). theta4 -> 0
-needs p_BL -> infinity unless p_BCm = p_BTcm, so theta4 is bounded away from 0.
+needs p_BL -> infinity unless p_BCm = p_BTcm, so theta4 is bounded away from 0, and by the
+trolley's extent: p_BL must lie within the trolley's bounding box (`min_load_fraction`).
 
-Which motion identifies what (measured in tests/test_rigid_pendulum.py and
-benchmarks/bench_pendulum.py --identifiability): at rest only theta1, theta2 (the tilt); a
-swing about one axis adds one combination of (theta3, theta4), the equivalent length about
-that axis; a two-axis swing adds the other axis; the yaw coupling of a twisted two-axis swing
-informs the yaw inertia.
+Which motion identifies what (Fisher information, tests/test_rigid_pendulum.py): at rest only
+theta1, theta2 (the tilt); a swing about one axis adds one combination of (theta3, theta4),
+the equivalent length about that axis; a twisted two-axis swing identifies all four.
 
 Dynamics (Euler's equations about the fixed pivot)
 --------------------------------------------------
@@ -159,6 +158,27 @@ def pivot_inertia(theta: np.ndarray, m_T: float, p_BTcm: np.ndarray, I_BBo_T: np
         dJ[:, :, j] = mu * dP
     dJ[:, :, 3] += P_L - J_T
     return J, dJ, c, dc
+
+
+def min_load_fraction(theta: np.ndarray, p_BTcm: np.ndarray, box_min: np.ndarray,
+                      box_max: np.ndarray) -> float:
+    """The smallest theta4 whose load p_BL (R2) lies in the box [box_min, box_max] of B.
+
+    p_BL = p_BTcm + (p_BCm - p_BTcm) / theta4 runs out along the ray from the empty trolley's
+    centre of mass as theta4 falls; a load hangs on the trolley, so it must stay within the
+    trolley's extent. Without this bound a wrong tilt can be "explained" by a tiny load far
+    away (theta4 -> 0, I_BBo -> infinity: a trolley too slow to move), which at rest is the
+    ascent's easiest way out (tests/test_rigid_pendulum.py). p_BTcm must lie in the box.
+    """
+    c, _ = com_position(np.r_[theta[:3], 0.5])
+    d = c - np.asarray(p_BTcm, dtype=float)
+    s_max = np.inf  # largest 1 / theta4 with p_BTcm + s d in the box
+    for i in range(3):
+        if d[i] > 0:
+            s_max = min(s_max, (box_max[i] - p_BTcm[i]) / d[i])
+        elif d[i] < 0:
+            s_max = min(s_max, (box_min[i] - p_BTcm[i]) / d[i])
+    return 0.0 if not np.isfinite(s_max) else 1.0 / max(s_max, 1e-12)
 
 
 _SYM = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))  # xx, yy, zz, xy, xz, yz

@@ -277,6 +277,10 @@ class OnlineGradient:
     the likelihood and crawls along the flat ones). forgetting in (0, 1]: 1 keeps every frame
     (a recursive Gauss-Newton with ~1/k steps), below 1 a window of ~1 / (1 - forgetting)
     frames.
+
+    project: optional map of theta onto a constraint set beyond the box bounds (applied after
+    them, e.g. a bound of one parameter that depends on the others); a step it changes is
+    reported in `StepInfo.theta_clipped` too.
     """
 
     gain: np.ndarray
@@ -286,6 +290,7 @@ class OnlineGradient:
     decay: float = 0.0
     preconditioned: bool = False
     forgetting: float = 1.0
+    project: Any = None  # Callable[[np.ndarray], np.ndarray] | None
 
     def __post_init__(self) -> None:
         gain = np.asarray(self.gain, dtype=np.float64)
@@ -627,6 +632,8 @@ def _ascend(theta: np.ndarray, score_increment: np.ndarray, ascent: OnlineGradie
         new_theta = np.maximum(new_theta, ascent.lower)
     if ascent.upper is not None:
         new_theta = np.minimum(new_theta, ascent.upper)
+    if ascent.project is not None:
+        new_theta = np.asarray(ascent.project(new_theta), dtype=np.float64)
     return new_theta, True, bool(np.any(new_theta != proposed)), information
 
 

@@ -31,7 +31,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from drake_swing.estimation import score_kernels, smc
+from drake_swing.estimation import rigid_pendulum, score_kernels, smc
 from drake_swing.estimation.dynamics import PORT_SIZE, TrolleyDynamics, default_trolley
 from drake_swing.estimation.observation import ObservationConfig, ObservationModel
 from drake_swing.estimation.transition import PendulumTransition, TrolleyModel
@@ -41,6 +41,7 @@ from drake_swing.systems.camera_source import CameraFrame
 from drake_swing.systems.context_value import ContextValue
 
 NOMINAL_FRAME_S = 1.0 / 35.0  # the interval over which rate_noise_deg_s is specified
+LOAD_MARGIN_M = 0.1  # a load's centre may lie this far outside the trolley's bars (its size)
 _STREAM = 0xE57
 
 
@@ -137,6 +138,8 @@ class EstimatorSetup:
     observation: ObservationModel
     random_seed: int
     dynamics: TrolleyDynamics
+    # rigid_body: where a load can hang, the trolley's bounding box in B grown by LOAD_MARGIN_M
+    load_box: tuple[np.ndarray, np.ndarray] | None = None
 
     @staticmethod
     def create(config: EstimatorConfig, segments_B: np.ndarray, p_WP: np.ndarray,
@@ -147,9 +150,11 @@ class EstimatorSetup:
         config = with_model_defaults(config)
         dynamics = TrolleyDynamics(config.model, default_trolley() if trolley is None
                                    else trolley)
+        points = np.asarray(segments_B, dtype=float).reshape(-1, 3)
+        box = (points.min(0) - LOAD_MARGIN_M, points.max(0) + LOAD_MARGIN_M)
         return EstimatorSetup(config, ObservationModel(segments_B, p_WP, cameras,
                                                        config.observation), random_seed,
-                              dynamics)
+                              dynamics, box)
 
     @property
     def rigid(self) -> bool:
@@ -196,7 +201,16 @@ class EstimatorSetup:
         return smc.OnlineGradient(np.diag(self.gain), lower=lower, upper=upper,
                                   decay=self.config.gain_decay,
                                   preconditioned=self.config.preconditioned,
-                                  forgetting=self.config.information_forgetting)
+                                  forgetting=self.config.information_forgetting,
+                                  project=self._keep_load_on_trolley if self.rigid else None)
+
+    def _keep_load_on_trolley(self, theta: np.ndarray) -> np.ndarray:
+        """theta4 raised to where the load (rigid_pendulum R2) hangs within `load_box`."""
+        low = rigid_pendulum.min_load_fraction(theta, self.dynamics.trolley.p_BCm,
+                                               *self.load_box)
+        if theta[3] >= low:
+            return theta
+        return np.r_[theta[:3], min(low, self.config.load_fraction_max)]
 
 
 @dataclass(frozen=True)
