@@ -269,3 +269,21 @@ def test_which_motion_identifies_which_parameters():
     assert weakest["swing about y"][0] < 1e-6 < weakest["swing about y"][1]
     # A twisted two-axis swing identifies all four.
     assert weakest["two-axis swing, twisted"][0] > 1e-5
+
+
+def test_the_smallest_load_fraction_keeps_the_load_on_the_trolley():
+    t = default_trolley()
+    box_min, box_max = np.array([-0.4, -0.2, -1.3]), np.array([0.4, 0.1, 0.1])
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        theta = np.r_[rng.uniform(-0.4, 0.4, 2), rng.uniform(0.3, 1.1), 0.5]
+        low = rp.min_load_fraction(theta, t.p_BCm, box_min, box_max)
+        for mu, inside in ((low * 1.001, True), (low * 0.999, False)):
+            if not 0.0 < mu < 1.0:
+                continue
+            J, _, c, _ = rp.pivot_inertia(np.r_[theta[:3], mu], t.mass, t.p_BCm, t.I_BP)
+            p_BL = (c - (1.0 - mu) * t.p_BCm) / mu
+            assert bool(np.all((p_BL >= box_min - 1e-12) & (p_BL <= box_max + 1e-12))) == inside
+    # The empty trolley's own centre of mass needs no load at all.
+    theta0 = np.r_[-t.equilibrium_angles(), np.linalg.norm(t.p_BCm), 0.5]
+    assert rp.min_load_fraction(theta0, t.p_BCm, box_min, box_max) < 1e-6

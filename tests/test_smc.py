@@ -538,3 +538,29 @@ def test_filter_step_is_pure():
         np.testing.assert_array_equal(a, b)
     assert new_state.k == 1 and state.k == 0 and info.k == 1
     assert np.isclose(np.exp(new_state.log_weights).sum(), 1.0)
+
+
+def test_preconditioned_ascent_starts_as_eq7_and_becomes_fisher_scoring():
+    gain = np.diag([0.5, 2.0])
+    ascent = smc.OnlineGradient(gain, preconditioned=True, forgetting=1.0)
+    plain = smc.OnlineGradient(gain)
+    theta, dS = np.zeros(2), np.array([1e-6, -2e-6])
+    # Negligible information: the plain eq. 7 step.
+    t1, _, _, info = smc._ascend(theta, dS, ascent, 1)
+    np.testing.assert_allclose(t1, smc._ascend(theta, dS, plain, 1)[0], rtol=1e-9)
+    np.testing.assert_allclose(info, np.outer(dS, dS))
+    # Large accumulated information: the step is (Gamma^-1 + F)^-1 dS, not Gamma dS.
+    F = np.array([[1e4, 3e3], [3e3, 2e3]])
+    dS = np.array([1.0, 0.5])
+    t2, _, _, info2 = smc._ascend(theta, dS, ascent, 2, F)
+    expected = np.linalg.solve(np.linalg.inv(gain) + F + np.outer(dS, dS), dS)
+    np.testing.assert_allclose(t2, expected, rtol=1e-12)
+    with pytest.raises(ValueError, match="forgetting"):
+        smc.OnlineGradient(gain, preconditioned=True, forgetting=0.0)
+
+
+def test_ascent_projection_is_applied_and_reported():
+    ascent = smc.OnlineGradient(np.eye(2), project=lambda th: np.r_[th[0], max(th[1], th[0])])
+    theta, updated, clipped, _ = smc._ascend(np.zeros(2), np.array([1.0, -1.0]), ascent, 1)
+    np.testing.assert_array_equal(theta, [1.0, 1.0])
+    assert updated and clipped
