@@ -1,7 +1,9 @@
 """The rigid-body estimator on rendered images of randomized twisted two-axis swings with loads.
 
 Each case is a world (robot at home) whose trolley carries a random steel load on a random bar
-point and starts in a random two-axis swing with a yaw twist and yaw rate; the estimator
+point and starts in a random two-axis swing of 4-10 deg about its rest tilt (which the load
+sets, up to ~20 deg), with a yaw twist and rates, as the envelope sweep samples them
+(drake_swing/scenarios/sweeps/envelope.yaml); the estimator
 (estimator.model: rigid_body) runs on the rendered frames of two small cameras. The point mass
 runs on the same frames for comparison (it cannot predict the turning).
 """
@@ -13,7 +15,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from drake_swing.math.trolley import load_geometry
+from drake_swing.math.trolley import load_geometry, load_mass_properties
 from drake_swing.scenario import load_scenario
 from drake_swing.stations.simulated_world import build_world
 from drake_swing.systems.camera_source import CameraFrame
@@ -28,14 +30,20 @@ DURATION_S, AFTER_S = 4.0, 2.0
 def _case(seed: int) -> str:
     """A random load on a bar point and a random twisted two-axis swing, as scenario YAML."""
     rng = np.random.default_rng([seed, 11])
-    bars = [b for b in load_geometry().bars if not b.hook]
+    geometry = load_geometry()
+    bars = [b for b in geometry.bars if not b.hook]
     bar = bars[rng.integers(len(bars))]
     p_BL = bar.p_B + rng.uniform(0.0, 1.0) * (bar.q_B - bar.p_B)
-    angles = np.r_[rng.uniform(-6.0, 6.0, 2), rng.uniform(-10.0, 10.0)]
+    mass = float(rng.uniform(0.5, 4.0))
+    rest = np.degrees(geometry.mass_properties().combined(
+        load_mass_properties(mass, p_BL, geometry.density)).equilibrium_angles())
+    direction = rng.uniform(0.0, 2.0 * np.pi)
+    swing = rng.uniform(4.0, 10.0) * np.array([np.cos(direction), np.sin(direction)])
+    angles = np.r_[rest + swing, rng.uniform(-10.0, 10.0)]
     rates = rng.uniform(-8.0, 8.0, 3)
     return yaml.safe_dump({
         "random_seed": seed,
-        "trolley": {"load": {"mass_kg": float(rng.uniform(0.5, 4.0)), "p_BL": p_BL.tolist()},
+        "trolley": {"load": {"mass_kg": mass, "p_BL": p_BL.tolist()},
                     "initial_angles_deg": angles.tolist(),
                     "initial_rates_deg_s": rates.tolist()}}, default_flow_style=True)
 
