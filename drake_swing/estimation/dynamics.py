@@ -54,11 +54,10 @@ class TrolleyDynamics:
 
     @property
     def default_substeps(self) -> int:
-        """RK4 substeps per camera frame (1/35 s). Point mass 4 (5e-9 rad from the exact flow,
-        tests/test_pendulum.py); rigid body 1: 1.4e-7 rad and 9e-7 in the sensitivity over a
-        frame of the fastest swings (benchmarks/bench_pendulum.py --rigid), 4000 times below
-        the per-frame angle noise of the transition (5.8e-4 rad), at half the cost of 2."""
-        return 4 if self.model == "point_mass" else 1
+        """RK4 substeps per camera frame (1/35 s): the state within 1e-8 rad of the exact flow
+        (point mass 5e-9 at 4, tests/test_pendulum.py; rigid body 1e-8 at 2,
+        benchmarks/bench_pendulum.py --rigid)."""
+        return 4 if self.model == "point_mass" else 2
 
     @property
     def num_parameters(self) -> int:

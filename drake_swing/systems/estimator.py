@@ -69,8 +69,8 @@ class EstimatorConfig:
     model: str = "point_mass"
     score: str = "marginal"  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
-    # per frame, for F_d and its sensitivity; None: the model's own (point mass 4, rigid body 1;
-    # TrolleyDynamics.default_substeps)
+    # per frame, for F_d and its sensitivity; None: the model's own (point mass 4, rigid body 2,
+    # 1e-8 rad from the exact flow in a frame: benchmarks/bench_pendulum.py --rigid)
     rk4_substeps: int | None = None
     # sigma_a over 1/35 s (eq. 16), as white acceleration noise (drake_swing.estimation.transition)
     # The keys below that default to None take the model's own value (MODEL_DEFAULTS).
