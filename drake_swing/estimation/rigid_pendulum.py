@@ -40,7 +40,8 @@ unknown is a load, a point mass m_L at p_BL, which with the trolley has the cent
 
 positive definite and satisfying the triangle inequality by construction (a sum of two
 physical inertias). It is the exact model of the simulated station's loads (steel spheres; the
-sphere's own inertia, 0.4 m_L r^2, is left out: under 0.3 % of I_BBo for 5 kg). theta4 -> 0
+sphere's own inertia, 0.4 m_L r^2, is left out: for 5 kg at most 0.3 % of I_BBo about x and y,
+1-4 % about z, the yaw axis). theta4 -> 0
 needs p_BL -> infinity unless p_BCm = p_BTcm, so theta4 is bounded away from 0, and by the
 trolley's extent: p_BL must lie within the trolley's bounding box (`min_load_fraction`).
 
