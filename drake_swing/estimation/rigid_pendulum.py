@@ -39,11 +39,11 @@ unknown is a load, a point mass m_L at p_BL, which with the trolley has the cent
     I_BBo / m = (1 - theta4) I_BBo^T / m_T + theta4 (|p_BL|^2 1 - p_BL p_BL^T),          (R2)
 
 positive definite and satisfying the triangle inequality by construction (a sum of two
-physical inertias). It is the exact model of the simulated station's loads (steel spheres; the
-sphere's own inertia, 0.4 m_L r^2, is left out: for 5 kg at most 0.3 % of I_BBo about x and y,
-1-4 % about z, the yaw axis). theta4 -> 0
-needs p_BL -> infinity unless p_BCm = p_BTcm, so theta4 is bounded away from 0, and by the
-trolley's extent: p_BL must lie within the trolley's bounding box (`min_load_fraction`).
+physical inertias). It models the simulated station's loads (steel spheres) up to the sphere's
+own inertia, 0.4 m_L r^2, which it leaves out: for 5 kg at most 0.3 % of I_BBo about x and y,
+1-4 % about z, the yaw axis. theta4 -> 0 needs p_BL -> infinity unless p_BCm = p_BTcm, so
+theta4 is bounded away from 0, and by the trolley's extent: p_BL must lie within the
+trolley's bounding box (`min_load_fraction`).
 
 Which motion identifies what (Fisher information, tests/test_rigid_pendulum.py): at rest only
 theta1, theta2 (the tilt); a swing about one axis adds one combination of (theta3, theta4),

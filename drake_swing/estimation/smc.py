@@ -86,7 +86,9 @@ particles and alphas are not recomputed for the new theta: step k uses theta_k, 
 recursion stays valid because theta changes slowly. The gain must be small against the
 per-step Fisher information F; for correlated parameters a full Gamma, e.g. gamma * F^-1, is
 far better conditioned than a diagonal one (with a too large diagonal gain even the exact
-recursion drifts along the ridge of the likelihood).
+recursion drifts along the ridge of the likelihood). `OnlineGradient.preconditioned` builds such
+a Gamma online from the score increments themselves, and `OnlineGradient.project` keeps theta in
+a constraint set beyond the box bounds.
 """
 
 from __future__ import annotations
