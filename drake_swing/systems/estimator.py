@@ -31,14 +31,17 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from drake_swing.estimation import pendulum, score_kernels, smc
+from drake_swing.estimation import rigid_pendulum, score_kernels, smc
+from drake_swing.estimation.dynamics import PORT_SIZE, TrolleyDynamics, default_trolley
 from drake_swing.estimation.observation import ObservationConfig, ObservationModel
 from drake_swing.estimation.transition import PendulumTransition, TrolleyModel
 from drake_swing.math.pinhole import PinholeCamera
+from drake_swing.math.trolley import MassProperties
 from drake_swing.systems.camera_source import CameraFrame
 from drake_swing.systems.context_value import ContextValue
 
 NOMINAL_FRAME_S = 1.0 / 35.0  # the interval over which rate_noise_deg_s is specified
+LOAD_MARGIN_M = 0.1  # a load's centre may lie this far outside the trolley's bars (its size)
 _STREAM = 0xE57
 
 
@@ -60,28 +63,71 @@ class EstimatorConfig:
     """The particle-filter state and parameter estimator (module docstring); product defaults."""
 
     num_particles: int = 1000
+    # The trolley model (drake_swing.estimation.dynamics): "point_mass" (the paper's eq. 13,
+    # theta = CoM offsets and equivalent length) or "rigid_body" (the trolley's own inertia plus
+    # an unknown load, theta4 = the load's mass fraction; drake_swing.estimation.rigid_pendulum).
+    model: str = "point_mass"
     score: str = "marginal"  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
-    rk4_substeps: int = 4  # per frame, for F_d and its sensitivity
+    # per frame, for F_d and its sensitivity; None: the model's own (point mass 4, rigid body 2,
+    # 1e-8 rad from the exact flow in a frame: benchmarks/bench_pendulum.py --rigid)
+    rk4_substeps: int | None = None
     # sigma_a over 1/35 s (eq. 16), as white acceleration noise (drake_swing.estimation.transition)
-    rate_noise_deg_s: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.3])
-    prior_angles_std_deg: list[float] = field(default_factory=lambda: [10.0, 10.0, 3.0])
-    prior_rates_std_deg_s: list[float] = field(default_factory=lambda: [10.0, 10.0, 3.0])
+    # The keys below that default to None take the model's own value (MODEL_DEFAULTS).
+    rate_noise_deg_s: list[float] | None = None
+    prior_angles_std_deg: list[float] | None = None
+    prior_rates_std_deg_s: list[float] | None = None
     init_rounds: int = 6  # annealed search rounds on the first frame
     theta_initial: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.70])  # deg, deg, m
     # diag of Gamma (eq. 7, 8): rad^2, rad^2, m^2
-    gain: list[float] = field(default_factory=lambda: [1.0e-4, 1.0e-4, 1.0e-2])
+    gain: list[float] | None = None
     gain_decay: float = 0.0  # Gamma_k = Gamma k^-decay (0: the paper's constant gain)
+    # Fisher-preconditioned ascent (smc.OnlineGradient.preconditioned): Gamma_k = (Gamma^-1 +
+    # F_k)^-1, F_k the running information of the score increments, forgetting per frame.
+    preconditioned: bool | None = None
+    information_forgetting: float = 0.99
     # theta3 is bounded by the trolley's size (pivot to bottom bar: 1.2 m); at rest it is not
-    # identifiable and would drift (paper 5.3), slowing theta1, theta2.
-    theta_min: list[float] = field(default_factory=lambda: [-20.0, -20.0, 0.3])  # deg, deg, m
-    theta_max: list[float] = field(default_factory=lambda: [20.0, 20.0, 1.3])
+    # identifiable and would drift (paper 5.3), slowing theta1, theta2. theta1, theta2: 5 kg at
+    # an upper corner of the frame tilts the rest pose 28 deg (the envelope's loads reach it).
+    theta_min: list[float] = field(default_factory=lambda: [-35.0, -35.0, 0.3])  # deg, deg, m
+    theta_max: list[float] = field(default_factory=lambda: [35.0, 35.0, 1.3])
+    # rigid_body only: theta4, the load's share of the total mass, its start, bounds, gain (eq. 7).
+    # Bounded away from 0: a centre of mass off the empty trolley's needs a load, and a small one
+    # far away (rigid_pendulum R2); 0.8 is 11 kg on the 2.8 kg trolley.
+    load_fraction_initial: float = 0.1
+    load_fraction_min: float = 0.01
+    load_fraction_max: float = 0.8
+    load_fraction_gain: float = 4.0e-3
     cutoff_s: float = 10.0  # theta is frozen for frames acquired after this time (eq. 7)
     observation: ObservationConfig = field(default_factory=ObservationConfig)  # eq. 29
     camera_file: str = ""  # calibration from `drake-swing calibrate` ("": the ideal cameras)
     # Errors applied to the estimator's camera models (the ideal ones or camera_file's), e.g.
     # to test robustness to a calibration 1 mm / 0.05 deg off; empty: none.
     camera_errors: list[CameraErrorConfig] = field(default_factory=list)
+
+
+# Each model's own values of the EstimatorConfig keys left None. The point mass keeps the
+# values tuned on the paper's experiments. The rigid body predicts the turning, so its yaw has
+# the noise and prior of the other axes (the trolley turns tens of degrees in a two-axis
+# swing); it takes twice the rate noise (an initial theta off by a 10 deg rest tilt puts ~4
+# deg/s per frame of model error on the rates before it is learned), the gains scaled by the
+# fourfold noise variance (the score scales with Q^-1), and the preconditioned ascent (its
+# theta3, theta4 are strongly correlated: tests/test_rigid_pendulum.py, identifiability).
+MODEL_DEFAULTS: dict[str, dict[str, object]] = {
+    "point_mass": {"rate_noise_deg_s": [1.0, 1.0, 0.3], "prior_angles_std_deg": [10.0, 10.0, 3.0],
+                   "prior_rates_std_deg_s": [10.0, 10.0, 3.0], "gain": [1.0e-4, 1.0e-4, 1.0e-2],
+                   "preconditioned": False},
+    "rigid_body": {"rate_noise_deg_s": [2.0, 2.0, 2.0],
+                   "prior_angles_std_deg": [10.0, 10.0, 15.0],
+                   "prior_rates_std_deg_s": [10.0, 10.0, 10.0], "gain": [4.0e-4, 4.0e-4, 4.0e-3],
+                   "preconditioned": True},
+}
+
+
+def with_model_defaults(config: EstimatorConfig) -> EstimatorConfig:
+    """`config` with each key left None set to its model's value (MODEL_DEFAULTS)."""
+    own = MODEL_DEFAULTS[config.model]
+    return replace(config, **{k: v for k, v in own.items() if getattr(config, k) is None})
 
 
 @dataclass(frozen=True)
@@ -91,12 +137,28 @@ class EstimatorSetup:
     config: EstimatorConfig
     observation: ObservationModel
     random_seed: int
+    dynamics: TrolleyDynamics
+    # rigid_body: where a load can hang, the trolley's bounding box in B grown by LOAD_MARGIN_M
+    load_box: tuple[np.ndarray, np.ndarray] | None = None
 
     @staticmethod
     def create(config: EstimatorConfig, segments_B: np.ndarray, p_WP: np.ndarray,
-               cameras: list[PinholeCamera], random_seed: int) -> "EstimatorSetup":
+               cameras: list[PinholeCamera], random_seed: int,
+               trolley: MassProperties | None = None) -> "EstimatorSetup":
+        """`trolley`: the empty trolley's mass properties (rigid_body; default: the station's).
+        Keys of `config` left None take the model's values (MODEL_DEFAULTS)."""
+        config = with_model_defaults(config)
+        dynamics = TrolleyDynamics(config.model, default_trolley() if trolley is None
+                                   else trolley)
+        points = np.asarray(segments_B, dtype=float).reshape(-1, 3)
+        box = (points.min(0) - LOAD_MARGIN_M, points.max(0) + LOAD_MARGIN_M)
         return EstimatorSetup(config, ObservationModel(segments_B, p_WP, cameras,
-                                                       config.observation), random_seed)
+                                                       config.observation), random_seed,
+                              dynamics, box)
+
+    @property
+    def rigid(self) -> bool:
+        return self.dynamics.model == "rigid_body"
 
     @property
     def q(self) -> np.ndarray:
@@ -108,25 +170,47 @@ class EstimatorSetup:
     def theta_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         c = self.config
         to_si = np.array([np.pi / 180, np.pi / 180, 1.0])
-        return np.asarray(c.theta_min) * to_si, np.asarray(c.theta_max) * to_si
+        lower, upper = np.asarray(c.theta_min) * to_si, np.asarray(c.theta_max) * to_si
+        if self.rigid:
+            return np.r_[lower, c.load_fraction_min], np.r_[upper, c.load_fraction_max]
+        return lower, upper
 
     @property
     def theta_initial(self) -> np.ndarray:
         c = self.config.theta_initial
-        return np.array([np.radians(c[0]), np.radians(c[1]), c[2]])
+        theta = np.array([np.radians(c[0]), np.radians(c[1]), c[2]])
+        return np.r_[theta, self.config.load_fraction_initial] if self.rigid else theta
+
+    @property
+    def gain(self) -> np.ndarray:
+        """diag Gamma of eq. 7 for the model's theta."""
+        g = np.asarray(self.config.gain, dtype=float)
+        return np.r_[g, self.config.load_fraction_gain] if self.rigid else g
 
     def rng(self, k: int) -> np.random.Generator:
         return np.random.default_rng([self.random_seed, _STREAM, k])
 
     def model(self, dt: float) -> TrolleyModel:
-        return TrolleyModel(PendulumTransition(dt, self.q, self.config.rk4_substeps),
+        substeps = self.config.rk4_substeps or self.dynamics.default_substeps
+        return TrolleyModel(PendulumTransition(dt, self.q, substeps, self.dynamics),
                             lambda x, images: self.observation.log_likelihood(x[:, :3], images))
 
     @functools.cached_property
     def ascent(self) -> smc.OnlineGradient:
         lower, upper = self.theta_bounds
-        return smc.OnlineGradient(np.diag(self.config.gain), lower=lower, upper=upper,
-                                  decay=self.config.gain_decay)
+        return smc.OnlineGradient(np.diag(self.gain), lower=lower, upper=upper,
+                                  decay=self.config.gain_decay,
+                                  preconditioned=self.config.preconditioned,
+                                  forgetting=self.config.information_forgetting,
+                                  project=self._keep_load_on_trolley if self.rigid else None)
+
+    def _keep_load_on_trolley(self, theta: np.ndarray) -> np.ndarray:
+        """theta4 raised to where the load (rigid_pendulum R2) hangs within `load_box`."""
+        low = rigid_pendulum.min_load_fraction(theta, self.dynamics.trolley.p_BCm,
+                                               *self.load_box)
+        if theta[3] >= low:
+            return theta
+        return np.r_[theta[:3], min(low, self.config.load_fraction_max)]
 
 
 @dataclass(frozen=True)
@@ -264,12 +348,13 @@ class ParticleFilterEstimator(LeafSystem):
         - camera_health
 
     ``camera_frame`` is the latest ``CameraFrame`` (or None), polled every ``poll_period_s``.
-    ``x_hat`` (6) is the posterior mean (eq. 31), ``theta`` (3) = (theta1 rad, theta2 rad,
-    theta3 m), ``t_hat`` (1) the acquisition time of the frame used (NaN before the first),
-    ``ess`` (1), ``spread`` (6) the posterior standard deviations, ``stats`` (3) = [frames
-    processed, frames skipped, last step's wall-clock time in ms], ``camera_health`` (3 C for C
-    cameras) = [each camera's score of x_hat (NaN: no image), each camera's repeated images,
-    each camera's disagreement with x_hat in e-folds].
+    ``x_hat`` (6) is the posterior mean (eq. 31), ``theta`` (4) = (theta1 rad, theta2 rad,
+    theta3 m, theta4), theta4 the rigid body's load fraction or 1 for the point mass
+    (drake_swing.estimation.dynamics), ``t_hat`` (1) the acquisition time of the frame used
+    (NaN before the first), ``ess`` (1), ``spread`` (6) the posterior standard deviations,
+    ``stats`` (3) = [frames processed, frames skipped, last step's wall-clock time in ms],
+    ``camera_health`` (3 C for C cameras) = [each camera's score of x_hat (NaN: no image),
+    each camera's repeated images, each camera's disagreement with x_hat in e-folds].
     """
 
     def __init__(self, setup: EstimatorSetup, poll_period_s: float) -> None:
@@ -278,7 +363,7 @@ class ParticleFilterEstimator(LeafSystem):
         self._cameras = len(setup.observation.cameras)
         # Compile (or load from numba's cache) every kernel now, not on the first live frame.
         setup.observation.warm_up()
-        pendulum.warm_up()
+        setup.dynamics.warm_up()
         score_kernels.warm_up()
         self.DeclareAbstractInputPort("camera_frame", AbstractValue.Make(None))
         self._state = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
@@ -286,7 +371,7 @@ class ParticleFilterEstimator(LeafSystem):
         ticket = {self.abstract_state_ticket(self._state)}
         for name, size, fn in (
                 ("x_hat", 6, lambda s: s.x_hat),
-                ("theta", 3, self._theta),
+                ("theta", PORT_SIZE, self._theta),
                 ("t_hat", 1, lambda s: [s.t_frame]),
                 ("ess", 1, lambda s: [s.ess]),
                 ("spread", 6, lambda s: s.spread),
@@ -301,7 +386,8 @@ class ParticleFilterEstimator(LeafSystem):
         return np.r_[s.camera_score, s.camera_repeats, s.camera_disagreement]
 
     def _theta(self, s: EstimatorState) -> np.ndarray:
-        return self._setup.theta_initial if s.filter is None else s.filter.theta
+        theta = self._setup.theta_initial if s.filter is None else s.filter.theta
+        return self._setup.dynamics.port_theta(theta)
 
     def _out(self, fn):
         def calc(context: Context, output: BasicVector) -> None:
