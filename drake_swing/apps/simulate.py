@@ -6,9 +6,10 @@ tracking at `program.start_s`, step 3 approaches T1, step 4 loads the cylinder o
 and unloads it (eq. 36). The run is logged at the robot rate and scored against ground truth.
 
 Ground truth for a rigid trolley (drake_swing.math.trolley): theta1, theta2 are minus its
-equilibrium joint angles (at rest phi = -theta, eq. 11), theta3 is its equivalent pendulum
-length L_eq = I_a / (m d) about the axis it swings about (the larger initial deviation from
-rest; at rest, where theta3 is not identifiable, about y).
+equilibrium joint angles (at rest phi = -theta, eq. 11); for the point mass theta3 is its
+equivalent pendulum length L_eq = I_a / (m d) about the axis it swings about (the larger
+initial deviation from rest; at rest, where theta3 is not identifiable, about y), for the
+rigid body (estimator.model) theta3 is |p_BCm| and theta4 the load's share of the mass.
 
 Metrics (metrics.json, per experiment): see `Metrics`. The tool point E (frame
 `cylinder_mouth`) is compared with its reference in the *true* trolley frame, p_BE =
@@ -39,6 +40,7 @@ from drake_swing.stations.loading_station import LoadingStation, simulated_stati
 from drake_swing.stations.simulated_world import World
 from drake_swing.stations.ur5 import TOOL_FRAME
 from drake_swing.systems.estimate_monitor import describe
+from drake_swing.systems.estimator import with_model_defaults
 from drake_swing.systems.trajectory_source import (
     ABORTED,
     RETREAT,
@@ -76,6 +78,7 @@ class Metrics:
     retries: int  # how often the program started again after a retreat (safety.max_retries)
     retried_aborts: list[dict]  # each abort that was retried: time_s, reason
     joint_limited_periods: int  # robot periods in which the joint limiter shaped the IK's command
+    solver_failure: str  # the simulation ended early with the robot at rest ("": it did not)
     frames: dict  # captured, processed, dropped (images)
     estimator_ms: dict  # median, p99 of the wall-clock time per filter step
     realtime_factor: float  # simulated / wall-clock seconds
@@ -84,8 +87,14 @@ class Metrics:
 
 
 def theta_true(world: World, scenario: Scenario) -> np.ndarray:
+    """The true parameters of the estimator's model (module docstring; rigid body: theta3 is
+    the pivot-to-centre-of-mass distance |p_BCm|, theta4 the load's share of the mass)."""
     mp = world.mass_properties
     phi_eq = mp.equilibrium_angles()
+    if with_model_defaults(scenario.estimator).model == "rigid_body":
+        load = scenario.trolley.load
+        return np.array([-phi_eq[0], -phi_eq[1], float(np.linalg.norm(mp.p_BCm)),
+                         (load.mass_kg if load else 0.0) / mp.mass])
     deviation = np.abs(np.radians(scenario.trolley.initial_angles_deg[:2]) - phi_eq)
     axis = 0 if deviation[0] > deviation[1] else 1
     return np.array([-phi_eq[0], -phi_eq[1], mp.equivalent_length()[axis]])
@@ -148,9 +157,10 @@ def run_experiment(name: str, scenario: Scenario, output: Path | None, progress:
             meshcat.StartRecording(frames_per_second=30.0,
                                    set_visualizations_while_recording=False)
         start = time.perf_counter()
-        ended = _advance(simulator, world, duration)
+        ended, solver_failure = _advance(simulator, world, station, duration)
         wall = time.perf_counter() - start
     log = recorder.log(simulator.get_context(), wall, ended)
+    log["solver_failure"] = np.array(solver_failure)
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
@@ -181,22 +191,31 @@ def _longest_run(scenario: Scenario, station: LoadingStation) -> float:
             + safety.max_retries * per_retry + retreat)
 
 
-def _advance(simulator: Simulator, world: World, duration: float) -> float:
-    """Runs to `duration` or to the recorder's end of the run; returns where the run ended.
+def _advance(simulator: Simulator, world: World, station: LoadingStation, duration: float
+             ) -> tuple[float, str]:
+    """Runs to `duration` or to the recorder's end of the run; returns where the run ended and
+    why early ("": it did not).
 
-    After a protective stop of the simulated controller the run is over in any case (the
-    outcome is `aborted`; the recorder's monitor ends it END_AFTER_S later). Drake's SAP
-    contact solver has been seen to diverge with the arm at rest a few tenths of a second
-    after such a stop (short runs at 2 ms steps), so that failure ends the run where it
-    happened instead of losing it. Any other failure is raised.
+    Drake's SAP contact solver has been seen to diverge with the arm at rest: after a
+    protective stop, and at home after a retreat, waiting for a retry (the trolley, struck
+    earlier or swinging wide, turning against the limit of its yaw joint, or with nothing
+    found). The outcome is then decided (`aborted`), so that failure ends the run where it
+    happened instead of losing it, and the metrics say so (`solver_failure`). Any other
+    failure is raised.
     """
     try:
         simulator.AdvanceTo(duration)
-    except RuntimeError:
+    except RuntimeError as e:
+        root = simulator.get_context()
         servo = world.servo
-        if servo.stop_reason(servo.GetMyContextFromRoot(simulator.get_context())) is None:
+        stopped = servo.stop_reason(servo.GetMyContextFromRoot(root)) is not None
+        at_home = station.trajectory.program_state(
+            station.trajectory.GetMyContextFromRoot(root)).mode == ABORTED
+        if not (stopped or at_home):
             raise
-    return float(simulator.get_context().get_time())
+        t = float(root.get_time())
+        return t, f"{' '.join(str(e).split())[:80]} (at {t:.3f} s, robot at rest)"
+    return float(simulator.get_context().get_time()), ""
 
 
 class LoadingRecorder:
@@ -283,8 +302,9 @@ class LoadingRecorder:
                                 X_BE_des.translation(), float(in4), health, state.retries])
         if est.last_seq != self._last_seq and est.filter is not None:
             self._last_seq = est.last_seq
-            self._frames.append(np.r_[est.t_frame, est.x_hat[:3], est.filter.theta,
-                                      est.compute_ms])
+            # theta last: its size is the model's (3 point mass, 4 rigid body).
+            self._frames.append(np.r_[est.t_frame, est.x_hat[:3], est.compute_ms,
+                                      est.filter.theta])
 
     def log(self, root_context: Context, wall_time_s: float, sim_time_s: float) -> dict:
         rows, frames = np.array(self._rows), np.array(self._frames)
@@ -299,8 +319,8 @@ class LoadingRecorder:
             "phi_hold": rows[:, 7:10], "p_BE": rows[:, 10:13], "p_BE_desired": rows[:, 13:16],
             "step4": rows[:, 16].astype(bool), "health": rows[:, 17:25], "attempt": rows[:, 25],
             "t_frame": frames[:, 0],
-            "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 4:7],
-            "estimator_ms": frames[:, 7], "clearance": np.array(self._clearance),
+            "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 5:],
+            "estimator_ms": frames[:, 4], "clearance": np.array(self._clearance),
             "retreat_clearance": np.array(self._retreat_clearance),
             "contact": np.array(self._touched),
             "frames": np.array([stats[0], est.processed, stats[2]]),
@@ -385,6 +405,7 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
         contact=contact, loading_ok=loading_ok, outcome=outcome, abort_reason=abort_reason,
         abort_time_s=None if np.isnan(abort_time) else round(abort_time, 3),
         retries=int(log["attempt"][-1]), joint_limited_periods=int(log["joint_limited"]),
+        solver_failure=str(log["solver_failure"]),
         retried_aborts=[{"time_s": round(float(t), 3), "reason": str(r)} for t, r in
                         zip(log["retried_abort_times"], log["retried_abort_reasons"],
                             strict=True)],
@@ -551,7 +572,9 @@ def summary_table(document: dict) -> str:
 
 
 def _theta_str(theta: list[float]) -> str:
-    return f"({np.degrees(theta[0]):.3f} deg, {np.degrees(theta[1]):.3f} deg, {theta[2]:.4f} m)"
+    load = f", load {theta[3]:.3f}" if len(theta) > 3 else ""  # the rigid body's theta4
+    return (f"({np.degrees(theta[0]):.3f} deg, {np.degrees(theta[1]):.3f} deg, {theta[2]:.4f} m"
+            f"{load})")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -78,14 +78,16 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     period = scenario.robot.servo.period_s
     c = scenario.control
 
+    # The empty trolley's mass properties (the rigid-body model adds the learned load to them).
+    trolley = geometry.mass_properties()
     setup = EstimatorSetup.create(scenario.estimator, geometry.segments_B, scenario.trolley.p_WP,
-                                  cameras, scenario.random_seed)
+                                  cameras, scenario.random_seed, trolley)
     estimator = builder.AddNamedSystem("estimator", ParticleFilterEstimator(
         setup, scenario.simulation.time_step_s))
     builder.Connect(world.GetOutputPort("camera_frame"), estimator.get_input_port(0))
 
     predictor = builder.AddNamedSystem("predictor", Predictor(
-        scenario.trolley.p_WP, c.predictor_lookahead_s, period))
+        scenario.trolley.p_WP, c.predictor_lookahead_s, period, trolley=trolley))
     for name in ("x_hat", "theta", "t_hat"):
         builder.Connect(estimator.GetOutputPort(name), predictor.GetInputPort(name))
 
@@ -101,7 +103,7 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
                            safety.retreat_speed_factor, safety.max_retries,
                            safety.retry_healthy_s)
     trajectory = builder.AddNamedSystem("trajectory_source", TrajectorySource(
-        program, period, c.predictor_lookahead_s))
+        program, period, c.predictor_lookahead_s, trolley))
     builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))
     builder.Connect(estimator.GetOutputPort("theta"), trajectory.GetInputPort("theta"))
 

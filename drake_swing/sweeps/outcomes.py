@@ -44,7 +44,7 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 _AXES = {"angle_rmse_deg": "xyz", "prediction_rmse_deg": "xyz", "hold_rmse_deg": "xyz",
-         "theta_true": "123", "theta_hat": "123", "theta_settle_s": "123"}
+         "theta_true": "1234", "theta_hat": "1234", "theta_settle_s": "123"}
 
 
 def flatten_metrics(metrics: dict) -> dict:
@@ -70,4 +70,6 @@ def flatten_metrics(metrics: dict) -> dict:
         flat["theta_error_deg.1"] = round(math.degrees(hat[0] - true[0]), 5)
         flat["theta_error_deg.2"] = round(math.degrees(hat[1] - true[1]), 5)
         flat["theta_error_m.3"] = round(hat[2] - true[2], 6)
+        if len(true) > 3 and len(hat) > 3:  # the rigid body's load share
+            flat["theta_error.4"] = round(hat[3] - true[3], 6)
     return flat
