@@ -6,9 +6,12 @@ latest estimate,
     x_hat(t) = x_hat_k + integral_{t_k}^{t} F(x, theta) dt,                          (eq. 32)
 
 where t_k is the *acquisition* time of the frame the estimate used, so the latency between
-acquisition and the estimate is compensated. The system holds x_hat(t) as continuous state,
-integrated by the Simulator; whenever the estimator publishes a newer estimate it is integrated
-from t_k to the current time (RK4) and replaces the state. The outputs look `lookahead_s` ahead
+acquisition and the estimate is compensated. The system holds x_hat(t_s) at the last update
+t_s as discrete state, updated every `check_period_s` (the robot period): a newer estimate is
+integrated from t_k to t (RK4) and replaces it, else the held state is integrated on by one
+period; the outputs integrate from t_s to their time. (It held x_hat(t) as continuous state
+before, which made the Simulator integrate between the plant's 1 ms steps, ~3000 derivative
+evaluations per simulated second: issue 14.) The outputs look `lookahead_s` ahead
 (x_hat(t + lookahead)), so the command arrives where the trolley will be when the robot acts on
 it: the servo delay plus its lag (paper abstract).
 """
@@ -19,7 +22,6 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import (
     BasicVector,
     Context,
-    ContinuousState,
     LeafSystem,
     State,
 )
@@ -90,43 +92,50 @@ class Predictor(LeafSystem):
         self.DeclareVectorInputPort("theta", PORT_SIZE)
         self.DeclareVectorInputPort("t_hat", 1)
         x0 = np.zeros(6) if x_initial is None else np.asarray(x_initial, float)
-        self.DeclareContinuousState(BasicVector(x0))
+        # [x_hat at t_s (6), t_s]
+        self._held = self.DeclareDiscreteState(np.r_[x0, 0.0])
         # [theta (PORT_SIZE), t_hat of the estimate in use (NaN: none yet)].
         self._info = self.DeclareDiscreteState(np.full(PORT_SIZE + 1, np.nan))
         self.DeclarePeriodicUnrestrictedUpdateEvent(check_period_s, 0.0, self._take_estimate)
-        deps = {self.xc_ticket(), self.xd_ticket(), self.time_ticket()}
+        deps = {self.xd_ticket(), self.time_ticket()}
         self.DeclareVectorOutputPort("x_predicted", 6, self._calc_x, prerequisites_of_calc=deps)
         self.DeclareAbstractOutputPort("X_WB", lambda: AbstractValue.Make(RigidTransform()),
                                        self._calc_pose, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("valid", 1, self._calc_valid,
                                      prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("x_now", 6, self._calc_now,
-                                     prerequisites_of_calc={self.xc_ticket()})
+        self.DeclareVectorOutputPort("x_now", 6, self._calc_now, prerequisites_of_calc=deps)
 
     def _theta(self, context: Context) -> np.ndarray | None:
         info = context.get_discrete_state(self._info).value()
         return None if np.isnan(info[PORT_SIZE]) else info[:PORT_SIZE]
 
     def _take_estimate(self, context: Context, state: State) -> None:
+        t = context.get_time()
         t_hat = float(self.get_input_port(2).Eval(context)[0])
         info = context.get_discrete_state(self._info).value()
         if np.isnan(t_hat) or (not np.isnan(info[PORT_SIZE]) and t_hat <= info[PORT_SIZE]):
+            state.get_mutable_discrete_state(self._held).set_value(np.r_[self._now(context), t])
             return
         theta = np.array(self.get_input_port(1).Eval(context))
-        x_now = integrate(self.get_input_port(0).Eval(context), theta,
-                          context.get_time() - t_hat, self._trolley)
-        state.get_mutable_continuous_state().SetFromVector(x_now)
+        x_now = integrate(self.get_input_port(0).Eval(context), theta, t - t_hat, self._trolley)
+        state.get_mutable_discrete_state(self._held).set_value(np.r_[x_now, t])
         state.get_mutable_discrete_state(self._info).set_value(np.r_[theta, t_hat])
 
-    def DoCalcTimeDerivatives(self, context: Context, xdot: ContinuousState) -> None:
+    def _now(self, context: Context) -> np.ndarray:
+        """x_hat(t): the held state integrated from its time t_s (eq. 32)."""
+        held = context.get_discrete_state(self._held).value()
         theta = self._theta(context)
-        x = context.get_continuous_state_vector().CopyToVector()
-        xdot.SetFromVector(np.zeros(6) if theta is None else derivatives(x, theta, self._trolley))
+        if theta is None:
+            return held[:6].copy()
+        return integrate(held[:6], theta, context.get_time() - held[6], self._trolley)
 
     def _predicted(self, context: Context) -> np.ndarray:
-        x = context.get_continuous_state_vector().CopyToVector()
+        held = context.get_discrete_state(self._held).value()
         theta = self._theta(context)
-        return x if theta is None else integrate(x, theta, self._lookahead, self._trolley)
+        if theta is None:
+            return held[:6].copy()
+        return integrate(held[:6], theta, context.get_time() - held[6] + self._lookahead,
+                         self._trolley)
 
     def _calc_x(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._predicted(context))
@@ -136,7 +145,7 @@ class Predictor(LeafSystem):
         output.set_value(RigidTransform(RotationMatrix(rotation_xyz(phi)), self._p_WP))
 
     def _calc_now(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
+        output.SetFromVector(self._now(context))
 
     def _calc_valid(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector([0.0 if self._theta(context) is None else 1.0])

@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
 
 from drake_swing.control.trajectory import LoadingProgram, beta, interpolate
 from drake_swing.estimation.dynamics import PORT_SIZE
@@ -163,6 +163,13 @@ class TrajectorySource(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         deps = {self.abstract_state_ticket(self._state), self.time_ticket(),
                 self.all_input_ports_ticket()}
+        # The three poses behind all three outputs, computed once per context (issue 14: the
+        # outputs computed them three times each).
+        self._poses_cache = self.DeclareCacheEntry(
+            "X_WE_desired at t - h, t, t + h", ValueProducer(
+                allocate=lambda: AbstractValue.Make([RigidTransform()] * 3),
+                calc=lambda c, v: v.set_value(self._calc_poses(c))),
+            prerequisites_of_calc=deps)
         self.DeclareAbstractOutputPort(
             "X_WE_desired", lambda: AbstractValue.Make(RigidTransform()),
             lambda c, o: o.set_value(self._poses(c)[1]), prerequisites_of_calc=deps)
@@ -179,10 +186,15 @@ class TrajectorySource(LeafSystem):
     def program_state(self, context: Context) -> ProgramState:
         return context.get_abstract_state(self._state).get_value()
 
-    def _X_WB(self, context: Context, tau: float) -> RigidTransform:
+    def _motion(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
+        """The predicted state x and its angular accelerations phi_ddot (the model's)."""
         x = self.get_input_port(0).Eval(context)
         theta = self.get_input_port(1).Eval(context)
-        phi_ddot = derivatives(x, theta, self._trolley)[3:]
+        return x, derivatives(x, theta, self._trolley)[3:]
+
+    def _X_WB(self, context: Context, tau: float,
+              motion: tuple[np.ndarray, np.ndarray] | None = None) -> RigidTransform:
+        x, phi_ddot = self._motion(context) if motion is None else motion
         phi = x[:3] + tau * x[3:] + 0.5 * tau * tau * phi_ddot
         return RigidTransform(RotationMatrix(rotation_xyz(phi)), self._setup.p_WP)
 
@@ -295,21 +307,26 @@ class TrajectorySource(LeafSystem):
             return X_BE, 1.0 - float(beta(max(tau, 0.0) / setup.blend_s, setup.steepness))
         return X_BE, 0.0
 
-    def _pose(self, context: Context, t: float, tau: float) -> RigidTransform:
+    def _pose(self, context: Context, t: float, tau: float,
+              motion: tuple[np.ndarray, np.ndarray]) -> RigidTransform:
         X_BE, home = self.reference_X_BE(context, t)
         if X_BE is None or home >= 1.0:
             return self._setup.X_WE_home
-        X_WE = self._X_WB(context, tau) @ X_BE
+        X_WE = self._X_WB(context, tau, motion) @ X_BE
         if home <= 0.0:
             return X_WE
         # Blend in W between the home pose and the tracked one (eq. 33's form, weight given).
         return blend_with_home(X_WE, self._setup.X_WE_home, home)
 
     def _poses(self, context: Context) -> list[RigidTransform]:
-        """X_WE_desired at t - h, t, t + h."""
+        """X_WE_desired at t - h, t, t + h (cached)."""
+        return self._poses_cache.Eval(context)
+
+    def _calc_poses(self, context: Context) -> list[RigidTransform]:
         # The predicted trolley state is for t + lookahead; so is the program's reference.
         t = context.get_time() + self._lookahead
-        return [self._pose(context, t + tau, tau) for tau in (-_H, 0.0, _H)]
+        motion = self._motion(context)
+        return [self._pose(context, t + tau, tau, motion) for tau in (-_H, 0.0, _H)]
 
     def _calc_velocity(self, context: Context, output: BasicVector) -> None:
         before, _, after = self._poses(context)
