@@ -94,9 +94,9 @@ def test_dut_feeds_through_without_delay_and_counts_shaped_periods():
     class Ramp(LeafSystem):
         def __init__(self):
             super().__init__()
-            # A ramp, then a step the controller would refuse at 1 s.
+            # A ramp, then a step the controller would refuse at 1 s (a short transient).
             self.DeclareVectorOutputPort("q", 6, lambda c, o: o.SetFromVector(
-                np.full(6, 0.1 * c.get_time() + (0.05 if c.get_time() >= 1.0 else 0.0))))
+                np.full(6, 0.1 * c.get_time() + (0.01 if c.get_time() >= 1.0 else 0.0))))
 
     builder = DiagramBuilder()
     ramp = builder.AddSystem(Ramp())
@@ -112,4 +112,33 @@ def test_dut_feeds_through_without_delay_and_counts_shaped_periods():
     assert dut.GetOutputPort("limited").Eval(context)[0] == 0
     simulator.AdvanceTo(1.5)
     assert dut.GetOutputPort("limited").Eval(context)[0] > 0
-    np.testing.assert_allclose(dut.GetOutputPort("q_desired").Eval(context), 0.2, atol=1e-9)
+    np.testing.assert_allclose(dut.GetOutputPort("q_desired").Eval(context), 0.16, atol=1e-9)
+    assert np.isnan(dut.GetOutputPort("stopped").Eval(context)[0])
+
+
+def test_an_ik_asking_the_impossible_for_long_is_stopped_within_the_limits():
+    from pydrake.systems.primitives import VectorLogSink
+
+    class Runaway(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            # 5 rad/s on joint 0: beyond v_max for good.
+            self.DeclareVectorOutputPort("q", 6, lambda c, o: o.SetFromVector(
+                np.r_[5.0 * c.get_time(), np.zeros(5)]))
+
+    config = JointLimiterConfig()
+    builder = DiagramBuilder()
+    source = builder.AddSystem(Runaway())
+    dut = builder.AddNamedSystem("dut", JointLimiter(np.zeros(6), LIMITS, config))
+    builder.Connect(source.get_output_port(), dut.GetInputPort("q_ik"))
+    log = builder.AddSystem(VectorLogSink(6, T))  # samples as the robot does, at the events
+    builder.Connect(dut.GetOutputPort("q_desired"), log.get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(1.5)
+    context = dut.GetMyContextFromRoot(simulator.get_context())
+    t_stop = dut.GetOutputPort("stopped").Eval(context)[0]
+    assert t_stop == pytest.approx(config.max_shaped_s, abs=2 * T)
+    commands = log.FindLog(simulator.get_context()).data().T
+    assert _refusals(commands) == []  # braking is within the limits too
+    np.testing.assert_allclose(commands[-20:, 0], commands[-1, 0], atol=1e-12)  # at rest

@@ -73,7 +73,7 @@ class Metrics:
     contact: bool  # any contact between robot and trolley during the run
     loading_ok: bool  # the whole program ran, within the tolerance, without contact
     outcome: str  # loaded | aborted | contact | missed (OUTCOMES)
-    abort_reason: str  # why the program or the simulated controller stopped ("": it did not)
+    abort_reason: str  # why the program, the controller or the joint limiter stopped ("": none)
     abort_time_s: float | None
     retries: int  # how often the program started again after a retreat (safety.max_retries)
     retried_aborts: list[dict]  # each abort that was retried: time_s, reason
@@ -207,8 +207,7 @@ def _advance(simulator: Simulator, world: World, station: LoadingStation, durati
         simulator.AdvanceTo(duration)
     except RuntimeError as e:
         root = simulator.get_context()
-        servo = world.servo
-        stopped = servo.stop_reason(servo.GetMyContextFromRoot(root)) is not None
+        stopped = np.isfinite(_stop_time(world, station, root))
         at_home = station.trajectory.program_state(
             station.trajectory.GetMyContextFromRoot(root)).mode == ABORTED
         if not (stopped or at_home):
@@ -263,8 +262,7 @@ class LoadingRecorder:
         """
         trajectory = self._station.trajectory
         tc = trajectory.GetMyContextFromRoot(root_context)
-        servo = self._world.servo
-        t_stop = servo.GetOutputPort("stopped").Eval(servo.GetMyContextFromRoot(root_context))[0]
+        t_stop = _stop_time(self._world, self._station, root_context)
         end = trajectory.finished(tc)
         aborted = trajectory.program_state(tc).mode == ABORTED
         ends = [t_stop + END_AFTER_S, end + (END_AFTER_S if aborted else PROGRAM_TAIL_S)]
@@ -336,22 +334,36 @@ class LoadingRecorder:
         }
 
     def _abort_time(self, s: ProgramState, root_context: Context) -> float:
-        stopped = self._world.servo.GetOutputPort("stopped").Eval(
-            self._world.servo.GetMyContextFromRoot(root_context))[0]
-        return float(stopped) if np.isfinite(stopped) else s.t_abort
+        stopped = _stop_time(self._world, self._station, root_context)
+        return stopped if np.isfinite(stopped) else s.t_abort
 
     def _abort_reason(self, s: ProgramState, root_context: Context) -> str:
-        """Why the run ended early ("" if it did not): the servo's stop or the program's abort."""
+        """Why the run ended early ("" if it did not): the servo's stop, the joint limiter's, or
+        the program's abort."""
         servo = self._world.servo
         stop = servo.stop_reason(servo.GetMyContextFromRoot(root_context))
         if stop is not None:
             return stop
+        limiter = self._station.limiter
+        t_stop = limiter.GetOutputPort("stopped").Eval(
+            limiter.GetMyContextFromRoot(root_context))[0]
+        if np.isfinite(t_stop):
+            return (f"joint limiter stop at t = {t_stop:.3f} s: the IK's command was beyond the "
+                    "robot's limits for control.joint_limiter.max_shaped_s")
         if not s.aborted:
             return ""
         why = _abort_text(s.health_at_abort)
         if np.isnan(s.t0):  # aborted before tracking started
             return f"no go: no healthy estimate within safety.go_timeout_s ({why})"
         return f"abort and retreat: {why}"
+
+
+def _stop_time(world: World, station: LoadingStation, root_context: Context) -> float:
+    """When the robot was stopped, by its controller or by the joint limiter (NaN: not)."""
+    times = [system.GetOutputPort("stopped").Eval(system.GetMyContextFromRoot(root_context))[0]
+             for system in (world.servo, station.limiter)]
+    finite = [t for t in times if np.isfinite(t)]
+    return min(finite) if finite else float("nan")
 
 
 def _abort_text(health: tuple[float, ...]) -> str:

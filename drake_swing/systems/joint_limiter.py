@@ -25,9 +25,13 @@ its velocity v[k-1]:
 
 v_max and a_max are the command checks' limits times `velocity_fraction` and
 `acceleration_fraction`, so the commands clear the checks with that margin. The `limited`
-output counts the periods in which step 2 acted: a shaped command is a deviation from the IK,
-which the run reports (the tube is then off its reference by what the shaping costs, which
-the clearance check sees).
+output counts the periods in which step 2 acted: a shaped command is a deviation from the IK.
+A short transient (the reversal above: one period) is shaped and the command is back on the
+IK's within a few periods. An IK asking the impossible for longer than `max_shaped_s` in a row
+(the envelope sweep's trial 17 was shaped for 20 s and drifted 49 mm off its reference into
+the trolley) is no transient: the limiter then stops the robot as the controller's protective
+stop would, but within the limits -- every joint brakes at a_max to rest and holds there --
+and `stopped` gives the time (NaN: running).
 """
 
 from dataclasses import dataclass
@@ -44,6 +48,7 @@ class JointLimiterConfig:
 
     velocity_fraction: float = 0.95
     acceleration_fraction: float = 0.8
+    max_shaped_s: float = 0.1  # shaped this long in a row: stop (module docstring)
 
     def validate(self) -> None:
         """Raises ValueError starting with the name of the first bad field."""
@@ -51,6 +56,8 @@ class JointLimiterConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and 0 < value <= 1):
                 raise ValueError(f"{name} = {value!r}: must be in (0, 1]")
+        if not (np.isfinite(self.max_shaped_s) and self.max_shaped_s > 0):
+            raise ValueError(f"max_shaped_s = {self.max_shaped_s!r}: must be > 0 s")
 
 
 def limit_step(q_ik: np.ndarray, q_ik_prev: np.ndarray, q_prev: np.ndarray,
@@ -83,9 +90,11 @@ class JointLimiter(LeafSystem):
         output_ports:
         - q_desired
         - limited
+        - stopped
 
     ``q_ik`` (n) is the IK's command, ``q_desired`` (n) the command sent to the robot,
-    ``limited`` (1) the number of periods shaped so far. ``q_desired`` is computed from the
+    ``limited`` (1) the number of periods shaped so far, ``stopped`` (1) when the limiter
+    stopped the robot (NaN: it did not). ``q_desired`` is computed from the
     input and the state of the last period (direct feedthrough), so the limiter adds no delay:
     the robot samples it at the period's event, where the update stores the same value.
     """
@@ -98,9 +107,10 @@ class JointLimiter(LeafSystem):
         self._T = limits.period_s
         self._v_max = config.velocity_fraction * np.asarray(limits.velocity_limit_rad_s)
         self._a_max = config.acceleration_fraction * np.asarray(limits.acceleration_limit_rad_s2)
+        self._max_run = max(1, int(round(config.max_shaped_s / self._T)))
         self.DeclareVectorInputPort("q_ik", n)
-        # [q (n), v (n), q_ik of the last period (n), periods shaped]
-        self._state = self.DeclareDiscreteState(np.r_[q0, np.zeros(n), q0, 0.0])
+        # [q (n), v (n), q_ik of the last period (n), periods shaped, shaped in a row, t_stop]
+        self._state = self.DeclareDiscreteState(self._initial(q0))
         self._n = n
         self.DeclarePeriodicDiscreteUpdateEvent(self._T, 0.0, self._update)
         self.DeclareVectorOutputPort("q_desired", n, self._calc_q,
@@ -108,30 +118,42 @@ class JointLimiter(LeafSystem):
                                                             self.all_input_ports_ticket()})
         self.DeclareVectorOutputPort("limited", 1, self._calc_limited,
                                      prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "stopped", 1, lambda c, o: o.SetFromVector(
+                [c.get_discrete_state(self._state).value()[-1]]),
+            prerequisites_of_calc={self.xd_ticket()})
+
+    def _initial(self, q: np.ndarray) -> np.ndarray:
+        return np.r_[q, np.zeros(q.size), q, 0.0, 0.0, np.nan]
 
     def set_initial_positions(self, context: Context, q: np.ndarray) -> None:
         """Starts at rest at `q` (the robot's measured start pose)."""
-        q = np.asarray(q, dtype=float)
-        context.SetDiscreteState(0, np.r_[q, np.zeros(self._n), q, 0.0])
+        context.SetDiscreteState(0, self._initial(np.asarray(q, dtype=float)))
 
-    def _split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    def _step(self, context: Context) -> np.ndarray:
+        """The state after this period; its first n entries are the command."""
+        x = context.get_discrete_state(self._state).value()
         n = self._n
-        return x[:n], x[n:2 * n], x[2 * n:3 * n], float(x[-1])
-
-    def _step(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        q_prev, v_prev, q_ik_prev, count = self._split(
-            context.get_discrete_state(self._state).value())
+        q_prev, v_prev, q_ik_prev = x[:n], x[n:2 * n], x[2 * n:3 * n]
+        count, run, t_stop = x[3 * n], x[3 * n + 1], x[3 * n + 2]
         q_ik = np.array(self.get_input_port(0).Eval(context))
-        q, v, shaped = limit_step(q_ik, q_ik_prev, q_prev, v_prev, self._T, self._v_max,
-                                  self._a_max)
-        return q, v, q_ik, count + shaped
+        if np.isnan(t_stop):
+            q, v, shaped = limit_step(q_ik, q_ik_prev, q_prev, v_prev, self._T, self._v_max,
+                                      self._a_max)
+            run = run + 1 if shaped else 0
+            count += shaped
+            if run >= self._max_run:
+                t_stop = context.get_time()
+        if not np.isnan(t_stop):  # brake to rest at a_max and hold
+            v = np.clip(0.0, v_prev - self._a_max * self._T, v_prev + self._a_max * self._T)
+            q = q_prev + v * self._T
+        return np.r_[q, v, q_ik, count, run, t_stop]
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        q, v, q_ik, count = self._step(context)
-        discrete_state.set_value(self._state, np.r_[q, v, q_ik, count])
+        discrete_state.set_value(self._state, self._step(context))
 
     def _calc_q(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._step(context)[0])
+        output.SetFromVector(self._step(context)[:self._n])
 
     def _calc_limited(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector([self._split(context.get_discrete_state(self._state).value())[3]])
+        output.SetFromVector([context.get_discrete_state(self._state).value()[3 * self._n]])
