@@ -11,7 +11,7 @@ import pytest
 from pydrake.geometry import Box, Capsule, Cylinder, Ellipsoid, Sphere
 
 from drake_swing.math.euler import rotation_xyz
-from drake_swing.math.pinhole import line_normals, segments_in_world
+from drake_swing.math.pinhole import segments_in_world
 from drake_swing.scenario import ScenarioError, load_scenario
 from drake_swing.stations.scene_renderer import (
     AA_GROWTH_PX,
@@ -26,6 +26,7 @@ from drake_swing.stations.scene_renderer import (
 )
 from drake_swing.stations.simulated_world import build_world
 from drake_swing.systems.camera_source import to_grey
+from drake_swing.testing import bar_offsets as measure
 
 # --- the maths, no rendering ------------------------------------------------------------------
 
@@ -215,34 +216,6 @@ trolley: {{initial_angles_deg: {list(phi_deg)}, load: {load}}}
     return images, world, scenario
 
 
-def _bar_centre_offset(grey: np.ndarray, uv: np.ndarray, n: np.ndarray) -> float | None:
-    """Offset along n of the middle of the dark run across a bar at uv (half-depth crossings,
-    interpolated), or None if unseen or ambiguous."""
-    s = np.arange(-10.0, 10.01, 0.25)
-    pts = uv + s[:, None] * n
-    x, y = pts[:, 0], pts[:, 1]
-    if x.min() < 1 or y.min() < 1 or x.max() > grey.shape[1] - 2 or y.max() > grey.shape[0] - 2:
-        return None
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    g = grey.astype(float)
-    values = ((1 - fx) * (1 - fy) * g[y0, x0] + fx * (1 - fy) * g[y0, x0 + 1]
-              + (1 - fx) * fy * g[y0 + 1, x0] + fx * fy * g[y0 + 1, x0 + 1])
-    background = np.median(grey)
-    level = background - 0.5 * (background - values.min())
-    dark = values < level
-    if values.min() > background - 40 or not dark.any():
-        return None
-    idx = np.flatnonzero(dark)
-    if idx[-1] - idx[0] + 1 != idx.size or idx[0] == 0 or idx[-1] == len(s) - 1:
-        return None
-    # The two crossings of the half level, linearly interpolated between samples.
-    a, b = idx[0], idx[-1]
-    left = s[a - 1] + (values[a - 1] - level) / (values[a - 1] - values[a]) * (s[a] - s[a - 1])
-    right = s[b] + (values[b] - level) / (values[b] - values[b + 1]) * (s[b + 1] - s[b])
-    return 0.5 * (left + right)
-
-
 def _bar_offsets(renderer: str, phi_true_deg, phi_model_deg) -> dict[str, np.ndarray]:
     """Per camera, the silhouette centre of each bar sample minus the projection of the segment
     model posed at phi_model, along the bar's image normal (px); NaN where unseen."""
@@ -252,22 +225,8 @@ def _bar_offsets(renderer: str, phi_true_deg, phi_model_deg) -> dict[str, np.nda
     result = {}
     for name, rgb in images.items():
         grey = to_grey(np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)]))
-        uv = world.cameras[name].project(segments_W)
-        offsets = []
-        for j in range(len(uv)):
-            n = line_normals(uv[j, 0], uv[j, 1])
-            others = [k for k in range(len(uv)) if k != j]
-            a, b = uv[others, 0], uv[others, 1]
-            for f in np.linspace(0.1, 0.9, 17):
-                point = (1 - f) * uv[j, 0] + f * uv[j, 1]
-                # Skip samples near another segment's image (junctions, hooks, crossings).
-                t = np.clip(np.sum((point - a) * (b - a), 1) / np.sum((b - a) ** 2, 1), 0, 1)
-                if np.min(np.linalg.norm(a + t[:, None] * (b - a) - point, axis=1)) < 12:
-                    offsets.append(np.nan)
-                    continue
-                offset = _bar_centre_offset(grey, point, n)
-                offsets.append(np.nan if offset is None else offset)
-        result[name] = np.array(offsets)
+        result[name] = measure.bar_offsets(grey, world.cameras[name], segments_W,
+                                           np.linspace(0.1, 0.9, 17))
     return result
 
 

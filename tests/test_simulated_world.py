@@ -10,11 +10,12 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine
 
 from drake_swing.math.euler import rotation_xyz
-from drake_swing.math.pinhole import line_normals, segments_in_world
+from drake_swing.math.pinhole import segments_in_world
 from drake_swing.scenario import load_scenario
 from drake_swing.stations.simulated_world import build_world
 from drake_swing.stations.ur5 import TOOL_FRAME
 from drake_swing.systems.camera_source import to_grey
+from drake_swing.testing.bar_offsets import bar_offsets
 from drake_swing.testing.support import small_cameras
 
 pytestmark = pytest.mark.slow  # renders the station's cameras and simulates the plant
@@ -59,28 +60,6 @@ def test_world_exports_the_hardware_ports():
     assert d.GetOutputPort("trolley_state").size() == 6
 
 
-def _bar_centre_offsets(grey: np.ndarray, uv: np.ndarray, n: np.ndarray) -> float | None:
-    """Offset along n of the middle of the dark run across a bar at uv, or None if unseen."""
-    s = np.arange(-10.0, 10.01, 0.25)
-    pts = uv + s[:, None] * n
-    x, y = pts[:, 0], pts[:, 1]
-    if x.min() < 1 or y.min() < 1 or x.max() > grey.shape[1] - 2 or y.max() > grey.shape[0] - 2:
-        return None
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    g = grey.astype(float)
-    values = ((1 - fx) * (1 - fy) * g[y0, x0] + fx * (1 - fy) * g[y0, x0 + 1]
-              + (1 - fx) * fy * g[y0 + 1, x0] + fx * fy * g[y0 + 1, x0 + 1])
-    background = np.median(grey)
-    dark = values < background - 0.5 * (background - values.min())
-    if values.min() > background - 40 or not dark.any():
-        return None
-    idx = np.flatnonzero(dark)
-    if idx[-1] - idx[0] + 1 != idx.size:  # two bars in the window: ambiguous
-        return None
-    return 0.5 * (s[idx[0]] + s[idx[-1]])
-
-
 def _render_offsets(phi_true_deg, phi_model_deg) -> dict[str, np.ndarray]:
     """Renders the trolley at phi_true and measures, per camera, how far each bar's silhouette
     centre lies from the projection of the segment model posed at phi_model (px, along n)."""
@@ -100,22 +79,9 @@ trolley: {{initial_angles_deg: {list(phi_true_deg)}}}
         sensor = world.diagram.GetSubsystemByName(config.name)
         rgba = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context))
         grey = to_grey(rgba.data)
-        uv = world.cameras[config.name].project(segments_W)  # (G, 2, 2)
-        offsets = []
-        for j in range(len(uv)):
-            n = line_normals(uv[j, 0], uv[j, 1])
-            others = [k for k in range(len(uv)) if k != j]
-            a, b = uv[others, 0], uv[others, 1]
-            for f in np.linspace(0.15, 0.85, 8):
-                point = (1 - f) * uv[j, 0] + f * uv[j, 1]
-                # Skip samples near another segment's image (junctions, hooks, crossings).
-                t = np.clip(np.sum((point - a) * (b - a), 1) / np.sum((b - a) ** 2, 1), 0, 1)
-                if np.min(np.linalg.norm(a + t[:, None] * (b - a) - point, axis=1)) < 12:
-                    continue
-                offset = _bar_centre_offsets(grey, point, n)
-                if offset is not None:
-                    offsets.append(offset)
-        result[config.name] = np.array(offsets)
+        offsets = bar_offsets(grey, world.cameras[config.name], segments_W,
+                              np.linspace(0.15, 0.85, 8))
+        result[config.name] = offsets[np.isfinite(offsets)]
     return result
 
 
