@@ -8,9 +8,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from drake_swing.apps.simulate import EXPERIMENTS, theta_true
 from drake_swing.scenario import load_scenario
@@ -22,6 +19,7 @@ from drake_swing.systems.estimator import (
     ParticleFilterEstimator,
     estimator_step,
 )
+from drake_swing.testing.estimator_run import run_estimator
 
 pytestmark = pytest.mark.slow  # filters rendered frames
 
@@ -36,31 +34,13 @@ def _setup(scenario, world):
 def _run(experiment: str, duration: float) -> dict:
     scenario = load_scenario(EXPERIMENTS[experiment],
                              f"estimator: {{cutoff_s: {duration}}}")
-    world = build_world(scenario)
-    builder = DiagramBuilder()
-    builder.AddNamedSystem("world", world.diagram)
-    hold = builder.AddSystem(ConstantVectorSource(np.radians(scenario.robot.home_q_deg)))
-    builder.Connect(hold.get_output_port(), world.diagram.GetInputPort("q_desired"))
-    dut = builder.AddNamedSystem("dut", ParticleFilterEstimator(
-        _setup(scenario, world), scenario.simulation.time_step_s))
-    builder.Connect(world.diagram.GetOutputPort("camera_frame"), dut.get_input_port(0))
-    log = LogVectorOutput(world.diagram.GetOutputPort("trolley_state"), builder, 0.001)
-    simulator = Simulator(builder.Build())
-    world.set_initial_conditions(simulator.get_mutable_context(), scenario)
-    context = dut.GetMyContextFromRoot(simulator.get_context())
-    rows, last = [], -1
-    for t in np.arange(0.01, duration + 1e-9, 0.01):
-        simulator.AdvanceTo(t)
-        s = dut.estimator_state(context)
-        if s.last_seq != last:
-            last = s.last_seq
-            rows.append(np.r_[s.t_frame, s.x_hat, s.filter.theta, s.compute_ms])
-    rows = np.array(rows)
-    truth_log = log.FindLog(simulator.get_context())
-    truth = np.stack([np.interp(rows[:, 0], truth_log.sample_times(), truth_log.data()[i])
-                      for i in range(6)], 1)
-    return {"t": rows[:, 0], "x_hat": rows[:, 1:7], "theta": rows[:, 7:10], "truth": truth,
-            "theta_true": theta_true(world, scenario), "ms": rows[:, 10]}
+    run = run_estimator(scenario, duration)
+    states = [s for s in run.states if s.filter is not None]
+    run.states = states
+    return {"t": run.t, "x_hat": np.array([s.x_hat for s in states]),
+            "theta": np.array([s.filter.theta for s in states])[:, :3],
+            "truth": run.truth_at_frames(), "theta_true": theta_true(run.world, scenario),
+            "ms": np.array([s.compute_ms for s in states])}
 
 
 @pytest.fixture(scope="module")

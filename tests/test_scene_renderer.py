@@ -315,45 +315,18 @@ ESTIMATOR_DURATION_S = 6.0
 
 def _estimator_rmse_deg(renderer: str, experiment: str, seed: int) -> np.ndarray:
     """RMSE (deg) of the filter's phi_x, phi_y after its first 2 s, the robot at home."""
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
-
     from drake_swing.apps.simulate import EXPERIMENTS
-    from drake_swing.systems.estimator import EstimatorSetup, ParticleFilterEstimator
+    from drake_swing.testing.estimator_run import run_estimator
 
     scenario = load_scenario(EXPERIMENTS[experiment], f"""
 random_seed: {seed}
 simulation: {{renderer: {renderer}}}
 estimator: {{cutoff_s: {ESTIMATOR_DURATION_S}}}""")
-    world = build_world(scenario)
-    builder = DiagramBuilder()
-    builder.AddNamedSystem("world", world.diagram)
-    hold = builder.AddSystem(ConstantVectorSource(np.radians(scenario.robot.home_q_deg)))
-    builder.Connect(hold.get_output_port(), world.diagram.GetInputPort("q_desired"))
-    setup = EstimatorSetup.create(scenario.estimator, world.geometry.segments_B,
-                                  scenario.trolley.p_WP,
-                                  [world.cameras[c.name] for c in scenario.cameras], seed)
-    dut = builder.AddNamedSystem("dut", ParticleFilterEstimator(
-        setup, scenario.simulation.time_step_s))
-    builder.Connect(world.diagram.GetOutputPort("camera_frame"), dut.get_input_port(0))
-    log = LogVectorOutput(world.diagram.GetOutputPort("trolley_state"), builder, 0.001)
-    simulator = Simulator(builder.Build())
-    world.set_initial_conditions(simulator.get_mutable_context(), scenario)
-    context = dut.GetMyContextFromRoot(simulator.get_context())
-    rows, last = [], -1
-    for t in np.arange(0.01, ESTIMATOR_DURATION_S + 1e-9, 0.01):
-        simulator.AdvanceTo(t)
-        s = dut.estimator_state(context)
-        if s.last_seq != last:
-            last = s.last_seq
-            rows.append(np.r_[s.t_frame, s.x_hat[:2]])
-    rows = np.array(rows)
-    truth = log.FindLog(simulator.get_context())
-    true_phi = np.stack([np.interp(rows[:, 0], truth.sample_times(), truth.data()[i])
-                         for i in range(2)], 1)
-    after = rows[:, 0] > 2.0
-    return np.degrees(np.sqrt(np.mean((rows[after, 1:] - true_phi[after]) ** 2, axis=0)))
+    run = run_estimator(scenario, ESTIMATOR_DURATION_S)
+    phi_hat = np.array([s.x_hat[:2] for s in run.states])
+    true_phi = run.truth_at_frames()[:, :2]
+    after = run.t > 2.0
+    return np.degrees(np.sqrt(np.mean((phi_hat[after] - true_phi[after]) ** 2, axis=0)))
 
 
 @slow
