@@ -116,7 +116,11 @@ def test_dut_feeds_through_without_delay_and_counts_shaped_periods():
     assert np.isnan(dut.GetOutputPort("stopped").Eval(context)[0])
 
 
-def test_an_ik_asking_the_impossible_for_long_is_stopped_within_the_limits():
+@pytest.mark.parametrize("config, stop_s", [
+    (JointLimiterConfig(), (0.0, 0.15)),  # 0.01 rad off the IK's within ~10 periods
+    (JointLimiterConfig(max_deviation_rad=10.0), (0.5 - 2 * T, 0.5 + 2 * T)),  # max_shaped_s
+])
+def test_an_ik_asking_the_impossible_is_stopped_within_the_limits(config, stop_s):
     from pydrake.systems.primitives import VectorLogSink
 
     class Runaway(LeafSystem):
@@ -126,7 +130,6 @@ def test_an_ik_asking_the_impossible_for_long_is_stopped_within_the_limits():
             self.DeclareVectorOutputPort("q", 6, lambda c, o: o.SetFromVector(
                 np.r_[5.0 * c.get_time(), np.zeros(5)]))
 
-    config = JointLimiterConfig()
     builder = DiagramBuilder()
     source = builder.AddSystem(Runaway())
     dut = builder.AddNamedSystem("dut", JointLimiter(np.zeros(6), LIMITS, config))
@@ -138,7 +141,7 @@ def test_an_ik_asking_the_impossible_for_long_is_stopped_within_the_limits():
     simulator.AdvanceTo(1.5)
     context = dut.GetMyContextFromRoot(simulator.get_context())
     t_stop = dut.GetOutputPort("stopped").Eval(context)[0]
-    assert t_stop == pytest.approx(config.max_shaped_s, abs=2 * T)
+    assert stop_s[0] < t_stop < stop_s[1]
     commands = log.FindLog(simulator.get_context()).data().T
     assert _refusals(commands) == []  # braking is within the limits too
     np.testing.assert_allclose(commands[-20:, 0], commands[-1, 0], atol=1e-12)  # at rest

@@ -15,8 +15,8 @@ its velocity v[k-1]:
    v_t = (q_ik[k] - q_ik[k-1]) / T, if |v_req| <= v_max, |v_req - v[k-1]| <= a_max T and
    |v_req - v_t| <= a_max T (so the next period can match the target again), then
    q[k] = q_ik[k] exactly: the usual case, where q[k-1] = q_ik[k-1] and v_req = v_t;
-2. otherwise the limiter tracks the IK's command time-optimally: with the distance
-   d = q_ik[k] - q[k-1], it asks
+2. otherwise the limiter tracks the IK's command time-optimally: with the gap
+   d = q_ik[k-1] - q[k-1] it left last period, it asks
    v_des = v_t + sign(d) min(|d| / T, v_b(|d|)) -- close the gap this period, or no faster
    than it can brake to a stop at the target, period by period, with a_b = a_max / 2 (the
    margin absorbs the target's own motion): v_b^2 / (2 a_b) + v_b T / 2 = |d|, the distance
@@ -26,12 +26,13 @@ its velocity v[k-1]:
 v_max and a_max are the command checks' limits times `velocity_fraction` and
 `acceleration_fraction`, so the commands clear the checks with that margin. The `limited`
 output counts the periods in which step 2 acted: a shaped command is a deviation from the IK.
-A short transient (the reversal above: one period) is shaped and the command is back on the
-IK's within a few periods. An IK asking the impossible for longer than `max_shaped_s` in a row
-(the envelope sweep's trial 17 was shaped for 20 s and drifted 49 mm off its reference into
-the trolley) is no transient: the limiter then stops the robot as the controller's protective
-stop would, but within the limits -- every joint brakes at a_max to rest and holds there --
-and `stopped` gives the time (NaN: running).
+A short transient (the reversal above: one period; a 25 rad/s^2 blip of the IK near the wrist
+singularity, caught up within ~0.1 s) is shaped and the command is back on the IK's. An IK
+asking the impossible -- a shaped command more than `max_deviation_rad` off the IK's on any
+joint, or shaped for `max_shaped_s` in a row (the envelope sweep's trial 17 was shaped for 20 s
+and drifted 49 mm off its reference into the trolley) -- is no transient: the limiter then
+stops the robot as the controller's protective stop would, but within the limits -- every
+joint brakes at a_max to rest and holds there -- and `stopped` gives the time (NaN: running).
 """
 
 from dataclasses import dataclass
@@ -48,7 +49,8 @@ class JointLimiterConfig:
 
     velocity_fraction: float = 0.95
     acceleration_fraction: float = 0.8
-    max_shaped_s: float = 0.1  # shaped this long in a row: stop (module docstring)
+    max_shaped_s: float = 0.5  # shaped this long in a row: stop (module docstring)
+    max_deviation_rad: float = 0.01  # or a shaped command this far off the IK's: stop
 
     def validate(self) -> None:
         """Raises ValueError starting with the name of the first bad field."""
@@ -56,8 +58,10 @@ class JointLimiterConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and 0 < value <= 1):
                 raise ValueError(f"{name} = {value!r}: must be in (0, 1]")
-        if not (np.isfinite(self.max_shaped_s) and self.max_shaped_s > 0):
-            raise ValueError(f"max_shaped_s = {self.max_shaped_s!r}: must be > 0 s")
+        for name in ("max_shaped_s", "max_deviation_rad"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} = {value!r}: must be > 0")
 
 
 def limit_step(q_ik: np.ndarray, q_ik_prev: np.ndarray, q_prev: np.ndarray,
@@ -69,7 +73,9 @@ def limit_step(q_ik: np.ndarray, q_ik_prev: np.ndarray, q_prev: np.ndarray,
     if (np.all(np.abs(v_req) <= v_max) and np.all(np.abs(v_req - v_prev) <= a_max * T)
             and np.all(np.abs(v_req - v_target) <= a_max * T)):
         return np.array(q_ik, dtype=float), v_req, False
-    d = q_ik - q_prev
+    # The gap to close: where the target was at the last period. (Its motion this period is
+    # v_target's, added below; counting it in the gap too would close it twice.)
+    d = q_ik_prev - q_prev
     a_b = 0.5 * a_max
     # The speed from which braking at a_b, one period at a time, stops exactly at |d|.
     braking = np.sqrt((0.5 * a_b * T) ** 2 + 2.0 * a_b * np.abs(d)) - 0.5 * a_b * T
@@ -108,6 +114,7 @@ class JointLimiter(LeafSystem):
         self._v_max = config.velocity_fraction * np.asarray(limits.velocity_limit_rad_s)
         self._a_max = config.acceleration_fraction * np.asarray(limits.acceleration_limit_rad_s2)
         self._max_run = max(1, int(round(config.max_shaped_s / self._T)))
+        self._max_deviation = config.max_deviation_rad
         self.DeclareVectorInputPort("q_ik", n)
         # [q (n), v (n), q_ik of the last period (n), periods shaped, shaped in a row, t_stop]
         self._state = self.DeclareDiscreteState(self._initial(q0))
@@ -142,7 +149,8 @@ class JointLimiter(LeafSystem):
                                       self._a_max)
             run = run + 1 if shaped else 0
             count += shaped
-            if run >= self._max_run:
+            if shaped and (run >= self._max_run
+                           or np.max(np.abs(q - q_ik)) > self._max_deviation):
                 t_stop = context.get_time()
         if not np.isnan(t_stop):  # brake to rest at a_max and hold
             v = np.clip(0.0, v_prev - self._a_max * self._T, v_prev + self._a_max * self._T)
