@@ -85,6 +85,22 @@ def test_a_position_step_is_approached_at_the_limit_without_ringing():
     assert 0.1 < settle < 0.6
 
 
+def test_a_shaped_command_stays_inside_the_joint_range():
+    # The IK's command runs into wrist 3's end (2 pi) with a blip the limiter must shape.
+    q_max = LIMITS.q_max[5]
+    q_ik = np.zeros((200, 6))
+    q_ik[:, 5] = np.minimum(q_max - 0.02 + 0.5 * np.arange(200) * T, q_max)
+    q_ik[100, 5] -= 0.01
+    q, v, q_ik_prev = q_ik[0].copy(), np.zeros(6), q_ik[0].copy()
+    commands = [q]
+    for target in q_ik[1:]:
+        q, v, _ = limit_step(target, q_ik_prev, q, v, T, V_MAX, A_MAX,
+                             (np.asarray(LIMITS.q_min), np.asarray(LIMITS.q_max)))
+        q_ik_prev = target
+        commands.append(q)
+    assert np.max(np.array(commands)[:, 5]) <= q_max
+
+
 def test_bad_config_names_the_field():
     with pytest.raises(ValueError, match="acceleration_fraction"):
         JointLimiterConfig(acceleration_fraction=1.5).validate()

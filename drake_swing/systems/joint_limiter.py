@@ -65,9 +65,11 @@ class JointLimiterConfig:
 
 
 def limit_step(q_ik: np.ndarray, q_ik_prev: np.ndarray, q_prev: np.ndarray,
-               v_prev: np.ndarray, T: float, v_max: np.ndarray, a_max: np.ndarray
+               v_prev: np.ndarray, T: float, v_max: np.ndarray, a_max: np.ndarray,
+               q_range: tuple[np.ndarray, np.ndarray] | None = None
                ) -> tuple[np.ndarray, np.ndarray, bool]:
-    """One period of the module docstring's law: (q[k], v[k], whether step 2 acted)."""
+    """One period of the module docstring's law: (q[k], v[k], whether step 2 acted). With
+    `q_range` (q_min, q_max) a shaped command is also kept inside the joint range."""
     v_req = (q_ik - q_prev) / T
     v_target = (q_ik - q_ik_prev) / T
     if (np.all(np.abs(v_req) <= v_max) and np.all(np.abs(v_req - v_prev) <= a_max * T)
@@ -82,7 +84,11 @@ def limit_step(q_ik: np.ndarray, q_ik_prev: np.ndarray, q_prev: np.ndarray,
     closing = np.minimum(np.abs(d) / T, braking)
     v = np.clip(v_target + np.sign(d) * closing, v_prev - a_max * T, v_prev + a_max * T)
     v = np.clip(v, -v_max, v_max)
-    return q_prev + v * T, v, True
+    q = q_prev + v * T
+    if q_range is not None:  # shaping may run past a target that sits at the joint's end
+        q = np.clip(q, q_range[0], q_range[1])
+        v = (q - q_prev) / T
+    return q, v, True
 
 
 class JointLimiter(LeafSystem):
@@ -115,6 +121,7 @@ class JointLimiter(LeafSystem):
         self._a_max = config.acceleration_fraction * np.asarray(limits.acceleration_limit_rad_s2)
         self._max_run = max(1, int(round(config.max_shaped_s / self._T)))
         self._max_deviation = config.max_deviation_rad
+        self._q_range = (np.asarray(limits.q_min), np.asarray(limits.q_max))
         self.DeclareVectorInputPort("q_ik", n)
         # [q (n), v (n), q_ik of the last period (n), periods shaped, shaped in a row, t_stop]
         self._state = self.DeclareDiscreteState(self._initial(q0))
@@ -146,7 +153,7 @@ class JointLimiter(LeafSystem):
         q_ik = np.array(self.get_input_port(0).Eval(context))
         if np.isnan(t_stop):
             q, v, shaped = limit_step(q_ik, q_ik_prev, q_prev, v_prev, self._T, self._v_max,
-                                      self._a_max)
+                                      self._a_max, self._q_range)
             run = run + 1 if shaped else 0
             count += shaped
             if shaped and (run >= self._max_run
