@@ -133,8 +133,8 @@ def test_dut_feeds_through_without_delay_and_counts_shaped_periods():
 
 
 @pytest.mark.parametrize("config, stop_s", [
-    (JointLimiterConfig(), (0.0, 0.15)),  # 0.01 rad off the IK's within ~10 periods
-    (JointLimiterConfig(max_deviation_rad=10.0), (0.5 - 2 * T, 0.5 + 2 * T)),  # max_shaped_s
+    (JointLimiterConfig(), (0.0, 0.3)),  # max_deviation_rad off the IK's within ~0.1 s
+    (JointLimiterConfig(max_deviation_rad=100.0), (2.0 - 2 * T, 2.0 + 2 * T)),  # max_shaped_s
 ])
 def test_an_ik_asking_the_impossible_is_stopped_within_the_limits(config, stop_s):
     from pydrake.systems.primitives import VectorLogSink
@@ -154,7 +154,7 @@ def test_an_ik_asking_the_impossible_is_stopped_within_the_limits(config, stop_s
     builder.Connect(dut.GetOutputPort("q_desired"), log.get_input_port())
     diagram = builder.Build()
     simulator = Simulator(diagram)
-    simulator.AdvanceTo(1.5)
+    simulator.AdvanceTo(3.0)
     context = dut.GetMyContextFromRoot(simulator.get_context())
     t_stop = dut.GetOutputPort("stopped").Eval(context)[0]
     assert stop_s[0] < t_stop < stop_s[1]

@@ -27,10 +27,9 @@ v_max and a_max are the command checks' limits times `velocity_fraction` and
 `acceleration_fraction`, so the commands clear the checks with that margin. The `limited`
 output counts the periods in which step 2 acted: a shaped command is a deviation from the IK.
 A short transient (the reversal above: one period; a 25 rad/s^2 blip of the IK near the wrist
-singularity, caught up within ~0.1 s) is shaped and the command is back on the IK's. An IK
-asking the impossible -- a shaped command more than `max_deviation_rad` off the IK's on any
-joint, or shaped for `max_shaped_s` in a row (the envelope sweep's trial 17 was shaped for 20 s
-and drifted 49 mm off its reference into the trolley) -- is no transient: the limiter then
+singularity; the IK's "stuck" periods) is shaped and the command is back on the IK's. An IK
+running away -- a shaped command more than `max_deviation_rad` off the IK's on any joint, or
+shaped for `max_shaped_s` in a row -- is no transient: the limiter then
 stops the robot as the controller's protective stop would, but within the limits -- every
 joint brakes at a_max to rest and holds there -- and `stopped` gives the time (NaN: running).
 """
@@ -49,8 +48,12 @@ class JointLimiterConfig:
 
     velocity_fraction: float = 0.95
     acceleration_fraction: float = 0.8
-    max_shaped_s: float = 0.5  # shaped this long in a row: stop (module docstring)
-    max_deviation_rad: float = 0.01  # or a shaped command this far off the IK's: stop
+    # Stop (module docstring) after this long shaped in a row, or a shaped command this far off
+    # the IK's. A stop next to the trolley is no safe place either (the trolley swings into a
+    # stopped tube), so these catch a runaway, not the IK's blips: 0.01 rad and 0.5 s stopped
+    # 4 of 6 trials of a fault sweep, one of them on the hook.
+    max_shaped_s: float = 2.0
+    max_deviation_rad: float = 0.05
 
     def validate(self) -> None:
         """Raises ValueError starting with the name of the first bad field."""
