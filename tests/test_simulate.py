@@ -41,10 +41,14 @@ def test_outputs_exist_and_agree(tiny_run):
         for suffix in ("_log.npz", "_fig5.png", "_fig8.png", "_meshcat.html"):
             assert (output / f"{name}{suffix}").stat().st_size > 0, name + suffix
         log = np.load(output / f"{name}_log.npz")
-        step4 = log["step4"] & (log["attempt"] == log["attempt"][-1])  # the last attempt
-        assert step4.any()
-        error = np.linalg.norm(log["p_BE"][step4] - log["p_BE_desired"][step4], axis=1) * 1e3
-        assert m["ee_error_mm"]["max"] == pytest.approx(error.max(), abs=1e-3)
+        assert log["step4"].any()
+        # The tool error is the last attempt's (an earlier one was aborted and retreated).
+        step4 = log["step4"] & (log["attempt"] == log["attempt"][-1])
+        if step4.any():
+            error = np.linalg.norm(log["p_BE"][step4] - log["p_BE_desired"][step4], axis=1) * 1e3
+            assert m["ee_error_mm"]["max"] == pytest.approx(error.max(), abs=1e-3)
+        else:  # the retry was aborted before step 4
+            assert m["retries"] > 0 and np.isnan(m["ee_error_mm"]["max"])
         assert m["loading_ok"] == (m["ee_error_mm"]["max"] < 6.0 and not m["contact"]
                                    and not m["abort_reason"])
         assert m["outcome"] == ("contact" if m["contact"] else "aborted" if m["abort_reason"]
