@@ -43,5 +43,6 @@ calibration:
   position_error_m: !Uniform {min: 0.0, max: 0.001}
   rotation_error_deg: !Uniform {min: 0.0, max: 0.05}
 
-# A full trial takes ~200 s of one core here; past 30 min it is recorded as an error.
+# A trial takes 70-95 s of one core on average here (raster camera, README "Sweep"), at most
+# ~260 s; past 30 min it is recorded as an error.
 trial_timeout_s: 1800.0
