@@ -297,17 +297,9 @@ def test_tiny_sweep_on_ray_survives_a_killed_worker_with_the_same_table(local_sw
     out = tmp_path / "ray"
     proc = _start(_sweep("--space", str(TINY), "--trials", "2", "--output", str(out), "--seed",
                          "3", "--ray", "local", "--jobs", "2"))
-    try:
-        _wait_for(lambda: _ray_trial_workers(proc.pid), 300, "a Ray task")
-        time.sleep(2.0)
-        victims = _ray_trial_workers(proc.pid)[:1]  # mid-trial: still titled ray::run_trial
-        for pid in victims:
-            os.kill(pid, signal.SIGKILL)
-        proc.wait(600)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, proc.stdout.read().decode()
+    # One worker, mid-trial (still titled ray::run_trial).
+    victims = _kill_workers_and_finish(proc, lambda: _ray_trial_workers(proc.pid)[:1], 300,
+                                       2.0, "a Ray task")
     _check_summary(out, 2)
     # Ray ran the killed trial again, elsewhere; a trial is deterministic, so the table is the
     # local pool's: same seed, same table, whichever executor.
@@ -344,6 +336,24 @@ def _alive(pid: int) -> bool:
 def _start(args: list[str]) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "drake_swing.apps.cli", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def _kill_workers_and_finish(proc, victims, timeout: float, settle_s: float,
+                             what: str) -> list[int]:
+    """Waits for `victims()` (worker pids), lets them run `settle_s` into their trial, kills
+    them, and requires the sweep to finish anyway (exit code 0); returns the killed pids."""
+    try:
+        _wait_for(victims, timeout, what)
+        time.sleep(settle_s)  # into the trial (imports, diagram, closed loop)
+        killed = victims()
+        for pid in killed:
+            os.kill(pid, signal.SIGKILL)
+        proc.wait(600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, proc.stdout.read().decode()
+    return killed
 
 
 def _wait_for(condition, timeout: float, what: str) -> None:
@@ -387,17 +397,7 @@ def test_a_killed_worker_is_retried(tmp_path):
     out = tmp_path / "out"
     proc = _start(_sweep("--space", str(TINY), "--trials", "2", "--output", str(out),
                          "--jobs", "1"))
-    try:
-        _wait_for(lambda: _workers(proc.pid), 120, "a worker")
-        time.sleep(3.0)  # into the trial (imports, diagram, closed loop)
-        victims = _workers(proc.pid)
-        for pid in victims:
-            os.kill(pid, signal.SIGKILL)
-        proc.wait(600)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, proc.stdout.read().decode()
+    _kill_workers_and_finish(proc, lambda: _workers(proc.pid), 120, 3.0, "a worker")
     rows = list(csv.DictReader(open(out / "trials.csv")))
     assert [r["trial"] for r in rows] == ["0", "1"]
     # The trial in flight ran again (or, had it died twice, would be an error saying so).
