@@ -72,9 +72,11 @@ class TrolleyConfig:
 class RobotConfig:
     p_WR: list[float] = field(default_factory=lambda: [0.0, -0.10, 0.50])  # on a 0.5 m pedestal
     yaw_WR_deg: float = 0.0  # UR5 base rotation about W z
-    # Cylinder mouth at about (0, 0.30, 1.10), bore axis along +y towards the hooks.
+    # Bore mouth at about (0.25, 0.15, 1.20), bore axis along +y towards the hooks: outside
+    # the cylinder the trolley sweeps turning on its hook (README "Safety": the robot waiting
+    # here clears the trolley at any yaw, tilted up to 10 deg about x and 30 deg about y).
     home_q_deg: list[float] = field(
-        default_factory=lambda: [130.6, -52.8, -115.8, -11.4, 49.3, 0.0])
+        default_factory=lambda: [30.0, -69.5, -93.0, -17.5, 149.9, 0.0])
     servo: ServoConfig = field(default_factory=ServoConfig)
 
 
@@ -387,6 +389,12 @@ def _validate_estimator(e: EstimatorConfig) -> None:
     _check(all(lo <= v <= hi for lo, v, hi in zip(e.theta_min, e.theta_initial, e.theta_max,
                                                    strict=True)),
            k + "theta_initial", e.theta_initial, "must lie within [theta_min, theta_max]")
+    _check(_finite(e.acquisition_s) and 0 <= e.acquisition_s <= e.cutoff_s, k + "acquisition_s",
+           e.acquisition_s, "must be in [0, estimator.cutoff_s] s (0: no acquisition)")
+    _vector(e.acquisition_rate_noise_deg_s, k + "acquisition_rate_noise_deg_s", 3)
+    _check(all(v > 0 for v in e.acquisition_rate_noise_deg_s),
+           k + "acquisition_rate_noise_deg_s", e.acquisition_rate_noise_deg_s,
+           "every value must be > 0")
     _check(0 <= e.init_rounds <= 20, k + "init_rounds", e.init_rounds, "must be in [0, 20]")
     _check(e.cutoff_s >= 0, k + "cutoff_s", e.cutoff_s, "must be >= 0 s")
     _check_block(e.observation.validate, k + "observation")

@@ -8,6 +8,8 @@ sets, up to ~20 deg), with a yaw twist and rates, as the envelope sweep samples 
 runs on the same frames for comparison (it cannot predict the turning).
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import yaml
@@ -71,10 +73,11 @@ def _frames_and_truth(scenario_text: str, tmp_path) -> tuple[object, object, lis
     return scenario, world, frames, log.FindLog(simulator.get_context())
 
 
-def _filter(scenario, world, frames, truth_log, model: str) -> np.ndarray:
-    """Angle RMSE (deg, x y z) after AFTER_S of the estimate of `model` on the frames."""
-    config = scenario.estimator
-    config.model = model
+def _filter(scenario, world, frames, truth_log, model: str, **config_keys
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Angle RMSE (deg, x y z) after AFTER_S of the estimate of `model` on the frames, and its
+    last theta."""
+    config = replace(scenario.estimator, model=model, **config_keys)
     setup = EstimatorSetup.create(config, world.geometry.segments_B, scenario.trolley.p_WP,
                                   [world.cameras[c.name] for c in scenario.cameras],
                                   scenario.random_seed)
@@ -86,26 +89,44 @@ def _filter(scenario, world, frames, truth_log, model: str) -> np.ndarray:
     truth = np.stack([np.interp(rows[:, 0], truth_log.sample_times(), truth_log.data()[i])
                       for i in range(3)], 1)
     after = rows[:, 0] > AFTER_S
-    return np.degrees(np.sqrt(np.mean((rows[after, 1:] - truth[after]) ** 2, 0)))
+    return np.degrees(np.sqrt(np.mean((rows[after, 1:] - truth[after]) ** 2, 0))), \
+        state.filter.theta
 
 
-# Case 5 had a thin margin on its branch (lost at 1 RK4 substep); with the image noise drawn
-# from the camera source's bank (merged since) the rigid body loses it: RMSE 0.76 / 3.6 deg
-# about x / y (make test, this session). Kept as a known failure, so a fix shows.
-CASES = [pytest.param(5, marks=pytest.mark.xfail(strict=True, reason=(
-    "the rigid body loses case 5 with the banked image noise (RMSE 0.76 / 3.6 deg)")))
-         if seed == 5 else seed for seed in range(6)]
-
-
-@pytest.mark.parametrize("seed", CASES)
+@pytest.mark.parametrize("seed", range(6))
 def test_rigid_body_tracks_a_twisted_two_axis_swing_with_a_load(seed, tmp_path):
     text = _case(seed)
     scenario, world, frames, truth = _frames_and_truth(text, tmp_path)
     yaw = np.degrees(truth.data()[2])
-    rigid = _filter(scenario, world, frames, truth, "rigid_body")
-    point = _filter(scenario, world, frames, truth, "point_mass")
+    rigid, _ = _filter(scenario, world, frames, truth, "rigid_body")
+    point, _ = _filter(scenario, world, frames, truth, "point_mass")
     print(f"\ncase {seed}: {text.strip()}; yaw turns {yaw.min():.1f}..{yaw.max():.1f} deg; "
           f"angle RMSE after {AFTER_S} s: rigid body {rigid.round(3)} deg, point mass "
           f"{point.round(3)} deg")
     # At 256 x 192 px a pixel is ~0.3 deg of the swing: sub-pixel tracking of every axis.
     assert np.all(rigid[:2] < 0.3) and rigid[2] < 1.0
+
+
+# Envelope trial 8 (seed 0): 4.3 kg at the bottom of an upright tilts the rest pose 19.4 deg
+# about y; released 8 deg from it, turning at 9 deg/s.
+HEAVY = ("{random_seed: 8, trolley: {load: {mass_kg: 4.269631, p_BL: [0.3, 0.0, -0.41502]}, "
+         "initial_angles_deg: [2.354377, 27.612325, -2.017823], "
+         "initial_rates_deg_s: [9.56013, -1.944451, 9.08402]}}")
+
+
+@pytest.mark.parametrize("model", ["rigid_body", "point_mass"])
+def test_the_acquisition_finds_a_heavy_loads_rest_tilt(model, tmp_path):
+    """Started upright (theta_initial), both models lost this trolley within 0.4 s (README
+    "The trolley model"); the acquisition (drake_swing.estimation.rest_tilt) tracks it with a
+    large rate noise, then sets theta1, theta2 to the tilt it saw."""
+    scenario, world, frames, truth = _frames_and_truth(HEAVY, tmp_path)
+    tilt_true = np.degrees(world.mass_properties.equilibrium_angles())  # (phi_x, phi_y) at rest
+    paper, _ = _filter(scenario, world, frames, truth, model, acquisition_s=0.0)
+    rmse, theta = _filter(scenario, world, frames, truth, model)
+    print(f"\n{model}: rest tilt {tilt_true.round(2)} deg; angle RMSE after {AFTER_S} s "
+          f"{rmse.round(3)} deg, theta1, theta2 {np.degrees(theta[:2]).round(2)} deg at "
+          f"{DURATION_S} s; from theta_initial {paper.round(3)} deg")
+    assert np.max(paper[:2]) > 1.0  # the failure this fixes
+    # (0.12 / 0.16 deg and 0.13 / 0.28 deg here: the point mass cannot predict the turning.)
+    assert np.all(rmse[:2] < (0.3 if model == "rigid_body" else 0.5))
+    np.testing.assert_allclose(-np.degrees(theta[:2]), tilt_true, atol=0.5)

@@ -16,18 +16,26 @@ from drake_swing.testing.support import small_cameras
 
 pytestmark = pytest.mark.slow  # closed-loop runs
 
-SHORT = small_cameras(256, 192) + """
-estimator: {cutoff_s: 3.0, num_particles: 500}
-program: {start_s: 3.0, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}
-safety: {min_clearance_mm: 1.0}
+# The program starts once theta has been learned: the estimator's acquisition (2.5 s) and
+# 2.5 s of ascent; then approach 3 s (insertion from START_S + 3 s), move 3 s, hold 1 s.
+START_S = 5.0
+SHORT = small_cameras(256, 192) + f"""
+estimator: {{cutoff_s: {START_S}, num_particles: 500}}
+program: {{start_s: {START_S}, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}}
+safety: {{min_clearance_mm: 1.0}}
 """
+BLACKOUT_S, FREEZE_S, SPIKE_S = START_S + 4.0, START_S + 2.0, START_S + 4.5
+NO_GO_S = START_S + 2.0  # go_timeout_s below
 FAULTS = {
     "blackout_during_insertion":
-        "camera_faults: [{camera: all, start_s: 7.0, duration_s: 2.0, kind: blackout}]",
+        f"camera_faults: [{{camera: all, start_s: {BLACKOUT_S}, duration_s: 2.0, "
+        f"kind: blackout}}]",
     "one_camera_frozen_2s":
-        "camera_faults: [{camera: camera_left, start_s: 5.0, duration_s: 2.0, kind: freeze}]",
+        f"camera_faults: [{{camera: camera_left, start_s: {FREEZE_S}, duration_s: 2.0, "
+        f"kind: freeze}}]",
     "latency_spike_200ms":
-        "camera_faults: [{camera: all, start_s: 7.5, duration_s: 0.5, kind: delay, delay_s: 0.2}]",
+        f"camera_faults: [{{camera: all, start_s: {SPIKE_S}, duration_s: 0.5, kind: delay, "
+        f"delay_s: 0.2}}]",
     "calibration_5mm_0p3deg_off":
         "estimator: {camera_errors: [{camera: camera_left, p_error_m: [0.005, 0.0, 0.0], "
         "rpy_error_deg: [0.0, 0.3, 0.0]}]}",
@@ -72,9 +80,9 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         # camera gap (max_camera_gap_s after the last image), the program turns on the next
         # update.
         assert "posterior spread" in m_abort_reason or "no image" in m_abort_reason
-        failed = log["t"][np.argmax((log["t"] >= 7.0) & (health[:, 0] == 0.0))]
+        failed = log["t"][np.argmax((log["t"] >= BLACKOUT_S) & (health[:, 0] == 0.0))]
         assert m_abort_time_s - failed <= 1.0 / 35.0
-        assert m_abort_time_s - 7.0 <= SafetyConfig().max_camera_gap_s + 2 * 0.008 + 1e-9
+        assert m_abort_time_s - BLACKOUT_S <= SafetyConfig().max_camera_gap_s + 2 * 0.008 + 1e-9
         # Out of the hook along its axis: the tube clears every bar by at least 3 mm.
         assert m.retreat_clearance_mm is not None and m.retreat_clearance_mm >= 3.0
         assert m.retries == 1  # the cameras come back: the program starts again
@@ -82,7 +90,8 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         # Frames 0.2 s late leave a gap of 0.2 s plus a frame: past max_camera_gap_s.
         assert "no image" in m_abort_reason
         gap = SafetyConfig().max_camera_gap_s
-        assert 7.5 + gap - 1.0 / 35.0 <= m_abort_time_s <= 7.5 + gap + 1.0 / 35.0 + 0.016
+        late = m_abort_time_s - (SPIKE_S + gap)
+        assert -1.0 / 35.0 <= late <= 1.0 / 35.0 + 0.016
         assert m.retries == 1
     elif name == "drops_30_percent":
         assert m.outcome == "loaded", m_abort_reason  # 8 missing in a row is rare
@@ -92,12 +101,13 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         assert "disagrees" in m_abort_reason and not log["step4"].any() and m.retries == 0
     elif name == "one_camera_frozen_2s":
         assert "repeats its image" in m_abort_reason
-        assert 5.0 < m_abort_time_s < 5.0 + 3.0 / 35.0 + 0.01  # two repeats, then the update
+        # two repeats, then the update
+        assert FREEZE_S < m_abort_time_s < FREEZE_S + 3.0 / 35.0 + 0.01
         assert m.retries == 1
     else:
         assert m_abort_reason.startswith("no go") and m.outcome == "aborted"
         assert m.retries == 0  # a no-go has waited its timeout: not retried
-        assert 5.0 <= m_abort_time_s <= 5.0 + 0.016
+        assert NO_GO_S <= m_abort_time_s <= NO_GO_S + 0.016
         # The robot never left home: no step 4, no retreat.
         assert not log["step4"].any() and m.retreat_clearance_mm is None
 
@@ -110,6 +120,6 @@ def test_the_simulated_controller_checks_what_the_live_driver_checks():
     world, station, simulator = simulated_station(scenario)
     servo = world.servo
     servo._limits = CommandLimits(acceleration_limit_rad_s2=(5.0,) * 6)  # a stricter robot
-    simulator.AdvanceTo(5.0)
+    simulator.AdvanceTo(START_S + 2.0)
     reason = servo.stop_reason(servo.GetMyContextFromRoot(simulator.get_context()))
     assert reason is not None and "acceleration limit" in reason

@@ -194,3 +194,40 @@ def test_loaded_trolley_rests_at_the_predicted_equilibrium(load):
     X_WB = world.diagram.GetOutputPort("X_WB").Eval(world_context)
     assert isinstance(X_WB, RigidTransform)
     np.testing.assert_allclose(X_WB.translation(), scenario.trolley.p_WP, atol=1e-9)
+
+
+def _robot_trolley_distance(world, context, phi: np.ndarray) -> tuple[float, str]:
+    """The smallest signed distance (m) between any robot and any trolley geometry, and the
+    robot body it is to, with the trolley at the angles phi."""
+    plant = world.plant
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    plant.SetPositions(plant_context, world.trolley, phi)
+    query = plant.get_geometry_query_input_port().Eval(plant_context)
+    inspector = query.inspector()
+    best, body = np.inf, ""
+    for pair in query.ComputeSignedDistancePairwiseClosestPoints(0.3):
+        a = plant.GetBodyFromFrameId(inspector.GetFrameId(pair.id_A))
+        b = plant.GetBodyFromFrameId(inspector.GetFrameId(pair.id_B))
+        if {a.model_instance(), b.model_instance()} == {world.robot, world.trolley} \
+                and pair.distance < best:
+            best, body = pair.distance, (a if a.model_instance() == world.robot else b).name()
+    return best, body
+
+
+def test_the_robot_waiting_at_home_clears_the_trolley_turned_any_way():
+    """The hook lets the trolley turn freely (trolley.sdf has no yaw limit) and the envelope
+    starts it turning at up to 10 deg/s: waiting at home (before a go, after a retreat), the
+    robot must stay out of the cylinder the trolley sweeps. Checked at every 5 deg of yaw,
+    tilted up to 10 deg about x (towards the robot) and 30 deg about y (the envelope's loads
+    tilt it up to 28 deg about y, its swing adds 10)."""
+    scenario = load_scenario()
+    world = build_world(scenario)
+    context = world.diagram.CreateDefaultContext()
+    world.set_initial_conditions(context, scenario)
+    assert np.isinf(world.plant.GetJointByName("trolley_z").position_upper_limits()[0])
+    worst = min((*_robot_trolley_distance(world, context, np.radians([ax, ay, yaw])),
+                 (ax, ay, yaw))
+                for yaw in range(-180, 180, 5) for ax in (-10, -5, 0, 5, 10)
+                for ay in range(-30, 31, 10))
+    print(f"\nclosest: {1e3 * worst[0]:.1f} mm, robot body {worst[1]}, trolley at {worst[2]} deg")
+    assert worst[0] > 0.005

@@ -206,11 +206,14 @@ def to_sdf(geometry: TrolleyGeometry) -> str:
       </collision>""")
     gimbal = """
     <link name="{name}">""" + _MASSLESS + """</link>"""
+    # The swing axes stop at 86 deg (never reached); the hook lets the trolley turn freely
+    # about z, whole turns included (a limit there bounced the turning trolley back).
+    swing_limit = """
+        <limit><lower>-1.5</lower><upper>1.5</upper><effort>0</effort></limit>"""
     joint = """
     <joint name="{name}" type="revolute">
       <parent>{parent}</parent><child>{child}</child>
-      <axis><xyz>{axis}</xyz>
-        <limit><lower>-1.5</lower><upper>1.5</upper><effort>0</effort></limit>
+      <axis><xyz>{axis}</xyz>{limit}
         <dynamics><damping>0</damping></dynamics></axis>
     </joint>"""
     return f"""<?xml version="1.0"?>
@@ -226,9 +229,12 @@ def to_sdf(geometry: TrolleyGeometry) -> str:
         <mass>{mp.mass:.12g}</mass>
         <inertia>{inertia}</inertia>
       </inertial>{"".join(shapes)}
-    </link>{joint.format(name=TROLLEY_JOINTS[0], parent="pivot", child="gimbal_x", axis="1 0 0")}\
-{joint.format(name=TROLLEY_JOINTS[1], parent="gimbal_x", child="gimbal_y", axis="0 1 0")}\
-{joint.format(name=TROLLEY_JOINTS[2], parent="gimbal_y", child=TROLLEY_BODY, axis="0 0 1")}
+    </link>{joint.format(name=TROLLEY_JOINTS[0], parent="pivot", child="gimbal_x", axis="1 0 0",
+                         limit=swing_limit)}\
+{joint.format(name=TROLLEY_JOINTS[1], parent="gimbal_x", child="gimbal_y", axis="0 1 0",
+              limit=swing_limit)}\
+{joint.format(name=TROLLEY_JOINTS[2], parent="gimbal_y", child=TROLLEY_BODY, axis="0 0 1",
+              limit="")}
   </model>
 </sdf>
 """

@@ -19,6 +19,14 @@ weighted with a likelihood tempered by 2^(rounds - r), resampled, and the angles
 spread halving each round; the rates keep their prior (a single image has no rate information).
 The filter then starts from this cloud with uniform weights.
 
+Acquisition (not in the paper; drake_swing.estimation.rest_tilt). For the first `acquisition_s`
+of frames the filter tracks with the rate noise `acquisition_rate_noise_deg_s`, large enough
+for any rest tilt the envelope's loads cause, and theta frozen; the swing it sees gives the rest
+tilt (rest_tilt A1), which becomes theta1, theta2 (theta3, theta4 keep their start). Then the
+score vectors restart at zero from that theta, the rate noise drops to `rate_noise_deg_s` and
+the ascent of eq. 7 refines theta until `cutoff_s`. `acquisition_s: 0` is the paper's start
+(theta from `theta_initial`).
+
 Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
 holds no random-number state and a run is reproducible.
 """
@@ -31,7 +39,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from drake_swing.estimation import rigid_pendulum, score_kernels, smc
+from drake_swing.estimation import rest_tilt, rigid_pendulum, score_kernels, smc
 from drake_swing.estimation.dynamics import PORT_SIZE, TrolleyDynamics, default_trolley
 from drake_swing.estimation.observation import ObservationConfig, ObservationModel
 from drake_swing.estimation.transition import PendulumTransition, TrolleyModel
@@ -78,6 +86,11 @@ class EstimatorConfig:
     prior_angles_std_deg: list[float] | None = None
     prior_rates_std_deg_s: list[float] | None = None
     init_rounds: int = 6  # annealed search rounds on the first frame
+    # Acquisition (module docstring): this long from the first frame, track with this rate
+    # noise and theta frozen, then set theta1, theta2 to the rest tilt seen. At least one swing
+    # period (the loaded trolley's are 1.6-2.0 s); 0 s: start from theta_initial (the paper).
+    acquisition_s: float = 2.5
+    acquisition_rate_noise_deg_s: list[float] = field(default_factory=lambda: [8.0, 8.0, 8.0])
     theta_initial: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.70])  # deg, deg, m
     # diag of Gamma (eq. 7, 8): rad^2, rad^2, m^2
     gain: list[float] | None = None
@@ -160,11 +173,12 @@ class EstimatorSetup:
     def rigid(self) -> bool:
         return self.dynamics.model == "rigid_body"
 
-    @property
-    def q(self) -> np.ndarray:
+    def q(self, acquiring: bool = False) -> np.ndarray:
         """Spectral densities of the acceleration noise, rad^2/s^3
-        (drake_swing.estimation.transition)."""
-        return np.radians(self.config.rate_noise_deg_s) ** 2 / NOMINAL_FRAME_S
+        (drake_swing.estimation.transition), of the acquisition or of tracking."""
+        c = self.config
+        noise = c.acquisition_rate_noise_deg_s if acquiring else c.rate_noise_deg_s
+        return np.radians(noise) ** 2 / NOMINAL_FRAME_S
 
     @property
     def theta_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -190,9 +204,9 @@ class EstimatorSetup:
     def rng(self, k: int) -> np.random.Generator:
         return np.random.default_rng([self.random_seed, _STREAM, k])
 
-    def model(self, dt: float) -> TrolleyModel:
+    def model(self, dt: float, acquiring: bool = False) -> TrolleyModel:
         substeps = self.config.rk4_substeps or self.dynamics.default_substeps
-        return TrolleyModel(PendulumTransition(dt, self.q, substeps, self.dynamics),
+        return TrolleyModel(PendulumTransition(dt, self.q(acquiring), substeps, self.dynamics),
                             lambda x, images: self.observation.log_likelihood(x[:, :3], images))
 
     @functools.cached_property
@@ -203,6 +217,15 @@ class EstimatorSetup:
                                   preconditioned=self.config.preconditioned,
                                   forgetting=self.config.information_forgetting,
                                   project=self._keep_load_on_trolley if self.rigid else None)
+
+    def acquired_theta(self, theta: np.ndarray, window: rest_tilt.RestWindow) -> np.ndarray:
+        """theta with theta1, theta2 from the window's rest tilt (rest_tilt A1), within the
+        ascent's bounds and (rigid_body) with the load on the trolley."""
+        lower, upper = self.theta_bounds
+        tilted = np.array(theta, dtype=float)
+        tilted[:2] = window.tilt()
+        tilted = np.clip(tilted, lower, upper)
+        return self._keep_load_on_trolley(tilted) if self.rigid else tilted
 
     def _keep_load_on_trolley(self, theta: np.ndarray) -> np.ndarray:
         """theta4 raised to where the load (rigid_pendulum R2) hangs within `load_box`."""
@@ -237,6 +260,10 @@ class EstimatorState(ContextValue):
     # pull the estimate away from each one's own best fit.
     camera_disagreement: tuple[float, ...] = ()
     camera_images: tuple[np.ndarray | None, ...] = ()
+    # Acquisition (module docstring): the extremes of the swing seen so far, and whether the
+    # acquisition is still running.
+    rest: rest_tilt.RestWindow | None = None
+    acquiring: bool = False
 
 
 
@@ -266,29 +293,51 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
     skipped = state.skipped + max(0, frame.seq - state.last_seq - 1) if state.last_seq >= 0 \
         else state.skipped
     images = setup.observation.prepare(frame.images)
+    acquiring = state.acquiring
     if state.filter is None:
         filt = initialise(setup, images)
         info_mean, info_cov, ess = (np.mean(filt.particles, 0), np.cov(filt.particles.T),
                                     float(filt.particles.shape[0]))
+        acquiring = setup.config.acquisition_s > 0
     else:
         dt = frame.t_acquired - state.t_frame
         if not dt > 0:
             raise ValueError(f"estimator: frame {frame.seq} acquired at {frame.t_acquired} s is "
                              f"not after the previous one ({state.t_frame} s)")
-        ascent = setup.ascent if frame.t_acquired <= setup.config.cutoff_s else None
+        learning = not acquiring and frame.t_acquired <= setup.config.cutoff_s
         cfg = smc.FilterConfig(resample_threshold=setup.config.resample_threshold,
                                score=setup.config.score)
-        filt, info = smc.filter_step(state.filter, images, setup.model(dt),
-                                     setup.rng(frame.seq + 1), cfg, ascent)
+        filt, info = smc.filter_step(state.filter, images, setup.model(dt, acquiring),
+                                     setup.rng(frame.seq + 1), cfg,
+                                     setup.ascent if learning else None)
         info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
+    rest = state.rest
+    if acquiring:
+        filt, rest, acquiring = _acquire(setup, filt, rest, frame.t_acquired, info_mean)
     score, repeats, disagreement = camera_health(setup, state, frame, images, info_mean,
                                                  filt.particles)
-    return replace(state, filter=filt, last_seq=frame.seq, t_frame=frame.t_acquired,
+    return replace(state, filter=filt, rest=rest, acquiring=acquiring, last_seq=frame.seq,
+                   t_frame=frame.t_acquired,
                    x_hat=info_mean, spread=np.sqrt(np.diag(info_cov)), ess=ess,
                    processed=state.processed + 1, skipped=skipped,
                    compute_ms=1e3 * (time.perf_counter() - start), camera_score=score,
                    camera_repeats=repeats, camera_disagreement=disagreement,
                    camera_images=tuple(frame.images))
+
+
+def _acquire(setup: EstimatorSetup, filt: smc.FilterState, rest: rest_tilt.RestWindow | None,
+             t_s: float, x_hat: np.ndarray
+             ) -> tuple[smc.FilterState, rest_tilt.RestWindow, bool]:
+    """One frame of the acquisition: the swing's extremes grown by x_hat; at its end theta1,
+    theta2 from them and the score restarted (module docstring). (filter, window, acquiring)"""
+    yaw = setup.rigid  # the point mass's tilt does not turn with phi_z (rest_tilt)
+    rest = (rest_tilt.RestWindow.start(t_s, x_hat, yaw) if rest is None
+            else rest.add(t_s, x_hat, yaw))
+    if rest.span_s < setup.config.acquisition_s:
+        return filt, rest, True
+    theta = setup.acquired_theta(filt.theta, rest)
+    return replace(filt, theta=theta, alpha=np.zeros_like(filt.alpha), information=None), \
+        rest, False
 
 
 _AGREEMENT_PARTICLES = 128  # the subsample each camera's own best fit is sought in
