@@ -91,6 +91,47 @@ def _synthetic(model="point_mass"):
 
 
 @pytest.mark.parametrize("model", MODELS)
+def test_the_acquisition_sets_the_tilt_it_saw_then_hands_over(model):
+    """For acquisition_s the filter runs with the acquisition's rate noise and theta frozen;
+    at its end theta1, theta2 are the window's rest tilt, the score restarts at zero and the
+    model's own noise takes over (module docstring, Acquisition)."""
+    scenario, setup = _synthetic(model)
+    names = ("camera_left", "camera_right")
+    dt = 1.0 / 35.0
+    state = estimator_step(setup, EstimatorState(), CameraFrame(0, 0.0, 0.01, names,
+                                                                (None, None)))
+    theta0 = state.filter.theta.copy()
+    k = 0
+    while state.acquiring:
+        k += 1
+        before = state
+        state = estimator_step(setup, state, CameraFrame(k, k * dt, k * dt + 0.01, names,
+                                                         (None, None)))
+        if state.acquiring:
+            np.testing.assert_array_equal(state.filter.theta, theta0)
+    acquisition_s = setup.config.acquisition_s
+    assert acquisition_s <= k * dt < acquisition_s + dt + 1e-9
+    tilt = state.rest.tilt()
+    np.testing.assert_allclose(state.filter.theta[:2], tilt)
+    np.testing.assert_array_equal(state.filter.theta[2:3], theta0[2:3])
+    assert not np.any(state.filter.alpha)
+    # The rates spread by the acquisition's noise before the hand-over (8 deg/s), by the
+    # model's after (1 or 2 deg/s about x).
+    def rate_noise(s):
+        """std of the rate about x after a step, less the noise-free step (no images: equal
+        weights, no resampling, each particle its own ancestor)."""
+        after = estimator_step(setup, s, CameraFrame(s.last_seq + 1, s.t_frame + dt,
+                                                     s.t_frame + dt + 0.01, names, (None, None)))
+        free = setup.dynamics.step(s.filter.particles, s.filter.theta, dt,
+                                   setup.dynamics.default_substeps)
+        return np.degrees(np.std(after.filter.particles[:, 3] - free[:, 3]))
+
+    acquiring, tracking = rate_noise(before), rate_noise(state)
+    np.testing.assert_allclose(acquiring, setup.config.acquisition_rate_noise_deg_s[0], rtol=0.2)
+    np.testing.assert_allclose(tracking, setup.config.rate_noise_deg_s[0], rtol=0.2)
+
+
+@pytest.mark.parametrize("model", MODELS)
 def test_a_frame_without_images_only_propagates(model):
     scenario, setup = _synthetic(model)
     empty = CameraFrame(0, 0.0, 0.01, ("camera_left", "camera_right"), (None, None))
