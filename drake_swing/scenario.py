@@ -72,11 +72,13 @@ class TrolleyConfig:
 class RobotConfig:
     p_WR: list[float] = field(default_factory=lambda: [0.0, -0.10, 0.50])  # on a 0.5 m pedestal
     yaw_WR_deg: float = 0.0  # UR5 base rotation about W z
-    # Bore mouth at about (0.25, 0.15, 1.20), bore axis along +y towards the hooks: outside
-    # the cylinder the trolley sweeps turning on its hook (README "Safety": the robot waiting
-    # here clears the trolley at any yaw, tilted up to 10 deg about x and 30 deg about y).
+    # Bore mouth at about (0.50, 0.10, 1.20), bore axis horizontal, turned 50 deg from +y
+    # towards +x: outside the cylinder the trolley sweeps turning on its hook (the robot here
+    # clears it at any yaw, tilted up to 10 deg about x and 30 deg about y), and with the wrist
+    # away from the base's axis (the shoulder singularity) and wrist 2 at 101 deg, so following
+    # the trolley's swing from here needs little joint speed (README "Safety").
     home_q_deg: list[float] = field(
-        default_factory=lambda: [30.0, -69.5, -93.0, -17.5, 149.9, 0.0])
+        default_factory=lambda: [28.6, -80.1, -85.5, -14.4, 101.2, 0.0])
     servo: ServoConfig = field(default_factory=ServoConfig)
 
 

@@ -12,9 +12,11 @@ from drake_swing.testing.support import small_cameras
 
 pytestmark = pytest.mark.slow  # runs the closed loop
 
-SMALL = small_cameras(256, 192) + """
-estimator: {cutoff_s: 3.0, num_particles: 500}
-program: {start_s: 3.0, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}
+# Tracking starts after the estimator's 2.5 s acquisition and 2.5 s of ascent.
+START_S = 5.0
+SMALL = small_cameras(256, 192) + f"""
+estimator: {{cutoff_s: {START_S}, num_particles: 500}}
+program: {{start_s: {START_S}, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}}
 """
 
 
@@ -29,7 +31,7 @@ def swinging_run():
     tool = world.plant.GetFrameByName(TOOL_FRAME)
     program = station.program
     rows = []
-    for t in np.arange(0.008, 8.0, 0.008):
+    for t in np.arange(0.008, START_S + 5.0, 0.008):
         simulator.AdvanceTo(t)
         X_WB = station.world.GetOutputPort("X_WB").Eval(wc)
         p_BE = X_WB.inverse() @ tool.CalcPoseInWorld(plant_context).translation()
@@ -46,7 +48,8 @@ def swinging_run():
 def test_tool_follows_the_swinging_trolley(swinging_run):
     rows, _ = swinging_run
     t = rows[:, 0]
-    tracking = (t > 5.0) & (t < 7.5)  # end of the approach and the start of step 4
+    # the end of the approach and the start of step 4
+    tracking = (t > START_S + 2.0) & (t < START_S + 4.5)
     error = np.linalg.norm(rows[tracking, 1:4] - rows[tracking, 4:7], axis=1) * 1e3
     swing = np.degrees(np.ptp(rows[tracking, 8]))
     print(f"tool error in B: rms {np.sqrt(np.mean(error**2)):.2f} mm, max {error.max():.2f} mm; "

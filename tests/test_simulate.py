@@ -12,7 +12,7 @@ from drake_swing.testing.support import small_cameras
 pytestmark = pytest.mark.slow  # runs the main job on small images
 
 TINY = small_cameras(256, 192) + """
-estimator: {cutoff_s: 2.0, num_particles: 300}
+estimator: {cutoff_s: 2.0, acquisition_s: 1.0, num_particles: 300}
 program: {start_s: 2.0, t_approach_s: 2.0, t_move_s: 1.5, t_hold_s: 0.5}
 """
 

@@ -231,3 +231,29 @@ def test_the_robot_waiting_at_home_clears_the_trolley_turned_any_way():
                 for ay in range(-30, 31, 10))
     print(f"\nclosest: {1e3 * worst[0]:.1f} mm, robot body {worst[1]}, trolley at {worst[2]} deg")
     assert worst[0] > 0.005
+
+
+def test_following_the_swing_from_home_is_within_the_iks_joint_speed():
+    """At the go the reference follows the trolley from the home pose (the program's step 2):
+    a trolley swinging 10 deg at its natural frequency turns at up to ~0.6 rad/s about the
+    pivot, and the joints must follow that within the differential IK's speed limit with
+    margin. The old home (bore mouth at (0, 0.30, 1.10)) needed 2.3 rad/s against the 2 rad/s
+    limit (envelope trial 0 from there: a joint-limiter stop 2.5 s after the go)."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from drake_swing.stations.ur5 import make_control_plant
+
+    scenario = load_scenario()
+    plant = make_control_plant(scenario)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, np.radians(scenario.robot.home_q_deg))
+    tool = plant.GetFrameByName(TOOL_FRAME)
+    J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, tool, np.zeros(3),
+                                          plant.world_frame(), plant.world_frame())
+    p_PE = tool.CalcPoseInWorld(context).translation() - scenario.trolley.p_WP
+    speeds = [np.abs(np.linalg.solve(J, np.r_[w, np.cross(w, p_PE)])).max()
+              for w in 0.6 * np.eye(3)]
+    limit = scenario.control.differential_ik.joint_velocity_limit_rad_s
+    print(f"\njoint speed to follow 0.6 rad/s about x, y, z: {np.round(speeds, 2)} rad/s "
+          f"(IK limit {limit})")
+    assert max(speeds) < 0.8 * limit

@@ -9,7 +9,7 @@ scenario_text: |
        height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]}
     - {name: camera_right, p_WC: [1.774, -0.692, 1.34], p_WT: [0.0, 0.55, 0.95], width: 128,
        height: 96, focal_px: [137.5, 137.5], principal_point_px: [63.5, 47.5]}
-  estimator: {num_particles: 100, init_rounds: 2, cutoff_s: 1.0}
+  estimator: {num_particles: 100, init_rounds: 2, cutoff_s: 1.0, acquisition_s: 0.5}
   program: {start_s: 1.0, t_approach_s: 0.5, t_move_s: 0.3, t_hold_s: 0.1, blend_s: 0.25}
 swing:
   amplitude_deg: !Uniform {min: 0.0, max: 3.0}
