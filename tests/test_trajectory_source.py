@@ -121,7 +121,8 @@ def test_vertical_hook_rejected():
 # Safety: go / no-go, abort and retreat (drake_swing.systems.estimate_monitor gives `health`).
 
 
-def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0):
+def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0,
+              approach_front_m=-np.inf):
     """A trajectory source with safety on; `healthy(t)` drives its health input."""
     from dataclasses import replace
 
@@ -135,7 +136,8 @@ def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0):
                  0.0, 0.1, 0.3, 1.0, np.inf, 1.0]))
 
     setup = replace(_setup(), safety=True, go_timeout_s=go_timeout_s, blend_s=blend_s,
-                    max_retries=max_retries, retry_healthy_s=1.0)
+                    max_retries=max_retries, retry_healthy_s=1.0,
+                    approach_front_m=approach_front_m)
     builder = DiagramBuilder()
     dut = builder.AddNamedSystem("dut", TrajectorySource(setup, 0.008, LOOKAHEAD))
     source = builder.AddSystem(Health())
@@ -170,6 +172,28 @@ def test_no_healthy_estimate_before_the_timeout_aborts_at_home():
     assert dut.GetOutputPort("status").Eval(context)[0] == 4.0
     X = dut.GetOutputPort("X_WE_desired").Eval(context)
     np.testing.assert_allclose(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4())
+
+
+def test_no_go_while_the_turned_trolley_puts_home_behind_its_plane():
+    """Home is 0.25 m in front of the trolley's plane at yaw 0; turned 90 deg on its hook the
+    trolley has it beside its plane, and the approach, a line in B, would cross the frame."""
+    dut, context, simulator, _ = _safe_dut(lambda t: True, go_timeout_s=2.0,
+                                           approach_front_m=0.12)
+    port = dut.GetInputPort("x_predicted")
+    port.FixValue(context, np.radians([0.0, 0.0, 90.0, 0.0, 0.0, 0.0]))
+    simulator.AdvanceTo(1.5)
+    assert dut.program_state(context).mode == 1.0  # healthy, but waiting
+    port.FixValue(context, np.radians([0.0, 0.0, 10.0, 0.0, 0.0, 0.0]))  # facing the robot
+    simulator.AdvanceTo(1.6)
+    s = dut.program_state(context)
+    assert s.mode == 2.0 and 1.5 <= s.t0 <= 1.508 + 1e-9
+    # Turned away until the timeout: a no-go at home that names the reason.
+    dut, context, simulator, _ = _safe_dut(lambda t: True, go_timeout_s=1.0,
+                                           approach_front_m=0.12)
+    dut.GetInputPort("x_predicted").FixValue(context, np.radians([0, 0, -80.0, 0, 0, 0]))
+    simulator.AdvanceTo(2.5)
+    s = dut.program_state(context)
+    assert s.mode == 4.0 and np.isnan(s.t0) and "would cross the trolley" in s.blocked
 
 
 def test_an_abort_in_step_4_retraces_the_way_in_then_goes_home():

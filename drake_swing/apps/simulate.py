@@ -354,6 +354,8 @@ class LoadingRecorder:
             return ""
         why = _abort_text(s.health_at_abort)
         if np.isnan(s.t0):  # aborted before tracking started
+            if s.blocked:
+                return f"no go within safety.go_timeout_s: {s.blocked}"
             return f"no go: no healthy estimate within safety.go_timeout_s ({why})"
         return f"abort and retreat: {why}"
 

@@ -60,6 +60,11 @@ class SafetyConfig:
     score_level_time_s: float = 2.0
     min_clearance_mm: float = 3.0
     go_timeout_s: float = 10.0  # no healthy estimate this long after program.start_s: abort
+    # Go (and retry) only while the home pose lies this far in front of the trolley's plane
+    # (y_B <= -approach_front_m, the hooks reach y_B = -0.09 m) with the bore facing it: the
+    # approach, a straight line in B to the stand-off T1, then cannot cross the frame
+    # (drake_swing.systems.trajectory_source). A trolley turned on its hook can put it behind.
+    approach_front_m: float = 0.12
     retreat_speed_factor: float = 1.0  # retreat this much faster than the program came in
     # After a retreat, the program starts again when the estimate has been healthy for
     # retry_healthy_s at home, at most max_retries times, within go_timeout_s of reaching home.
@@ -71,7 +76,7 @@ class SafetyConfig:
         for name in ("max_estimate_age_s", "max_angle_std_deg", "max_camera_gap_s",
                      "max_disagreement", "disagreement_time_s",
                      "score_level_time_s", "go_timeout_s", "retreat_speed_factor",
-                     "retry_healthy_s"):
+                     "retry_healthy_s", "approach_front_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value!r}: must be > 0")

@@ -99,6 +99,7 @@ class ProgramSetup:
     retreat_speed_factor: float = 1.0
     max_retries: int = 0
     retry_healthy_s: float = 1.0
+    approach_front_m: float = -np.inf  # go only with home this far in front of B's plane
 
 
 # Program modes (the `status` output).
@@ -118,6 +119,8 @@ class ProgramState(ContextValue):
     retries: int = 0  # how often the program started again after a retreat
     earlier_aborts: tuple[tuple[float, tuple[float, ...]], ...] = ()  # (t_abort, health) each
     healthy_since: float = np.nan  # at home after a retreat: since when the estimate is healthy
+    # Waiting with a healthy estimate: why the approach may not start (a no-go's reason).
+    blocked: str = ""
 
     @property
     def aborted(self) -> bool:
@@ -210,14 +213,16 @@ class TrajectorySource(LeafSystem):
         s, setup, t = self.program_state(context), self._setup, context.get_time()
         new = s
         if s.mode == WAIT and t >= setup.start_s:
-            if not setup.safety or self._healthy(context):
-                X_BE = self._X_WB(context, 0.0).inverse() @ setup.X_WE_home
+            X_BE = self._X_WB(context, 0.0).inverse() @ setup.X_WE_home
+            blocked = self._approach_blocked(X_BE) if setup.safety else ""
+            if not setup.safety or (self._healthy(context) and not blocked):
                 # Program time 0 is start_s when tracking starts on time (the paper's).
                 t0 = setup.start_s if t - setup.start_s < self._period else t
-                new = replace(s, mode=TRACK, t0=t0, X_BE_start=X_BE)
+                new = replace(s, mode=TRACK, t0=t0, X_BE_start=X_BE, blocked="")
             elif t - setup.start_s > setup.go_timeout_s:
                 new = replace(s, mode=ABORTED, t_abort=t, tau_abort=0.0,
-                              health_at_abort=self._health(context))
+                              health_at_abort=self._health(context),
+                              blocked=blocked if self._healthy(context) else "")
         elif s.mode == TRACK and setup.safety and not self._healthy(context):
             tau = t - s.t0
             if tau < setup.program.t_end:
@@ -247,8 +252,22 @@ class TrajectorySource(LeafSystem):
         if t - s.healthy_since < self._setup.retry_healthy_s - 1e-9:
             return s
         X_BE = self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
+        if self._approach_blocked(X_BE):
+            return s
         return ProgramState(mode=TRACK, t0=t, X_BE_start=X_BE, retries=s.retries + 1,
                             earlier_aborts=(*s.earlier_aborts, (s.t_abort, s.health_at_abort)))
+
+    def _approach_blocked(self, X_BE_home: RigidTransform) -> str:
+        """Why the approach from home (X_BE_home: the home pose in B now) may not start, "" if
+        it may: the mouth must lie `approach_front_m` in front of the trolley's plane y_B = 0
+        and the bore face it, so that the straight line in B to T1 (in front of the hook)
+        stays in front of every bar and hook."""
+        y_B, bore_y = X_BE_home.translation()[1], X_BE_home.rotation().matrix()[1, 2]
+        front = self._setup.approach_front_m
+        if y_B <= -front and bore_y > 0.0:
+            return ""
+        return (f"the approach from home would cross the trolley (home at y_B = {y_B:+.3f} m, "
+                f"bore facing the frame {bore_y:+.2f}; safety.approach_front_m = {front} m)")
 
     def finished(self, context: Context) -> float:
         """When the program ended: its unload done, or aborted at home for good (NaN: not)."""
