@@ -231,6 +231,15 @@ class LoadingRecorder:
         self._world, self._station, self._period = world, station, period_s
         self._tool = world.plant.GetFrameByName(TOOL_FRAME)
         self._contacts = _Contacts(world)
+        # The ports it reads, looked up once: the monitor runs after every plant step and
+        # samples at the robot rate, 5000 times a run (issue 14).
+        w, s = station.world, station
+        self._ports = {name: w.GetOutputPort(name) for name in
+                       ("trolley_state", "X_WB", "query_object", "contact_results")}
+        self._x_now = s.predictor.GetOutputPort("x_now")
+        self._health = s.monitor.GetOutputPort("health")
+        self._stopped = [(system, system.GetOutputPort("stopped"))
+                         for system in (world.servo, station.limiter)]
         self._rows: list[np.ndarray] = []
         self._frames: list[np.ndarray] = []
         self._clearance: list[float] = []
@@ -238,6 +247,7 @@ class LoadingRecorder:
         self._touched = False
         self._last_seq = -1
         self._next = period_s
+        self._due = self._next - 1e-9  # the next sample is taken at or after this time
         self.on_sample = lambda: None
 
     def samples(self, duration_s: float) -> int:
@@ -245,9 +255,10 @@ class LoadingRecorder:
 
     def monitor(self, root_context: Context) -> EventStatus:
         t = root_context.get_time()
-        if t < self._next - 1e-9:
+        if t < self._due:
             return EventStatus.DidNothing()
         self._next += self._period
+        self._due = self._next - 1e-9
         self._sample(t, root_context)
         self.on_sample()
         return self._end_of_run(t, root_context)
@@ -262,7 +273,7 @@ class LoadingRecorder:
         """
         trajectory = self._station.trajectory
         tc = trajectory.GetMyContextFromRoot(root_context)
-        t_stop = _stop_time(self._world, self._station, root_context)
+        t_stop = _stop_time(self._world, self._station, root_context, self._stopped)
         end = trajectory.finished(tc)
         aborted = trajectory.program_state(tc).mode == ABORTED
         ends = [t_stop + END_AFTER_S, end + (END_AFTER_S if aborted else PROGRAM_TAIL_S)]
@@ -271,33 +282,35 @@ class LoadingRecorder:
         return EventStatus.DidNothing()
 
     def _sample(self, t: float, root_context: Context) -> None:
-        world, station, program = self._station.world, self._station, self._station.program
-        wc = world.GetMyContextFromRoot(root_context)
-        truth = world.GetOutputPort("trolley_state").Eval(wc)
-        X_WB = world.GetOutputPort("X_WB").Eval(wc)
+        station, program, ports = self._station, self._station.program, self._ports
+        wc = station.world.GetMyContextFromRoot(root_context)
+        truth = ports["trolley_state"].Eval(wc)
+        X_WB = ports["X_WB"].Eval(wc)
         plant_context = self._world.plant.GetMyContextFromRoot(root_context)
         p_WE = self._tool.CalcPoseInWorld(plant_context).translation()
         est = station.estimator.estimator_state(
             station.estimator.GetMyContextFromRoot(root_context))
-        x_pred = station.predictor.GetOutputPort("x_now").Eval(
-            station.predictor.GetMyContextFromRoot(root_context))
+        x_pred = self._x_now.Eval(station.predictor.GetMyContextFromRoot(root_context))
         tc = station.trajectory.GetMyContextFromRoot(root_context)
         X_BE, home = station.trajectory.reference_X_BE(tc, t)
         X_WE_des = (program.X_WE_home if X_BE is None else
                     blend_with_home(X_WB @ X_BE, program.X_WE_home, home))
-        X_BE_des = X_WB.inverse() @ X_WE_des
+        X_BW = X_WB.inverse()
         in4 = station.trajectory.in_step4(tc, t)
-        health = station.monitor.GetOutputPort("health").Eval(
-            station.monitor.GetMyContextFromRoot(root_context))
+        health = self._health.Eval(station.monitor.GetMyContextFromRoot(root_context))
         state = station.trajectory.program_state(tc)
         retreating = state.mode == RETREAT
         if in4 or retreating:
-            distance = self._contacts.clearance(world.GetOutputPort("query_object").Eval(wc))
+            distance = self._contacts.clearance(ports["query_object"].Eval(wc))
             (self._clearance if in4 else self._retreat_clearance).append(distance)
         self._touched = self._touched or self._contacts.touching(
-            world.GetOutputPort("contact_results").Eval(wc))
-        self._rows.append(np.r_[t, truth[:3], x_pred[:3], est.x_hat[:3], X_WB.inverse() @ p_WE,
-                                X_BE_des.translation(), float(in4), health, state.retries])
+            ports["contact_results"].Eval(wc))
+        row = np.empty(18 + len(health))
+        row[0] = t
+        row[1:4], row[4:7], row[7:10] = truth[:3], x_pred[:3], est.x_hat[:3]
+        row[10:13], row[13:16] = X_BW @ p_WE, (X_BW @ X_WE_des).translation()
+        row[16], row[17:-1], row[-1] = float(in4), health, state.retries
+        self._rows.append(row)
         if est.last_seq != self._last_seq and est.filter is not None:
             self._last_seq = est.last_seq
             # theta last: its size is the model's (3 point mass, 4 rigid body).
@@ -358,10 +371,14 @@ class LoadingRecorder:
         return f"abort and retreat: {why}"
 
 
-def _stop_time(world: World, station: LoadingStation, root_context: Context) -> float:
-    """When the robot was stopped, by its controller or by the joint limiter (NaN: not)."""
-    times = [system.GetOutputPort("stopped").Eval(system.GetMyContextFromRoot(root_context))[0]
-             for system in (world.servo, station.limiter)]
+def _stop_time(world: World, station: LoadingStation, root_context: Context,
+               ports: list | None = None) -> float:
+    """When the robot was stopped, by its controller or by the joint limiter (NaN: not);
+    `ports`: their (system, ``stopped`` port) pairs, when looked up already."""
+    if ports is None:
+        ports = [(system, system.GetOutputPort("stopped"))
+                 for system in (world.servo, station.limiter)]
+    times = [port.Eval(system.GetMyContextFromRoot(root_context))[0] for system, port in ports]
     finite = [t for t in times if np.isfinite(t)]
     return min(finite) if finite else float("nan")
 

@@ -11,7 +11,10 @@ t_s as discrete state, updated every `check_period_s` (the robot period): a newe
 integrated from t_k to t (RK4) and replaces it, else the held state is integrated on by one
 period; the outputs integrate from t_s to their time. (It held x_hat(t) as continuous state
 before, which made the Simulator integrate between the plant's 1 ms steps, ~3000 derivative
-evaluations per simulated second: issue 14.) The outputs look `lookahead_s` ahead
+evaluations per simulated second: issue 14.) The two integrations behind the outputs, to t and
+to t + lookahead, are cache entries of the Context (state and time): each is computed once per
+Context for all the outputs and the update that read it, e.g. the state at t that a monitor
+reads after a step is the one the next step's update holds. The outputs look `lookahead_s` ahead
 (x_hat(t + lookahead)), so the command arrives where the trolley will be when the robot acts on
 it: the servo delay plus its lag (paper abstract).
 """
@@ -24,6 +27,7 @@ from pydrake.systems.framework import (
     Context,
     LeafSystem,
     State,
+    ValueProducer,
 )
 
 from drake_swing.estimation.dynamics import PORT_SIZE, default_trolley, from_port
@@ -98,12 +102,24 @@ class Predictor(LeafSystem):
         self._info = self.DeclareDiscreteState(np.full(PORT_SIZE + 1, np.nan))
         self.DeclarePeriodicUnrestrictedUpdateEvent(check_period_s, 0.0, self._take_estimate)
         deps = {self.xd_ticket(), self.time_ticket()}
-        self.DeclareVectorOutputPort("x_predicted", 6, self._calc_x, prerequisites_of_calc=deps)
+        # x_hat(t) and x_hat(t + lookahead), once per Context (module docstring); read-only.
+        self._now_cache = self.DeclareCacheEntry("x_hat(t)", ValueProducer(
+            allocate=lambda: AbstractValue.Make(np.zeros(6)),
+            calc=lambda c, v: v.set_value(_read_only(self._calc_state(c, 0.0)))),
+            prerequisites_of_calc=deps)
+        self._predicted_cache = self.DeclareCacheEntry("x_hat(t + lookahead)", ValueProducer(
+            allocate=lambda: AbstractValue.Make(np.zeros(6)),
+            calc=lambda c, v: v.set_value(_read_only(self._calc_state(c, self._lookahead)))),
+            prerequisites_of_calc=deps)
+        predicted = {self._predicted_cache.ticket()}
+        self.DeclareVectorOutputPort("x_predicted", 6, self._calc_x,
+                                     prerequisites_of_calc=predicted)
         self.DeclareAbstractOutputPort("X_WB", lambda: AbstractValue.Make(RigidTransform()),
-                                       self._calc_pose, prerequisites_of_calc=deps)
+                                       self._calc_pose, prerequisites_of_calc=predicted)
         self.DeclareVectorOutputPort("valid", 1, self._calc_valid,
                                      prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("x_now", 6, self._calc_now, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("x_now", 6, self._calc_now,
+                                     prerequisites_of_calc={self._now_cache.ticket()})
 
     def _theta(self, context: Context) -> np.ndarray | None:
         info = context.get_discrete_state(self._info).value()
@@ -122,19 +138,20 @@ class Predictor(LeafSystem):
         state.get_mutable_discrete_state(self._info).set_value(np.r_[theta, t_hat])
 
     def _now(self, context: Context) -> np.ndarray:
-        """x_hat(t): the held state integrated from its time t_s (eq. 32)."""
-        held = context.get_discrete_state(self._held).value()
-        theta = self._theta(context)
-        if theta is None:
-            return held[:6].copy()
-        return integrate(held[:6], theta, context.get_time() - held[6], self._trolley)
+        """x_hat(t): the held state integrated from its time t_s (eq. 32); cached, read-only."""
+        return self._now_cache.Eval(context)
 
     def _predicted(self, context: Context) -> np.ndarray:
+        """x_hat(t + lookahead); cached, read-only."""
+        return self._predicted_cache.Eval(context)
+
+    def _calc_state(self, context: Context, ahead_s: float) -> np.ndarray:
+        """x_hat(t + ahead_s) from the held state at t_s (eq. 32)."""
         held = context.get_discrete_state(self._held).value()
         theta = self._theta(context)
         if theta is None:
             return held[:6].copy()
-        return integrate(held[:6], theta, context.get_time() - held[6] + self._lookahead,
+        return integrate(held[:6], theta, context.get_time() - held[6] + ahead_s,
                          self._trolley)
 
     def _calc_x(self, context: Context, output: BasicVector) -> None:
@@ -149,3 +166,8 @@ class Predictor(LeafSystem):
 
     def _calc_valid(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector([0.0 if self._theta(context) is None else 1.0])
+
+
+def _read_only(x: np.ndarray) -> np.ndarray:
+    x.flags.writeable = False
+    return x

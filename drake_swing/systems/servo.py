@@ -142,9 +142,13 @@ class UrServo(LeafSystem):
         return np.r_[np.nan, 1.0, q_cmd, (q_cmd - base) / self._period, np.zeros(n)]
 
     def _reference(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        _, q_prev, q_ref, t_k = self._split(context.get_discrete_state(self._state).value())
-        v = (q_ref - q_prev) / self._period
-        s = np.clip(context.get_time() - t_k, 0.0, self._period)
+        """The ramp from q_ref[k-1] to q_ref[k] at t (module docstring); the plant reads it
+        every step, so it takes the state's slices directly (issue 14)."""
+        xd = context.get_discrete_state(self._state).value()
+        n, m = self._n, self._delay_cycles * self._n
+        q_prev = xd[m:m + n]
+        v = (xd[m + n:m + 2 * n] - q_prev) / self._period
+        s = min(max(context.get_time() - float(xd[-1]), 0.0), self._period)
         return q_prev + v * s, v
 
     def _calc_x(self, context: Context, output: BasicVector) -> None:
