@@ -16,7 +16,9 @@ and by the wall clock, which on a shared machine is lower) and the CPU time of e
 
 The parts are measured by timing wrappers installed on the drake_swing classes before the
 diagram is built (each Python callback is timed once, at its outermost call); their own cost is
-about a microsecond per call (two CPU-clock reads).
+about a microsecond per call (two CPU-clock reads), about half a million calls in the whole
+program, which the factor includes. `--no-breakdown` runs without them: the factor alone, as
+the program runs.
 """
 
 import argparse
@@ -117,12 +119,15 @@ def main() -> None:
                         "costliest timed functions (default 8)")
     parser.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: "
                         "the first allowed)")
+    parser.add_argument("--no-breakdown", action="store_true", help="no timing wrappers: "
+                        "the realtime factor alone, without their own cost")
     args = parser.parse_args()
     cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {cpu})
 
     clock = _Clock()
-    _instrument(clock)
+    if not args.no_breakdown:
+        _instrument(clock)
     from pydrake.geometry import Meshcat, MeshcatParams
 
     from drake_swing.apps.simulate import EXPERIMENTS, LoadingRecorder
@@ -161,6 +166,8 @@ def main() -> None:
     print(f"realtime factor {duration / cpu_time:.3f} on a core of its own (simulated / CPU "
           f"seconds: {cpu_time:.1f} s), {duration / wall:.3f} by the wall clock here "
           f"({wall:.1f} s)")
+    if args.no_breakdown:
+        return
     python = sum(clock.total.values())
     parts = dict(clock.total)
     parts["plant + framework"] = cpu_time - python

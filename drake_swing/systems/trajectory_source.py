@@ -308,11 +308,15 @@ class TrajectorySource(LeafSystem):
         return X_BE, 0.0
 
     def _pose(self, context: Context, t: float, tau: float,
-              motion: tuple[np.ndarray, np.ndarray]) -> RigidTransform:
+              motion: list[tuple[np.ndarray, np.ndarray]]) -> RigidTransform:
+        """X_WE_desired at t; `motion` holds the predicted motion once a pose has needed it
+        (at home none does: the predictor's look-ahead is then not evaluated at all)."""
         X_BE, home = self.reference_X_BE(context, t)
         if X_BE is None or home >= 1.0:
             return self._setup.X_WE_home
-        X_WE = self._X_WB(context, tau, motion) @ X_BE
+        if not motion:
+            motion.append(self._motion(context))
+        X_WE = self._X_WB(context, tau, motion[0]) @ X_BE
         if home <= 0.0:
             return X_WE
         # Blend in W between the home pose and the tracked one (eq. 33's form, weight given).
@@ -325,7 +329,7 @@ class TrajectorySource(LeafSystem):
     def _calc_poses(self, context: Context) -> list[RigidTransform]:
         # The predicted trolley state is for t + lookahead; so is the program's reference.
         t = context.get_time() + self._lookahead
-        motion = self._motion(context)
+        motion: list[tuple[np.ndarray, np.ndarray]] = []  # evaluated when first needed
         return [self._pose(context, t + tau, tau, motion) for tau in (-_H, 0.0, _H)]
 
     def _calc_velocity(self, context: Context, output: BasicVector) -> None:
