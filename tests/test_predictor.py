@@ -7,7 +7,7 @@ from pydrake.systems.analysis import Simulator
 from drake_swing.estimation import pendulum, rigid_pendulum
 from drake_swing.estimation.dynamics import default_trolley
 from drake_swing.math.euler import rotation_xyz
-from drake_swing.systems.predictor import Predictor
+from drake_swing.systems.predictor import Predictor, integrate
 
 # The estimator's theta port: theta4 = 1 is the point mass, (0, 1) the rigid body's load fraction.
 PORTS = {"point_mass": np.array([0.02, -0.01, 0.8, 1.0]),
@@ -112,3 +112,57 @@ def test_prediction_beats_a_zero_order_hold():
 def test_negative_lookahead_rejected():
     with pytest.raises(ValueError, match="lookahead_s"):
         Predictor(P_WP, lookahead_s=-0.01, check_period_s=0.008)
+
+
+def test_outputs_equal_eq_32_from_the_held_state_and_are_computed_once(monkeypatch):
+    # x_now and x_predicted (and X_WB from it) are cache entries of the state and time (issue
+    # 14): each equals eq. 32 from the held state, computed afresh, bitwise, whichever output is
+    # read first; one integration serves all the outputs that read it, and the update holds the
+    # very x_now read just before it (the recorder reads it there, after the step).
+    from drake_swing.systems import predictor
+
+    calls = []
+    monkeypatch.setattr(predictor, "integrate",
+                        lambda *a: calls.append(a[2]) or integrate(*a))
+    dut, simulator = _simulator(0.03)
+    context = simulator.get_mutable_context()
+    simulator.AdvanceTo(0.05)
+    dut.GetInputPort("t_hat").FixValue(context, [0.045])
+    orders = [("x_now", "x_predicted", "X_WB"), ("X_WB", "x_now", "x_predicted"),
+              ("x_predicted", "X_WB", "x_now")]
+    for k, t in enumerate(np.arange(0.06, 0.2, 0.0037)):
+        simulator.AdvanceTo(t)
+        held = context.get_discrete_state(0).value().copy()
+        theta = context.get_discrete_state(1).value()[:4].copy()
+        dt = context.get_time() - held[6]
+        expected = {"x_now": integrate(held[:6], theta, dt),
+                    "x_predicted": integrate(held[:6], theta, dt + 0.03)}
+        calls.clear()
+        values = {name: dut.GetOutputPort(name).Eval(context) for name in orders[k % 3]}
+        assert len(calls) == 2  # one integration per cache entry, none per port
+        np.testing.assert_array_equal(values["x_now"], expected["x_now"])
+        np.testing.assert_array_equal(values["x_predicted"], expected["x_predicted"])
+        np.testing.assert_array_equal(values["X_WB"].rotation().matrix(),
+                                      rotation_xyz(expected["x_predicted"][:3]))
+
+
+def test_the_update_holds_the_state_the_outputs_gave_before_it(monkeypatch):
+    dut, simulator = _simulator(0.03)
+    context = simulator.get_mutable_context()
+    simulator.AdvanceTo(0.05)
+    dut.GetInputPort("t_hat").FixValue(context, [0.045])
+    simulator.AdvanceTo(0.064)  # the estimate is taken at 0.056; no newer one follows
+    from drake_swing.systems import predictor
+
+    for k in range(9, 20):
+        simulator.AdvanceTo(k * 0.008)  # after the step to the update time, before the update
+        x_now = dut.GetOutputPort("x_now").Eval(context).copy()
+        calls = []
+        monkeypatch.setattr(predictor, "integrate",
+                            lambda *a, calls=calls: calls.append(a[2]) or integrate(*a))
+        simulator.AdvanceTo(k * 0.008 + 1e-6)
+        monkeypatch.undo()
+        held = context.get_discrete_state(0).value()
+        np.testing.assert_array_equal(held[:6], x_now)
+        assert held[6] == k * 0.008
+        assert calls == []  # the update took the cached x_now, it did not integrate again

@@ -143,3 +143,25 @@ def test_the_live_driver_and_the_simulated_robot_share_the_checks():
     assert "acceleration limit" in check_command(q + 0.02, q, np.zeros(6), q, slow)
     assert "start pose" in check_command(q + 0.01, None, np.zeros(6), q, limits)
     assert "position limit" in check_command(q + 7.0, q, np.zeros(6), q, limits)
+
+
+def test_reference_is_the_ramp_between_the_held_samples_bitwise():
+    # The plant reads x_reference every step (issue 14); it is the ramp between the two latest
+    # filter samples of the state, [fifo, q_ref[k-1], q_ref[k], t_k], exactly as written in
+    # the module docstring.
+    builder = DiagramBuilder()
+    dut = builder.AddNamedSystem("dut", UrServo(np.zeros(6), T, DELAY, TAU))
+    source = builder.AddSystem(ConstantVectorSource(np.array([0.3, -0.2, 0.1, 0.5, -1.0, 2.0])))
+    builder.Connect(source.get_output_port(), dut.get_input_port(0))
+    simulator = Simulator(builder.Build())
+    context = dut.GetMyContextFromRoot(simulator.get_context())
+    m = int(round(DELAY / T)) * 6
+    for t in np.arange(0.0, 0.2, 0.0013):
+        simulator.AdvanceTo(t)
+        xd = context.get_discrete_state(0).value()
+        q_prev, q_ref, t_k = xd[m:m + 6], xd[m + 6:m + 12], xd[-1]
+        v = (q_ref - q_prev) / T
+        q = q_prev + v * np.clip(context.get_time() - t_k, 0.0, T)
+        np.testing.assert_array_equal(dut.GetOutputPort("x_reference").Eval(context),
+                                      np.concatenate([q, v]))
+        np.testing.assert_array_equal(dut.GetOutputPort("q_reference").Eval(context), q)

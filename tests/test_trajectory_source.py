@@ -273,3 +273,16 @@ def test_tracking_starts_at_rest_with_the_blend():
         speeds[blend] = np.linalg.norm(dut.GetOutputPort("V_WE_desired").Eval(context)[3:])
     assert speeds[0.0] > 0.05  # m/s: the trolley's motion at once
     assert speeds[1.0] < 0.02 * speeds[0.0]
+
+
+def test_at_home_the_outputs_do_not_read_the_prediction():
+    # Before tracking every pose is W's home pose, so the outputs do not evaluate the
+    # predictor's look-ahead, the loop's costliest integration (issue 14): with x_predicted
+    # and theta unconnected they are there all the same.
+    dut = TrajectorySource(_setup(), 0.008, LOOKAHEAD)
+    context = dut.CreateDefaultContext()
+    context.SetTime(0.5)
+    X = dut.GetOutputPort("X_WE_desired").Eval(context)
+    np.testing.assert_array_equal(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4())
+    np.testing.assert_array_equal(dut.GetOutputPort("V_WE_desired").Eval(context), 0.0)
+    np.testing.assert_array_equal(dut.GetOutputPort("A_WE_desired").Eval(context), 0.0)
