@@ -45,4 +45,16 @@ def rotation_z(a: np.ndarray) -> np.ndarray:
 def rotation_xyz(phi: np.ndarray) -> np.ndarray:
     """R = Rx(phi[..., 0]) Ry(phi[..., 1]) Rz(phi[..., 2]) for phi of shape (..., 3)."""
     phi = np.asarray(phi, dtype=float)
+    if phi.shape == (3,):
+        return _rotation_xyz_one(phi)
     return rotation_x(phi[..., 0]) @ rotation_y(phi[..., 1]) @ rotation_z(phi[..., 2])
+
+
+def _rotation_xyz_one(phi: np.ndarray) -> np.ndarray:
+    """`rotation_xyz` of one phi (3,): the same factors, entry for entry, and products, without
+    the stacking (the control loop's systems call it at the robot rate: issue 14)."""
+    a, b, g = phi[..., 0], phi[..., 1], phi[..., 2]
+    ca, sa, cb, sb, cg, sg = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(g), np.sin(g)
+    return (np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
+            @ np.array([[cb, 0.0, sb], [0.0, 1.0, 0.0], [-sb, 0.0, cb]])
+            @ np.array([[cg, -sg, 0.0], [sg, cg, 0.0], [0.0, 0.0, 1.0]]))
