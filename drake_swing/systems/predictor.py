@@ -48,8 +48,10 @@ def integrate(x: np.ndarray, theta: np.ndarray, dt: float,
     if dt <= 0.0:
         return np.array(x, dtype=float)
     dynamics, own = from_port(theta, default_trolley() if trolley is None else trolley)
-    return dynamics.step(np.asarray(x, dtype=float), own, dt,
-                         max(1, int(np.ceil(dt / _MAX_SUBSTEP_S))))
+    # The state as one particle runs in the compiled kernel: a quarter of the numpy path's
+    # time, equal to it to rounding (the last bit of ~5 % of states; issue 14).
+    x = np.asarray(x, dtype=float).reshape(1, 6)
+    return dynamics.step(x, own, dt, max(1, int(np.ceil(dt / _MAX_SUBSTEP_S))))[0]
 
 
 def derivatives(x: np.ndarray, theta: np.ndarray, trolley: MassProperties | None = None
