@@ -7,7 +7,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_swing.math.so3 import so3_log
+from drake_swing.math.so3 import so3_exp, so3_log
 from drake_swing.systems.cartesian_filter import CartesianFilter, CartesianFilterConfig
 
 T = 0.008
@@ -109,3 +109,32 @@ def test_bad_limits_name_the_field():
         CartesianFilter(T, CartesianFilterConfig(max_jerk=[0.0, 80.0]), X0)
     with pytest.raises(ValueError, match="position_gain"):
         CartesianFilter(T, CartesianFilterConfig(position_gain=0.0), X0)
+
+
+def test_a_biased_feed_forward_leaves_no_offset():
+    # Issue 11: the estimate of a trolley at rest had rates biased by ~0.4 deg/s while its
+    # angles did not drift. The predicted reference then runs on at the biased rate between
+    # camera frames and jumps back at each (a sawtooth about a fixed mean), while the
+    # feed-forward keeps saying it moves; through the position gain alone that left the bore
+    # mouth b / K = 0.6 mm off.
+    frame_s = 1.0 / 35.0
+    v_bias = np.array([0.0, -0.003, 0.0])  # m/s: 0.4 deg/s at 0.45 m below the pivot
+    w_bias = np.array([-0.0066, 0.0033, 0.0])  # rad/s
+
+    def sawtooth(t):
+        return t % frame_s
+
+    def target(t):
+        R = X0.rotation() @ RotationMatrix(so3_exp(X0.rotation().inverse().matrix()
+                                                   @ w_bias * sawtooth(t)))
+        return RigidTransform(R, X0.translation() + v_bias * sawtooth(t))
+
+    times, poses, _ = _run(target, 12.0, lambda t: np.r_[w_bias, v_bias])
+    settled = times > 10.0
+    p = np.array([X.translation() for X in poses])[settled]
+    mean_reference = np.mean([target(t).translation() for t in times[settled]], axis=0)
+    # Before: 0.6 mm (b / K) behind; the reference's own motion, b T_frame / 2, is 0.04 mm.
+    assert np.linalg.norm(p.mean(axis=0) - mean_reference) < 2e-5
+    r = np.array([so3_log(X0.rotation().inverse() @ X.rotation()) for X in poses])[settled]
+    r_reference = X0.rotation().inverse().matrix() @ w_bias * frame_s / 2
+    assert np.linalg.norm(r.mean(axis=0) - r_reference) < 2e-5  # before: 1.5e-3 rad

@@ -15,6 +15,21 @@ swinging trolley with no lag, while the low position gain K (1/s) passes positio
 below K / (2 pi) Hz. ruckig's limits keep velocity, acceleration and jerk within the robot's
 Cartesian limits; the target velocity is capped at the velocity limit, as ruckig requires.
 
+Feed-forward bias. The feed-forward is trusted for the motion, not for its mean: the
+particle filter's rate estimate of a trolley at rest is biased by a few tenths of a degree per
+second while its angles do not drift (issue 11: in both models, whatever theta, at 1000 and
+4000 particles alike), so the feed-forward says the reference moves and the reference does
+not. Through the position loop alone a feed-forward bias b leaves the steady offset b / K (0.4
+deg/s at 0.45 m below the pivot: 0.6 mm). So the filter compares the feed-forward with the
+reference's own motion, per period
+
+    d_k = (V_k + V_k-1) / 2 - [log(R_k R_k-1^T), p_k - p_k-1] / T           (trapezoid, in W)
+
+low-passes it, b_k = b_k-1 + T / (tau + T) (d_k - b_k-1) with tau = `FEED_FORWARD_BIAS_TAU_S`,
+and uses V - b: the feed-forward above 1 / (2 pi tau), the reference's own velocity below.
+For a consistent feed-forward d is zero to O(T^2) and b carries only the reference's noise
+divided by tau; a step of the reference is followed with an overshoot of ~1 / (K tau) of it.
+
 Coordinates: the position p_WE and a rotation vector r with R_WE = R_ref exp(r) about a
 reference R_ref, the orientation of the initial pose X_WE_initial, where the filter starts at
 rest. For the small r of a loading motion (a few degrees) r_dot = R_ref^T omega_W to first
@@ -33,6 +48,7 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues, Leaf
 from drake_swing.math.so3 import so3_exp, so3_log
 
 _REANCHOR_RAD = 0.5
+FEED_FORWARD_BIAS_TAU_S = 2.0  # s, low-pass of the feed-forward's bias (module docstring)
 
 
 @dataclass
@@ -65,8 +81,11 @@ class CartesianFilterConfig:
                      (self.max_velocity, self.max_acceleration, self.max_jerk))
 
 
-# Discrete state layout: c (6), c_dot (6), c_ddot (6), R_ref (9).
+# Discrete state layout: c (6), c_dot (6), c_ddot (6), R_ref (9); the previous period's input
+# (R_WE 9, p_WE 3, V_WE 6), the feed-forward's bias in W (6) and whether that input is set (1).
 _C, _CD, _CDD, _RREF = slice(0, 6), slice(6, 12), slice(12, 18), slice(18, 27)
+_PREV_R, _PREV_P, _PREV_V, _BIAS, _HAVE_PREV = (slice(27, 36), slice(36, 39), slice(39, 45),
+                                                slice(45, 51), 51)
 
 
 class CartesianFilter(LeafSystem):
@@ -115,7 +134,8 @@ class CartesianFilter(LeafSystem):
     def rest_state(cls, X_WE: RigidTransform) -> np.ndarray:
         """The discrete state of the filter at rest at X_WE (R_ref = its orientation)."""
         c = cls._coordinates(X_WE, X_WE.rotation())
-        return np.r_[c, np.zeros(12), X_WE.rotation().matrix().ravel()]
+        return np.r_[c, np.zeros(12), X_WE.rotation().matrix().ravel(),
+                     np.eye(3).ravel(), np.zeros(3 + 6 + 6), 0.0]
 
     @staticmethod
     def _coordinates(X: RigidTransform, R_ref: RotationMatrix) -> np.ndarray:
@@ -129,9 +149,12 @@ class CartesianFilter(LeafSystem):
             s[_C][:3] = 0.0
             s[_RREF] = R_ref.matrix().ravel()
         R_refT = R_ref.inverse().matrix()
-        c_desired = self._coordinates(self.get_input_port(0).Eval(context), R_ref)
+        X_desired = self.get_input_port(0).Eval(context)
+        c_desired = self._coordinates(X_desired, R_ref)
         V, A = self.get_input_port(1).Eval(context), self.get_input_port(2).Eval(context)
-        cd_ff = np.r_[R_refT @ V[:3], V[3:]]
+        s[_BIAS] = self._feed_forward_bias(s, X_desired, V)
+        V_ff = V - s[_BIAS]
+        cd_ff = np.r_[R_refT @ V_ff[:3], V_ff[3:]]
         cdd_ff = np.r_[R_refT @ A[:3], A[3:]]
         inp = ruckig.InputParameter(6)
         inp.control_interface = ruckig.ControlInterface.Velocity
@@ -152,6 +175,21 @@ class CartesianFilter(LeafSystem):
                                f"{context.get_time():.3f} s for target {c_desired}")
         s[_C], s[_CD], s[_CDD] = trajectory.at_time(self._period)
         discrete_state.set_value(s)
+
+    def _feed_forward_bias(self, s: np.ndarray, X_desired: RigidTransform, V: np.ndarray
+                           ) -> np.ndarray:
+        """b_k of the module docstring; records this period's input in `s` for the next."""
+        bias = s[_BIAS].copy()
+        R = X_desired.rotation()
+        if s[_HAVE_PREV] > 0.5:
+            R_prev = RotationMatrix(s[_PREV_R].reshape(3, 3))
+            moved = np.r_[so3_log(R @ R_prev.inverse()),
+                          X_desired.translation() - s[_PREV_P]] / self._period
+            d = 0.5 * (V + s[_PREV_V]) - moved
+            bias += self._period / (FEED_FORWARD_BIAS_TAU_S + self._period) * (d - bias)
+        s[_PREV_R], s[_PREV_P] = R.matrix().ravel(), X_desired.translation()
+        s[_PREV_V], s[_HAVE_PREV] = V, 1.0
+        return bias
 
     def _calc_pose(self, context: Context, output: AbstractValue) -> None:
         s = context.get_discrete_state(self._state).value()
