@@ -116,35 +116,40 @@ def test_a_slowly_falling_score_is_judged_against_the_healthy_level():
     assert rows[rows[:, 0] > 2.5, 2].tolist() == [6.0] * int((rows[:, 0] > 2.5).sum())
 
 
+def _q_with_mouth_at(plant, scenario, X_BE, offset_mm: float) -> np.ndarray:
+    """Joints that put the tube's mouth at X_BE (trolley at rest, upright), offset_mm along x."""
+    from pydrake.multibody.inverse_kinematics import InverseKinematics
+    from pydrake.solvers import Solve
+
+    p_WE = X_BE.translation() + np.asarray(scenario.trolley.p_WP) + [offset_mm * 1e-3, 0, 0]
+    ik = InverseKinematics(plant)
+    ik.AddPositionConstraint(plant.GetFrameByName(TOOL_FRAME), np.zeros(3),
+                             plant.world_frame(), p_WE - 1e-5, p_WE + 1e-5)
+    prog = ik.get_mutable_prog()
+    prog.SetInitialGuess(ik.q(), np.radians(scenario.robot.home_q_deg))
+    result = Solve(prog)
+    assert result.is_success()
+    return result.GetSolution(ik.q())
+
+
 def test_the_clearance_check_watches_the_tube_around_the_hook():
+    from drake_swing.systems.trajectory_source import hook_poses
+
     scenario = load_scenario()
     geometry = load_geometry()
     hook = geometry.hook(scenario.program.hook)
     plant = make_control_plant(scenario)
-    from drake_swing.systems.trajectory_source import hook_poses
-
-    # The tube on the hook axis, half-way in: 11 - 5.66 mm of clearance; 3 mm off: 2.34 mm.
+    # The tube on the hook axis, half-way in: 11 - 5.66 mm of clearance; 3 mm off: 2.34 mm;
+    # 0.2 m beside the hook within its axial range (a turned trolley can put home there): not
+    # at the hook, no clearance to judge.
     _, T2 = hook_poses(hook, scenario.program.standoff_m, 0.02)
-    from pydrake.multibody.inverse_kinematics import InverseKinematics
-    from pydrake.solvers import Solve
-
-    results = []
-    for offset_mm in (0.0, 3.0):
-        X_WE = T2.translation() + np.asarray(scenario.trolley.p_WP)
-        X_WE = X_WE + np.array([offset_mm * 1e-3, 0.0, 0.0])
-        ik = InverseKinematics(plant)
-        ik.AddPositionConstraint(plant.GetFrameByName(TOOL_FRAME), np.zeros(3),
-                                 plant.world_frame(), X_WE - 1e-5, X_WE + 1e-5)
-        prog = ik.get_mutable_prog()
-        prog.SetInitialGuess(ik.q(), np.radians(scenario.robot.home_q_deg))
-        result = Solve(prog)
-        assert result.is_success()
-        rows = _run(lambda t: {}, duration=0.5, q=result.GetSolution(ik.q()))
-        results.append(rows[-1, 7])
+    results = [_run(lambda t: {}, duration=0.5, q=_q_with_mouth_at(plant, scenario, T2, mm))[-1, 7]
+               for mm in (0.0, 3.0, 200.0)]
     half_diagonal = 1e3 * geometry.bar_width / np.sqrt(2.0)
     assert results[0] == pytest.approx(11.0 - half_diagonal, abs=0.05)
     assert results[1] == pytest.approx(11.0 - half_diagonal - 3.0, abs=0.05)
-    rows = _run(lambda t: {}, duration=0.5, q=result.GetSolution(ik.q()),
+    assert results[2] == np.inf
+    rows = _run(lambda t: {}, duration=0.5, q=_q_with_mouth_at(plant, scenario, T2, 3.0),
                 config=SafetyConfig(min_clearance_mm=3.0))
     assert rows[-1, 1] == 0.0 and rows[-1, 2] == 7
 

@@ -93,6 +93,13 @@ class SafetyConfig:
                              "integer >= 1")
 
 
+# The mouth is at the hook only this close to the hook's axis: the tube's 20 mm outer radius,
+# the hook's 5.7 mm half diagonal and 24 mm more. Envelope trial 1 of seed 0 with the trolley
+# turned 54 deg had the robot's home within the hook's axial range 0.5 m to its side, and the
+# check's "clearance" of -493 mm held the go back for good.
+AT_HOOK_RADIUS_M = 0.05
+
+
 @dataclass(frozen=True)
 class HookClearance:
     """What the clearance check needs: the hook in B and the bore around it."""
@@ -231,6 +238,8 @@ class EstimateMonitor(LeafSystem):
             # where the tube need not be on the hook's axis yet.
             return np.inf
         lateral = float(np.linalg.norm(d - axial * h.z_B))
+        if lateral > AT_HOOK_RADIUS_M:
+            return np.inf  # beside the hook, not on it (a turned trolley can put home here)
         return 1e3 * (h.bore_radius_m - h.hook_half_diagonal_m - lateral)
 
     def _calc_health(self, context: Context, output: BasicVector) -> None:
