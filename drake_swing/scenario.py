@@ -36,6 +36,7 @@ from drake_swing.systems.trajectory_source import ProgramConfig
 from drake_swing.yaml_schema import check_yaml
 
 RENDERERS = ("vtk", "raster")  # simulation.renderer
+IK_METHODS = ("damped", "drake")  # control.differential_ik.method
 
 
 @dataclass
@@ -105,10 +106,18 @@ def _paper_cameras() -> list[StationCameraConfig]:
 
 @dataclass
 class DifferentialIkConfig:
-    """Drake's DifferentialInverseKinematicsIntegrator as the loading station sets it up."""
+    """The differential IK as the loading station sets it up: "damped"
+    (drake_swing.systems.damped_ik, damped least squares near singularities) or "drake"
+    (Drake's DifferentialInverseKinematicsIntegrator, the exact inverse in a QP)."""
 
+    method: str = "damped"
     joint_velocity_limit_rad_s: float = 2.0  # |q_dot| bound
-    joint_centering_gain: float = 0.0  # pull towards the home posture in the null space
+    joint_centering_gain: float = 0.0  # drake: pull towards the home posture in the null space
+    # damped: sigma_min of the tool's Jacobian below which the damping starts, and its most;
+    # the joints' acceleration (half the UR5's 30 rad/s^2: the joint limiter passes 24)
+    singular_value_threshold: float = 0.1
+    max_damping: float = 0.1
+    joint_acceleration_limit_rad_s2: float = 15.0
 
 
 @dataclass
@@ -318,6 +327,15 @@ def _validate_control(c: ControlConfig) -> None:
            "must be in (0, 3.15] rad/s (the UR5 limit)")
     _check(ik.joint_centering_gain >= 0, k + "differential_ik.joint_centering_gain",
            ik.joint_centering_gain, "must be >= 0")
+    _check(ik.method in IK_METHODS, k + "differential_ik.method", ik.method,
+           f"must be one of {', '.join(IK_METHODS)}")
+    for name in ("singular_value_threshold", "max_damping"):
+        value = getattr(ik, name)
+        _check(_finite(value) and value >= 0, k + "differential_ik." + name, value,
+               "must be >= 0")
+    _check(_finite(ik.joint_acceleration_limit_rad_s2) and ik.joint_acceleration_limit_rad_s2 > 0,
+           k + "differential_ik.joint_acceleration_limit_rad_s2",
+           ik.joint_acceleration_limit_rad_s2, "must be > 0")
 
 
 def _validate_camera_faults(faults: list[CameraFaultConfig], names: list[str]) -> None:

@@ -3,8 +3,9 @@
     world.camera_frame -> estimator -> predictor -> trajectory source -> Cartesian filter
         -> differential IK -> joint limiter -> world.q_desired
 
-The estimator runs at the camera rate (one step per frame), the predictor in continuous time,
-the trajectory source, filter and IK at the robot rate (125 Hz). `build_loading_station` takes
+The estimator runs at the camera rate (one step per frame); the predictor, the trajectory
+source, filter, IK (`control.differential_ik.method`: damped least squares, or Drake's
+integrator) and limiter at the robot rate (125 Hz). `build_loading_station` takes
 any world that exports `q_desired` (in), `q_measured` and `camera_frame` (out): the simulated
 one of drake_swing.stations.simulated_world, or the hardware one (drake_swing.hardware), with no
 other change;
@@ -23,13 +24,13 @@ from pydrake.multibody.inverse_kinematics import (
 )
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 
 from drake_swing.control.trajectory import LoadingProgram
 from drake_swing.math.pinhole import PinholeCamera
 from drake_swing.math.trolley import TrolleyGeometry
-from drake_swing.scenario import Scenario
+from drake_swing.scenario import DifferentialIkConfig, Scenario
 from drake_swing.stations.cameras import estimator_cameras
 from drake_swing.stations.simulated_world import World
 from drake_swing.stations.ur5 import (
@@ -40,6 +41,7 @@ from drake_swing.stations.ur5 import (
     tool_pose,
 )
 from drake_swing.systems.cartesian_filter import CartesianFilter
+from drake_swing.systems.damped_ik import DampedDifferentialIk, DampingConfig
 from drake_swing.systems.estimate_monitor import EstimateMonitor, HookClearance
 from drake_swing.systems.estimator import EstimatorSetup, ParticleFilterEstimator
 from drake_swing.systems.joint_limiter import JointLimiter
@@ -58,14 +60,18 @@ class LoadingStation:
     trajectory: TrajectorySource
     monitor: EstimateMonitor
     cartesian_filter: CartesianFilter
-    ik: DifferentialInverseKinematicsIntegrator
+    ik: DampedDifferentialIk | DifferentialInverseKinematicsIntegrator
     limiter: JointLimiter
     control_plant: MultibodyPlant
     program: ProgramSetup
 
     def set_initial_conditions(self, root_context: Context, scenario: Scenario) -> None:
         q_home = np.radians(scenario.robot.home_q_deg)
-        self.ik.SetPositions(self.ik.GetMyMutableContextFromRoot(root_context), q_home)
+        ik_context = self.ik.GetMyMutableContextFromRoot(root_context)
+        if isinstance(self.ik, DampedDifferentialIk):
+            self.ik.set_positions(ik_context, q_home)
+        else:
+            self.ik.SetPositions(ik_context, q_home)
         self.limiter.set_initial_positions(
             self.limiter.GetMyMutableContextFromRoot(root_context), q_home)
 
@@ -124,19 +130,14 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     for name in ("X_WE_desired", "V_WE_desired", "A_WE_desired"):
         builder.Connect(trajectory.GetOutputPort(name), cartesian.GetInputPort(name))
 
-    params = DifferentialInverseKinematicsParameters(6, 6)
-    params.set_joint_position_limits((plant.GetPositionLowerLimits(),
-                                      plant.GetPositionUpperLimits()))
-    v_max = np.full(6, c.differential_ik.joint_velocity_limit_rad_s)
-    params.set_joint_velocity_limits((-v_max, v_max))
-    params.set_nominal_joint_position(q_home)
-    params.set_joint_centering_gain(c.differential_ik.joint_centering_gain * np.eye(6))
-    ik = builder.AddNamedSystem("differential_ik", DifferentialInverseKinematicsIntegrator(
-        plant, plant.world_frame(), plant.GetFrameByName(TOOL_FRAME), period, params))
-    builder.Connect(cartesian.GetOutputPort("X_WE_filtered"), ik.GetInputPort("X_AE_desired"))
-    # Open-loop integration of the IK (the servo tracks it); the measured state is not fed back.
-    no_feedback = builder.AddSystem(ConstantValueSource(AbstractValue.Make(False)))
-    builder.Connect(no_feedback.get_output_port(), ik.GetInputPort("use_robot_state"))
+    ik = builder.AddNamedSystem("differential_ik", _differential_ik(
+        plant, period, c.differential_ik, q_home))
+    builder.Connect(cartesian.GetOutputPort("X_WE_filtered"), ik.get_input_port(0))
+    if isinstance(ik, DifferentialInverseKinematicsIntegrator):
+        # Open-loop integration of the IK (the servo tracks it); the measured state is not fed
+        # back.
+        no_feedback = builder.AddSystem(ConstantValueSource(AbstractValue.Make(False)))
+        builder.Connect(no_feedback.get_output_port(), ik.GetInputPort("use_robot_state"))
     # Every command within the checks of the live driver and the simulated controller.
     limiter = builder.AddNamedSystem("joint_limiter", JointLimiter(
         q_home, command_limits(scenario), c.joint_limiter))
@@ -150,6 +151,25 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     diagram.set_name("loading_station")
     return LoadingStation(diagram, world, estimator, predictor, trajectory, monitor, cartesian,
                           ik, limiter, plant, program)
+
+
+def _differential_ik(plant: MultibodyPlant, period: float, config: DifferentialIkConfig,
+                     q_home: np.ndarray) -> LeafSystem:
+    """The IK of `config.method` (DifferentialIkConfig) on the tool frame."""
+    limits = (plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits())
+    v_max = np.full(6, config.joint_velocity_limit_rad_s)
+    if config.method == "damped":
+        a_max = np.full(6, config.joint_acceleration_limit_rad_s2)
+        return DampedDifferentialIk(plant, TOOL_FRAME, period, v_max, a_max, *limits,
+                                    DampingConfig(config.singular_value_threshold,
+                                                  config.max_damping))
+    params = DifferentialInverseKinematicsParameters(6, 6)
+    params.set_joint_position_limits(limits)
+    params.set_joint_velocity_limits((-v_max, v_max))
+    params.set_nominal_joint_position(q_home)
+    params.set_joint_centering_gain(config.joint_centering_gain * np.eye(6))
+    return DifferentialInverseKinematicsIntegrator(
+        plant, plant.world_frame(), plant.GetFrameByName(TOOL_FRAME), period, params)
 
 
 def simulated_station(scenario: Scenario, meshcat: Meshcat | None = None

@@ -1,0 +1,133 @@
+r"""Differential IK with singularity-robust damping: the joints that follow the filtered pose.
+
+Why not Drake's `DifferentialInverseKinematicsIntegrator` alone. Its QP follows the commanded
+spatial velocity exactly in direction (J v = alpha V) and so, near a singularity, by joint
+velocities that grow as 1 / sigma_min. Following a trolley turned on its hook, the UR5 with the
+long tube runs into its shoulder singularity (the wrist over the base's axis): envelope trial
+5 of seed 0, 3.9 s after the go, drove base and wrist 2 at the 2 rad/s limit towards it, the
+smallest singular value of the tool's Jacobian fell from 0.19 to 0.000 in 0.3 s, the IK
+reported "stuck" and chattered there, and the joint limiter stopped the robot. Resolved-rate
+control with the exact inverse is attracted by singularities; damped least squares is not.
+
+Each period T, with X = FK(q) the tool pose of the integrated joints q (open loop: the servo
+tracks q) and X_d the filtered pose,
+
+    V = [log(R_d R^T); p_d - p] / T                      (the motion to X_d in one period)
+    J = U diag(sigma) W^T                                 (tool Jacobian at q, in W)
+    v = W diag(sigma / (sigma^2 + lambda^2)) U^T V,
+    lambda^2 = lambda_max^2 (1 - (sigma_min / eps)^2) for sigma_min < eps, else 0,
+
+(Nakamura and Hanafusa's damped least squares with Maciejewski's adaptive damping), scaled as
+a whole to the joint velocity limit, its change from the last period's v scaled as a whole to
+the acceleration limit (the damping switching in and out must not jerk the joints: the joint
+limiter stopped the robot on that), q <- q + T v within the joint range. Away from
+singularities (sigma_min >= eps) it is the exact inverse, the same as Drake's; near one, the
+tool lags its reference along the weak direction instead of the joints running away, and the
+lag is what the estimate monitor's clearance check and the tool-error metric see.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
+
+from drake_swing.math.so3 import so3_log
+
+
+@dataclass(frozen=True)
+class DampingConfig:
+    """The damping of `DampedDifferentialIk` (module docstring)."""
+
+    # sigma_min below which the damping starts: the UR5 with the tube has 0.18-0.19 at home
+    # and at the stand-off, and ran away from 0.1 down.
+    singular_value_threshold: float = 0.1
+    max_damping: float = 0.1  # lambda_max (the Jacobian's mixed units: rad and m)
+
+
+class DampedDifferentialIk(LeafSystem):
+    """Joint positions that follow a tool pose by damped least squares (module docstring).
+
+    .. pydrake_system::
+
+        name: DampedDifferentialIk
+        input_ports:
+        - X_WE_desired
+        output_ports:
+        - joint_positions
+
+    ``X_WE_desired`` is the tool frame's desired pose in W (a RigidTransform), ``joint_positions``
+    (6) the integrated joints q, updated every `period_s`.
+    """
+
+    def __init__(self, plant: MultibodyPlant, tool_frame: str, period_s: float,
+                 velocity_limit_rad_s: np.ndarray, acceleration_limit_rad_s2: np.ndarray,
+                 q_lower: np.ndarray, q_upper: np.ndarray,
+                 config: DampingConfig | None = None) -> None:
+        super().__init__()
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self._tool = plant.GetFrameByName(tool_frame)
+        self._period = period_s
+        self._v_max = np.asarray(velocity_limit_rad_s, dtype=float)
+        self._a_max = np.asarray(acceleration_limit_rad_s2, dtype=float)
+        self._q_lower, self._q_upper = np.asarray(q_lower, float), np.asarray(q_upper, float)
+        self._config = config or DampingConfig()
+        n = plant.num_positions()
+        self.DeclareAbstractInputPort("X_WE_desired", AbstractValue.Make(RigidTransform()))
+        self._q = self.DeclareDiscreteState(n)
+        self._v = self.DeclareDiscreteState(n)  # the last period's joint velocity
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort(
+            "joint_positions", n,
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._q).value()),
+            prerequisites_of_calc={self.xd_ticket()})
+
+    def set_positions(self, context: Context, q: np.ndarray) -> None:
+        """Sets q, at rest."""
+        context.get_mutable_discrete_state(self._q).SetFromVector(q)
+        context.get_mutable_discrete_state(self._v).SetFromVector(np.zeros(len(q)))
+
+    def joint_velocity(self, q: np.ndarray, X_WE_desired: RigidTransform,
+                       v_previous: np.ndarray | None = None) -> np.ndarray:
+        """v of the module docstring at q towards X_WE_desired, within the velocity limit and
+        (given the last period's `v_previous`) the acceleration limit."""
+        self._plant.SetPositions(self._plant_context, q)
+        X = self._tool.CalcPoseInWorld(self._plant_context)
+        V = np.r_[so3_log(X_WE_desired.rotation() @ X.rotation().inverse()),
+                  X_WE_desired.translation() - X.translation()] / self._period
+        J = self._plant.CalcJacobianSpatialVelocity(
+            self._plant_context, JacobianWrtVariable.kV, self._tool, np.zeros(3),
+            self._plant.world_frame(), self._plant.world_frame())
+        U, sigma, Wt = np.linalg.svd(J, full_matrices=False)
+        eps, lam = self._config.singular_value_threshold, self._config.max_damping
+        damping = lam**2 * max(0.0, 1.0 - (sigma[-1] / eps) ** 2)
+        v = Wt.T @ ((sigma / (sigma**2 + damping)) * (U.T @ V))
+        over = float(np.max(np.abs(v) / self._v_max))
+        v = v / over if over > 1.0 else v
+        if v_previous is None:
+            return v
+        change = v - v_previous
+        over = float(np.max(np.abs(change) / (self._a_max * self._period)))
+        return v_previous + change / over if over > 1.0 else v
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        q = context.get_discrete_state(self._q).value()
+        v = self.joint_velocity(q, self.get_input_port(0).Eval(context),
+                                context.get_discrete_state(self._v).value())
+        q_next = np.clip(q + self._period * v, self._q_lower, self._q_upper)
+        discrete_state.get_mutable_vector(self._q).SetFromVector(q_next)
+        discrete_state.get_mutable_vector(self._v).SetFromVector((q_next - q) / self._period)
+
+
+def smallest_singular_value(plant: MultibodyPlant, tool_frame: str, q: np.ndarray) -> float:
+    """sigma_min of the tool's spatial Jacobian in W at q (the distance to a singularity)."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV,
+                                          plant.GetFrameByName(tool_frame), np.zeros(3),
+                                          plant.world_frame(), plant.world_frame())
+    return float(np.linalg.svd(J, compute_uv=False)[-1])
