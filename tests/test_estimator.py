@@ -32,8 +32,10 @@ def _setup(scenario, world):
 
 
 def _run(experiment: str, duration: float) -> dict:
+    # The paper's model: theta3 is its equivalent length (the rigid body's tracking is in
+    # tests/test_rigid_tracking.py).
     scenario = load_scenario(EXPERIMENTS[experiment],
-                             f"estimator: {{cutoff_s: {duration}}}")
+                             f"estimator: {{model: point_mass, cutoff_s: {duration}}}")
     run = run_estimator(scenario, duration)
     states = [s for s in run.states if s.filter is not None]
     run.states = states

@@ -321,7 +321,7 @@ def _estimator_rmse_deg(renderer: str, experiment: str, seed: int) -> np.ndarray
     scenario = load_scenario(EXPERIMENTS[experiment], f"""
 random_seed: {seed}
 simulation: {{renderer: {renderer}}}
-estimator: {{cutoff_s: {ESTIMATOR_DURATION_S}}}""")
+estimator: {{model: point_mass, cutoff_s: {ESTIMATOR_DURATION_S}}}""")
     run = run_estimator(scenario, ESTIMATOR_DURATION_S)
     phi_hat = np.array([s.x_hat[:2] for s in run.states])
     true_phi = run.truth_at_frames()[:, :2]

@@ -71,10 +71,12 @@ class EstimatorConfig:
     """The particle-filter state and parameter estimator (module docstring); product defaults."""
 
     num_particles: int = 1000
-    # The trolley model (drake_swing.estimation.dynamics): "point_mass" (the paper's eq. 13,
-    # theta = CoM offsets and equivalent length) or "rigid_body" (the trolley's own inertia plus
-    # an unknown load, theta4 = the load's mass fraction; drake_swing.estimation.rigid_pendulum).
-    model: str = "point_mass"
+    # The trolley model (drake_swing.estimation.dynamics): "rigid_body" (the trolley's own
+    # inertia plus an unknown load, theta4 = the load's mass fraction;
+    # drake_swing.estimation.rigid_pendulum) or "point_mass" (the paper's eq. 13, theta = CoM
+    # offsets and equivalent length). The rigid body is the default: it follows the trolley's
+    # turning on its hook, and it is as accurate on the paper's experiments (README).
+    model: str = "rigid_body"
     score: str = "marginal"  # "marginal": the O(N^2) score of eq. 10; "path": the O(N) one
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
     # per frame, for F_d and its sensitivity; None: the model's own (point mass 4, rigid body 2,

@@ -1,6 +1,6 @@
 """Joint command limiter: every command stays within what the UR5 controller accepts.
 
-The differential IK (Drake's `DifferentialInverseKinematicsIntegrator`) maps the Cartesian
+The differential IK (drake_swing.systems.damped_ik, or Drake's integrator) maps the Cartesian
 filter's smooth pose into joint positions. Near a wrist singularity (wrist 2 near zero, wrist 1
 and wrist 3 axes aligned) its joint velocities can reverse within one period although the pose
 moves smoothly: envelope trial 1 (seed 0) retreating on a lost yaw estimate, wrist 1 went from
