@@ -109,3 +109,31 @@ def test_the_joints_accelerate_within_the_limit():
     a = np.diff(np.vstack([np.zeros(6), v]), axis=0) / PERIOD
     assert np.abs(v).max() <= V_MAX[0] + 1e-9
     assert np.abs(a).max() <= A_MAX[0] + 1e-6
+
+
+def test_a_joint_slows_down_before_its_end_of_travel():
+    """Wrist 3 driven towards its limit (as in envelope trial 22, at 360 deg): it arrives at
+    rest instead of being clipped there at speed (a jump the UR5 refuses)."""
+    plant, dut = _dut()
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    q0 = HOME.copy()
+    q0[5] = plant.GetPositionUpperLimits()[5] - 0.05
+    dut.set_positions(context, q0)
+    X0 = tool_pose(plant, q0)
+    from pydrake.math import RotationMatrix
+
+    q_log = [q0]
+    for k in range(1, 60):  # roll the tool about its own axis at 1 rad/s, past the limit
+        roll = RotationMatrix.MakeZRotation(1.0 * k * PERIOD)
+        dut.get_input_port(0).FixValue(context, RigidTransform(X0.rotation() @ roll,
+                                                               X0.translation()))
+        simulator.AdvanceTo(k * PERIOD)
+        q_log.append(np.array(dut.get_output_port(0).Eval(context)))
+    v = np.diff(q_log, axis=0) / PERIOD
+    a = np.diff(np.vstack([np.zeros(6), v]), axis=0) / PERIOD
+    print(f"\nwrist 3 peak speed {np.abs(v[:, 5]).max():.2f} rad/s, last {v[-1, 5]:.4f} rad/s, "
+          f"{plant.GetPositionUpperLimits()[5] - q_log[-1][5]:.2e} rad from its limit")
+    assert q_log[-1][5] <= plant.GetPositionUpperLimits()[5] + 1e-12
+    assert np.abs(a).max() <= A_MAX[0] + 1e-6  # no period's speed change beyond the limit
+    assert abs(v[-1, 5]) < 0.05  # at rest at the limit

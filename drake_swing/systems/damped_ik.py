@@ -18,7 +18,8 @@ tracks q) and X_d the filtered pose,
     lambda^2 = lambda_max^2 (1 - (sigma_min / eps)^2) for sigma_min < eps, else 0,
 
 (Nakamura and Hanafusa's damped least squares with Maciejewski's adaptive damping), scaled as
-a whole to the joint velocity limit, its change from the last period's v scaled as a whole to
+a whole to the joint velocity limit and to the speed from which each joint can still stop
+before its end of travel, its change from the last period's v scaled as a whole to
 the acceleration limit (the damping switching in and out must not jerk the joints: the joint
 limiter stopped the robot on that), q <- q + T v within the joint range. Away from
 singularities (sigma_min >= eps) it is the exact inverse, the same as Drake's; near one, the
@@ -106,7 +107,16 @@ class DampedDifferentialIk(LeafSystem):
         eps, lam = self._config.singular_value_threshold, self._config.max_damping
         damping = lam**2 * max(0.0, 1.0 - (sigma[-1] / eps) ** 2)
         v = Wt.T @ ((sigma / (sigma**2 + damping)) * (U.T @ V))
-        over = float(np.max(np.abs(v) / self._v_max))
+        # Each joint no faster than it can stop from before its end of travel: clipped at the
+        # limit instead, its speed fell to zero in one period (envelope trial 22: wrist 3 at
+        # 360 deg, -81 rad/s^2, a protective stop).
+        # (The speed from which braking at half the limit, a period at a time, stops at the
+        # end: the discrete v^2 = 2 a d, as the joint limiter brakes.)
+        room = np.maximum(np.where(v > 0.0, self._q_upper - q, q - self._q_lower), 0.0)
+        a_b, T = 0.5 * self._a_max, self._period
+        v_stop = np.sqrt((0.5 * a_b * T) ** 2 + 2.0 * a_b * room) - 0.5 * a_b * T
+        v_max = np.minimum(self._v_max, v_stop)
+        over = float(np.max(np.abs(v) / np.maximum(v_max, 1e-12)))
         v = v / over if over > 1.0 else v
         if v_previous is None:
             return v
