@@ -24,6 +24,15 @@ def _dut():
                                        plant.GetPositionUpperLimits())
 
 
+def _simulated(q0):
+    """The dut at rest at q0 in a Simulator: (plant, dut, simulator, dut's context)."""
+    plant, dut = _dut()
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    dut.set_positions(context, q0)
+    return plant, dut, simulator, context
+
+
 def _jacobian(plant, q):
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, q)
@@ -68,10 +77,7 @@ def test_near_a_singularity_the_joint_speed_stays_bounded():
 
 
 def test_dut_follows_a_moving_pose_and_is_not_drawn_into_the_singularity():
-    plant, dut = _dut()
-    simulator = Simulator(dut)
-    context = simulator.get_mutable_context()
-    dut.set_positions(context, HOME)
+    plant, dut, simulator, context = _simulated(HOME)
     X0 = tool_pose(plant, HOME)
     for k in range(1, 126):  # 1 s: 5 cm along x at 5 cm/s
         target = RigidTransform(X0.rotation(), X0.translation() + [0.05 * k / 125, 0.0, 0.0])
@@ -94,10 +100,7 @@ def test_dut_follows_a_moving_pose_and_is_not_drawn_into_the_singularity():
 
 def test_the_joints_accelerate_within_the_limit():
     """A 10 cm jump of the target: the joints' speed ramps up at most A_MAX * T a period."""
-    plant, dut = _dut()
-    simulator = Simulator(dut)
-    context = simulator.get_mutable_context()
-    dut.set_positions(context, HOME)
+    plant, dut, simulator, context = _simulated(HOME)
     X0 = tool_pose(plant, HOME)
     dut.get_input_port(0).FixValue(context, RigidTransform(X0.rotation(),
                                                            X0.translation() + [0.1, 0, 0]))
@@ -114,12 +117,9 @@ def test_the_joints_accelerate_within_the_limit():
 def test_a_joint_slows_down_before_its_end_of_travel():
     """Wrist 3 driven towards its limit (as in envelope trial 22, at 360 deg): it arrives at
     rest instead of being clipped there at speed (a jump the UR5 refuses)."""
-    plant, dut = _dut()
-    simulator = Simulator(dut)
-    context = simulator.get_mutable_context()
     q0 = HOME.copy()
-    q0[5] = plant.GetPositionUpperLimits()[5] - 0.05
-    dut.set_positions(context, q0)
+    q0[5] = make_control_plant(load_scenario()).GetPositionUpperLimits()[5] - 0.05
+    plant, dut, simulator, context = _simulated(q0)
     X0 = tool_pose(plant, q0)
     from pydrake.math import RotationMatrix
 
