@@ -12,10 +12,13 @@ from drake_swing.testing.support import small_cameras
 
 pytestmark = pytest.mark.slow  # runs the closed loop
 
-# Tracking starts after the estimator's 2.5 s acquisition and 2.5 s of ascent.
+# Tracking starts after the estimator's 2.5 s acquisition and 2.5 s of ascent. The paper's
+# point mass: on 256 x 192 images the rigid body's posterior spread crosses the 0.5 deg limit
+# 1.5 s after the go (with 500 or 1000 particles; not at 1024 x 768, README "Sweep") and the
+# program aborts, which is not what this test is about.
 START_S = 5.0
 SMALL = small_cameras(256, 192) + f"""
-estimator: {{cutoff_s: {START_S}, num_particles: 500}}
+estimator: {{model: point_mass, cutoff_s: {START_S}, num_particles: 500}}
 program: {{start_s: {START_S}, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}}
 """
 

@@ -17,10 +17,13 @@ from drake_swing.testing.support import small_cameras
 pytestmark = pytest.mark.slow  # closed-loop runs
 
 # The program starts once theta has been learned: the estimator's acquisition (2.5 s) and
-# 2.5 s of ascent; then approach 3 s (insertion from START_S + 3 s), move 3 s, hold 1 s.
+# 2.5 s of ascent; then approach 3 s (insertion from START_S + 3 s), move 3 s, hold 1 s. The
+# paper's point mass: on these 256 x 192 images the rigid body's posterior spread crosses the
+# 0.5 deg limit 1.5 s after the go with no fault at all (first abort at 6.536 s in four of the
+# runs), hiding the reaction to the fault; the fault sweeps run the rigid body at 1024 x 768.
 START_S = 5.0
 SHORT = small_cameras(256, 192) + f"""
-estimator: {{cutoff_s: {START_S}, num_particles: 500}}
+estimator: {{model: point_mass, cutoff_s: {START_S}, num_particles: 500}}
 program: {{start_s: {START_S}, t_approach_s: 3.0, t_move_s: 3.0, t_hold_s: 1.0}}
 safety: {{min_clearance_mm: 1.0}}
 """
