@@ -14,9 +14,9 @@ from drake_swing.apps.cli import main
 from drake_swing.scenario import load_scenario
 from drake_swing.testing.support import child_pids, is_running, small_cameras
 
-# Without the safety the program runs its whole length: on one 128 x 96 camera the estimate
-# is not healthy enough for a go, and a no-go ended both runs before the signal tests signal.
-SMALL = small_cameras(128, 96, count=1) + "safety: {enabled: false}\n"
+# On one 128 x 96 camera the estimate is not healthy enough for a go, and the no-go at the
+# default timeout (10 s) ended both runs before the signal tests signal them: wait longer.
+SMALL = small_cameras(128, 96, count=1) + "safety: {go_timeout_s: 100.0}\n"
 WORKING_S = 6.0  # from the workers' start to the signal: they are importing or simulating
 
 
