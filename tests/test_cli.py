@@ -14,9 +14,12 @@ from drake_swing.apps.cli import main
 from drake_swing.scenario import load_scenario
 from drake_swing.testing.support import child_pids, is_running, small_cameras
 
-# On one 128 x 96 camera the estimate is not healthy enough for a go, and the no-go at the
-# default timeout (10 s) ended both runs before the signal tests signal them: wait longer.
-SMALL = small_cameras(128, 96, count=1) + "safety: {go_timeout_s: 100.0}\n"
+# The paper's point mass (the rigid body's kernels take longer to warm up in a fresh worker,
+# and a signal then was not acted on within the test's timeout). On one 128 x 96 camera the
+# estimate may not be healthy enough for a go: a no-go at the default timeout (10 s) ended both
+# runs before the signal tests signal them, so they wait longer.
+SMALL = small_cameras(128, 96, count=1) + ("estimator: {model: point_mass}\n"
+                                           "safety: {go_timeout_s: 100.0}\n")
 WORKING_S = 6.0  # from the workers' start to the signal: they are importing or simulating
 
 
