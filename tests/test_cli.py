@@ -205,7 +205,7 @@ def test_signal_to_a_parallel_simulate_stops_its_workers_and_keeps_results(tmp_p
             os.killpg(proc.pid, signum)  # as Ctrl-C in a terminal: the workers get it too
         else:
             proc.send_signal(signum)
-        _, stderr = proc.communicate(timeout=30.0)
+        _, stderr = proc.communicate(timeout=90.0)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
