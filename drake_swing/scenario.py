@@ -28,6 +28,7 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from drake_swing.estimation.dynamics import MODELS
 from drake_swing.systems.camera_source import FAULT_KINDS, CameraFaultConfig, CameraTimingConfig
 from drake_swing.systems.cartesian_filter import CartesianFilterConfig
+from drake_swing.systems.damped_ik import DampingConfig
 from drake_swing.systems.estimate_monitor import SafetyConfig
 from drake_swing.systems.estimator import EstimatorConfig, with_model_defaults
 from drake_swing.systems.joint_limiter import JointLimiterConfig
@@ -115,8 +116,8 @@ class DifferentialIkConfig:
     joint_centering_gain: float = 0.0  # drake: pull towards the home posture in the null space
     # damped: sigma_min of the tool's Jacobian below which the damping starts, and its most;
     # the joints' acceleration (half the UR5's 30 rad/s^2: the joint limiter passes 24)
-    singular_value_threshold: float = 0.1
-    max_damping: float = 0.1
+    singular_value_threshold: float = DampingConfig.singular_value_threshold
+    max_damping: float = DampingConfig.max_damping
     joint_acceleration_limit_rad_s2: float = 15.0
 
 

@@ -213,16 +213,17 @@ class TrajectorySource(LeafSystem):
         s, setup, t = self.program_state(context), self._setup, context.get_time()
         new = s
         if s.mode == WAIT and t >= setup.start_s:
-            X_BE = self._X_WB(context, 0.0).inverse() @ setup.X_WE_home
-            blocked = self._approach_blocked(X_BE) if setup.safety else ""
-            if not setup.safety or (self._healthy(context) and not blocked):
+            healthy = not setup.safety or self._healthy(context)
+            # The pose in B and the approach check only with a healthy estimate to judge.
+            X_BE = self._X_WB(context, 0.0).inverse() @ setup.X_WE_home if healthy else None
+            blocked = self._approach_blocked(X_BE) if setup.safety and healthy else ""
+            if healthy and not blocked:
                 # Program time 0 is start_s when tracking starts on time (the paper's).
                 t0 = setup.start_s if t - setup.start_s < self._period else t
                 new = replace(s, mode=TRACK, t0=t0, X_BE_start=X_BE, blocked="")
             elif t - setup.start_s > setup.go_timeout_s:
                 new = replace(s, mode=ABORTED, t_abort=t, tau_abort=0.0,
-                              health_at_abort=self._health(context),
-                              blocked=blocked if self._healthy(context) else "")
+                              health_at_abort=self._health(context), blocked=blocked)
         elif s.mode == TRACK and setup.safety and not self._healthy(context):
             tau = t - s.t0
             if tau < setup.program.t_end:
