@@ -145,6 +145,32 @@ def test_a_frame_without_images_only_propagates(model):
     assert np.all(state.spread[:3] >= spread0[:3] * 0.95)
 
 
+def test_an_image_that_repeats_the_previous_one_is_not_fused():
+    """A frozen camera delivers its last image again: the step is the one without it (same
+    random stream), and the repeat is counted for the health of the estimate."""
+    scenario, setup = _synthetic()
+    names = ("camera_left", "camera_right")
+    cam = scenario.cameras[0]
+    image = np.random.default_rng(3).integers(0, 255, (cam.height, cam.width), dtype=np.uint8)
+    first = CameraFrame(0, 0.0, 0.01, names, (image, None))
+    state = estimator_step(setup, EstimatorState(), first)
+    again = estimator_step(setup, state, dataclasses.replace(
+        first, seq=1, t_acquired=0.0286, images=(image.copy(), None)))
+    without = estimator_step(setup, state, dataclasses.replace(
+        first, seq=1, t_acquired=0.0286, images=(None, None)))
+    for field in ("particles", "log_weights"):
+        np.testing.assert_array_equal(getattr(again.filter, field),
+                                      getattr(without.filter, field))
+    assert again.camera_repeats[0] == 1
+    # A fresh image (one pixel differs where the comparison looks) is fused.
+    fresh = image.copy()
+    fresh.reshape(-1)[0] ^= 1
+    moved = estimator_step(setup, state, dataclasses.replace(
+        first, seq=1, t_acquired=0.0286, images=(fresh, None)))
+    assert moved.camera_repeats[0] == 0
+    assert not np.array_equal(moved.filter.log_weights, without.filter.log_weights)
+
+
 def test_frames_out_of_order_and_gaps():
     scenario, setup = _synthetic()
     empty = CameraFrame(0, 0.0, 0.01, ("camera_left", "camera_right"), (None, None))

@@ -113,6 +113,8 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         assert NO_GO_S <= m_abort_time_s <= NO_GO_S + 0.016
         # The robot never left home: no step 4, no retreat.
         assert not log["step4"].any() and m.retreat_clearance_mm is None
+        # The trolley faced the robot the whole go window (what no-go was not about).
+        assert m.approach_open_s == pytest.approx(2.0, abs=0.02)
 
 
 def test_the_simulated_controller_checks_what_the_live_driver_checks():

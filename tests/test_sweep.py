@@ -226,6 +226,10 @@ def _check_summary(out: Path, n: int) -> dict:
         rate = summary["rates"][name]
         assert rate["rate"] == pytest.approx(count / n, abs=1e-4)
         assert rate["wilson95"] == pytest.approx(list(wilson(count, n)), abs=1e-4)
+    # The tiny space's trolley never turns far: its hook faces the robot in every trial.
+    ran = [r for r in rows if r["outcome"] != "error"]
+    facing = summary["hook_facing"]
+    assert (facing["trials"], facing["turned_away"]) == (len(ran), 0) if ran else facing is None
     return summary
 
 
@@ -494,3 +498,21 @@ def test_retried_aborts_flatten_to_one_text_column():
     assert flat == {"retries": 1,
                     "retried_aborts": "time_s 7.19, reason abort and retreat: posterior spread"}
     assert flatten_metrics({"retried_aborts": []}) == {"retried_aborts": ""}
+
+
+def test_hook_facing_counts_loaded_only_where_the_true_hook_faced_the_robot():
+    from drake_swing.sweeps.results import hook_facing, table
+
+    rows = [{"outcome": "loaded", "approach_open_s": 8.0},
+            {"outcome": "aborted", "approach_open_s": 0.0},  # turned away throughout
+            {"outcome": "aborted", "approach_open_s": 0.4},  # faced, but no go: counts
+            {"outcome": "error"}]  # no metrics: not counted
+    f = hook_facing(rows)
+    assert (f["trials"], f["turned_away"], f["facing"], f["loaded"]) == (3, 1, 2, 1)
+    assert f["rate"] == 0.5 and f["wilson95"] == [round(x, 4) for x in wilson(1, 2)]
+    assert hook_facing([{"outcome": "error"}]) is None
+    summary = {"trials": 4, "outcomes": dict.fromkeys(OUTCOMES, 0),
+               "rates": {o: {"rate": None, "wilson95": [0, 1]} for o in OUTCOMES},
+               "accuracy": {}, "hook_facing": f}
+    assert ("Hook turned away from the robot for the whole go window: 1 of 3; loaded where it "
+            "faced the robot: 1 of 2 (50.0 %") in table(summary)

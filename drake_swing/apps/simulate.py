@@ -70,6 +70,10 @@ class Metrics:
     ee_error_mm: dict  # rms, max of |p_BE - p_BE_desired| during step 4
     min_clearance_mm: float  # signed distance cylinder <-> trolley during step 4
     retreat_clearance_mm: float | None  # the same while retreating (None: no retreat)
+    # Of the go window (program.start_s + safety.go_timeout_s), how long the approach check
+    # passed on the TRUE trolley pose: 0 means the hook faced away the whole time, so no
+    # estimate could have started the approach (the free yaw of a rigid trolley).
+    approach_open_s: float
     contact: bool  # any contact between robot and trolley during the run
     loading_ok: bool  # the whole program ran, within the tolerance, without contact
     outcome: str  # loaded | aborted | contact | missed (OUTCOMES)
@@ -244,6 +248,7 @@ class LoadingRecorder:
         self._frames: list[np.ndarray] = []
         self._clearance: list[float] = []
         self._retreat_clearance: list[float] = []
+        self._open_samples = 0  # samples of the go window with the true hook approachable
         self._touched = False
         self._last_seq = -1
         self._next = period_s
@@ -305,6 +310,9 @@ class LoadingRecorder:
             (self._clearance if in4 else self._retreat_clearance).append(distance)
         self._touched = self._touched or self._contacts.touching(
             ports["contact_results"].Eval(wc))
+        if self._in_go_window(t):
+            X_BE_home = X_BW @ program.X_WE_home
+            self._open_samples += not station.trajectory.approach_blocked(X_BE_home)
         row = np.empty(18 + len(health))
         row[0] = t
         row[1:4], row[4:7], row[7:10] = truth[:3], x_pred[:3], est.x_hat[:3]
@@ -316,6 +324,10 @@ class LoadingRecorder:
             # theta last: its size is the model's (3 point mass, 4 rigid body).
             self._frames.append(np.r_[est.t_frame, est.x_hat[:3], est.compute_ms,
                                       est.filter.theta])
+
+    def _in_go_window(self, t: float) -> bool:
+        p = self._station.program
+        return p.start_s - 1e-9 <= t <= p.start_s + p.go_timeout_s + 1e-9
 
     def log(self, root_context: Context, wall_time_s: float, sim_time_s: float) -> dict:
         rows, frames = np.array(self._rows), np.array(self._frames)
@@ -334,6 +346,7 @@ class LoadingRecorder:
             "estimator_ms": frames[:, 4], "clearance": np.array(self._clearance),
             "retreat_clearance": np.array(self._retreat_clearance),
             "contact": np.array(self._touched),
+            "approach_open_s": np.array(self._open_samples * self._period),
             "frames": np.array([stats[0], est.processed, stats[2]]),
             "wall_time_s": np.array(wall_time_s), "sim_time_s": np.array(sim_time_s),
             "abort_time_s": np.array(self._abort_time(program_state, root_context)),
@@ -433,6 +446,7 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
         min_clearance_mm=round(float(clearance.min()) * 1e3, 3) if clearance.size else None,
         retreat_clearance_mm=(round(float(log["retreat_clearance"].min()) * 1e3, 3)
                               if log["retreat_clearance"].size else None),
+        approach_open_s=round(float(log["approach_open_s"]), 3),
         contact=contact, loading_ok=loading_ok, outcome=outcome, abort_reason=abort_reason,
         abort_time_s=None if np.isnan(abort_time) else round(abort_time, 3),
         retries=int(log["attempt"][-1]), joint_limited_periods=int(log["joint_limited"]),

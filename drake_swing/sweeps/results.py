@@ -133,8 +133,25 @@ def summarize(rows: list[dict], requested: int, seed: int, space: str, jobs: int
         "trials_per_core_hour": round(3600.0 / mean, 2) if ran else None,
         "errors": {str(r["trial"]): r["message"] for r in rows if r["outcome"] == "error"},
         "accuracy": accuracy(rows),
+        "hook_facing": hook_facing(rows),
     }
     return summary
+
+
+def hook_facing(rows: list[dict]) -> dict | None:
+    """Loaded among the trials whose true hook faced the robot at some time of the go window
+    (metrics `approach_open_s` > 0); the others had it turned away throughout, so no estimate
+    could have started the approach from this cell's home pose."""
+    known = [r for r in rows if isinstance(r.get("approach_open_s"), int | float)]
+    if not known:
+        return None
+    facing = [r for r in known if r["approach_open_s"] > 0]
+    loaded = sum(r["outcome"] == "loaded" for r in facing)
+    lo, hi = wilson(loaded, len(facing))
+    return {"trials": len(known), "turned_away": len(known) - len(facing),
+            "facing": len(facing), "loaded": loaded,
+            "rate": round(loaded / len(facing), 4) if facing else None,
+            "wilson95": [round(lo, 4), round(hi, 4)]}
 
 
 # The estimator's accuracy over the trials that ran (issue goals: theta1, theta2 within 0.1 deg
@@ -182,6 +199,13 @@ def table(summary: dict) -> str:
         lo, hi = r["wilson95"]
         rate = "-" if r["rate"] is None else f"{100 * r['rate']:.1f} %"
         lines.append(f"| {name} | {k} | {rate} | [{100 * lo:.1f}, {100 * hi:.1f}] % |")
+    f = summary.get("hook_facing")
+    if f and f["facing"]:
+        lo, hi = f["wilson95"]
+        lines += ["", "Hook turned away from the robot for the whole go window: "
+                  f"{f['turned_away']} of {f['trials']}; loaded where it faced the robot: "
+                  f"{f['loaded']} of {f['facing']} ({100 * f['rate']:.1f} %, Wilson 95 % "
+                  f"[{100 * lo:.1f}, {100 * hi:.1f}] %)."]
     rows = [(key, a) for key, a in summary.get("accuracy", {}).items() if a]
     if rows:
         lines += ["", "| accuracy (deg) | median | max | within goal |", "|---|---:|---:|---|"]

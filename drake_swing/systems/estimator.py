@@ -7,6 +7,10 @@ One filter step per new camera frame (eq. 1-10, 29-31), at the camera rate whate
 - the weights come from the eq. 29 contrast of both images (drake_swing.estimation.observation); a
 camera
   that dropped its image contributes nothing, and a frame with no image only propagates;
+- an image that repeats its camera's previous one (a frozen camera: a sensor's noise never
+  repeats) is not fused either: it would pull the estimate back to where the trolley was when
+  the camera froze (a 2 s freeze of one camera during insertion drove the tube 12 mm off and
+  into the hook before); it still counts as a repeat for the health of the estimate;
 - theta follows the online gradient ascent of eq. 7 on the particle score (eq. 9-10,
   drake_swing.estimation.smc) until `cutoff_s`; frames acquired later leave it frozen;
 - the output is the posterior mean x_hat_k (eq. 31), theta_k, the acquisition time t_k of the
@@ -294,7 +298,7 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
     start = time.perf_counter()
     skipped = state.skipped + max(0, frame.seq - state.last_seq - 1) if state.last_seq >= 0 \
         else state.skipped
-    images = setup.observation.prepare(frame.images)
+    images = setup.observation.prepare(_fresh(state, frame.images))
     acquiring = state.acquiring
     if state.filter is None:
         filt = initialise(setup, images)
@@ -350,6 +354,15 @@ def _same_image(a: np.ndarray, b: np.ndarray) -> bool:
     """Whether b repeats a, judged on every 61st pixel (noise makes any fresh image differ)."""
     return a.shape == b.shape and np.array_equal(a.reshape(-1)[::_REPEAT_STRIDE],
                                                    b.reshape(-1)[::_REPEAT_STRIDE])
+
+
+def _fresh(state: EstimatorState, images: tuple[np.ndarray | None, ...]
+           ) -> tuple[np.ndarray | None, ...]:
+    """The frame's images with each one that repeats its camera's previous image dropped."""
+    previous = state.camera_images or (None,) * len(images)
+    return tuple(None if image is not None and before is not None
+                 and (before is image or _same_image(before, image)) else image
+                 for image, before in zip(images, previous, strict=True))
 
 
 def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFrame,

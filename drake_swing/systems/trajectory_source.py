@@ -216,7 +216,7 @@ class TrajectorySource(LeafSystem):
             healthy = not setup.safety or self._healthy(context)
             # The pose in B and the approach check only with a healthy estimate to judge.
             X_BE = self._X_WB(context, 0.0).inverse() @ setup.X_WE_home if healthy else None
-            blocked = self._approach_blocked(X_BE) if setup.safety and healthy else ""
+            blocked = self.approach_blocked(X_BE) if setup.safety and healthy else ""
             if healthy and not blocked:
                 # Program time 0 is start_s when tracking starts on time (the paper's).
                 t0 = setup.start_s if t - setup.start_s < self._period else t
@@ -253,12 +253,12 @@ class TrajectorySource(LeafSystem):
         if t - s.healthy_since < self._setup.retry_healthy_s - 1e-9:
             return s
         X_BE = self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
-        if self._approach_blocked(X_BE):
+        if self.approach_blocked(X_BE):
             return s
         return ProgramState(mode=TRACK, t0=t, X_BE_start=X_BE, retries=s.retries + 1,
                             earlier_aborts=(*s.earlier_aborts, (s.t_abort, s.health_at_abort)))
 
-    def _approach_blocked(self, X_BE_home: RigidTransform) -> str:
+    def approach_blocked(self, X_BE_home: RigidTransform) -> str:
         """Why the approach from home (X_BE_home: the home pose in B now) may not start, "" if
         it may: the mouth must lie `approach_front_m` in front of the trolley's plane y_B = 0
         and the bore face it, so that the straight line in B to T1 (in front of the hook)
