@@ -100,7 +100,10 @@ def test_a_cloud_far_from_the_origin_loses_no_accuracy():
     expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)  # r = x - m: no offset in it
     alpha = marginal_alpha_gaussian(x + offset, mean + offset, dmean, L, log_w, alpha_prev,
                                     hint=ancestors)
-    np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    # x + offset itself is rounded to 1e7 * eps ~ 2e-9 of a noise std, so 1e-9 of the tests
+    # above is below what the input carries (5.8e-9 seen on one element on some CPUs); a kernel
+    # working from the origin would lose every digit (exp of 1e14).
+    np.testing.assert_allclose(alpha, expected, rtol=2e-8, atol=2e-8 * np.abs(expected).max())
 
 
 def test_a_flat_transition_uses_every_ancestor():

@@ -59,13 +59,18 @@ class SafetyConfig:
     disagreement_time_s: float = 0.5
     score_level_time_s: float = 2.0
     min_clearance_mm: float = 3.0
-    go_timeout_s: float = 10.0  # no healthy estimate this long after program.start_s: abort
+    # No go this long after program.start_s: abort. A trolley turning on its hook may face the
+    # robot again only later (envelope trial 1 of seed 0: from 20.7 s, 10.7 s after start_s).
+    go_timeout_s: float = 20.0
     # Go (and retry) only while the home pose lies this far in front of the trolley's plane
     # (y_B <= -approach_front_m, the hooks reach y_B = -0.09 m) with the bore facing it: the
     # approach, a straight line in B to the stand-off T1, then cannot cross the frame
     # (drake_swing.systems.trajectory_source). A trolley turned on its hook can put it behind.
     approach_front_m: float = 0.12
-    retreat_speed_factor: float = 1.0  # retreat this much faster than the program came in
+    # Retreat this much faster than the program came in: out of the hook before an estimate gone
+    # blind drifts (both cameras blacked out in the insertion, envelope trial 0 of seed 0: the
+    # retreat's least clearance -0.02 mm, a touch, at 1, 2.2 mm at 3, 4.4 mm at 5).
+    retreat_speed_factor: float = 5.0
     # After a retreat, the program starts again when the estimate has been healthy for
     # retry_healthy_s at home, at most max_retries times, within go_timeout_s of reaching home.
     max_retries: int = 1
