@@ -7,7 +7,11 @@ from pydrake.systems.analysis import Simulator
 
 from drake_swing.scenario import load_scenario
 from drake_swing.stations.ur5 import TOOL_FRAME, make_control_plant, tool_pose
-from drake_swing.systems.damped_ik import DampedDifferentialIk, smallest_singular_value
+from drake_swing.systems.damped_ik import (
+    DampedDifferentialIk,
+    DampingConfig,
+    smallest_singular_value,
+)
 
 PERIOD = 0.008
 V_MAX = np.full(6, 2.0)
@@ -17,16 +21,18 @@ HOME = np.radians(load_scenario().robot.home_q_deg)
 NEAR_SINGULAR = np.radians([81.6, -42.3, -100.7, -37.2, 36.2, -10.3])
 
 
-def _dut():
+def _dut(free_roll: bool = False):
+    """The IK with the whole 6-row task (free_roll: the roll about the bore left out)."""
     plant = make_control_plant(load_scenario())
     return plant, DampedDifferentialIk(plant, TOOL_FRAME, PERIOD, V_MAX, A_MAX,
                                        plant.GetPositionLowerLimits(),
-                                       plant.GetPositionUpperLimits())
+                                       plant.GetPositionUpperLimits(),
+                                       DampingConfig(free_roll=free_roll))
 
 
-def _simulated(q0):
+def _simulated(q0, free_roll: bool = False):
     """The dut at rest at q0 in a Simulator: (plant, dut, simulator, dut's context)."""
-    plant, dut = _dut()
+    plant, dut = _dut(free_roll)
     simulator = Simulator(dut)
     context = simulator.get_mutable_context()
     dut.set_positions(context, q0)
@@ -137,3 +143,26 @@ def test_a_joint_slows_down_before_its_end_of_travel():
     assert q_log[-1][5] <= plant.GetPositionUpperLimits()[5] + 1e-12
     assert np.abs(a).max() <= A_MAX[0] + 1e-6  # no period's speed change beyond the limit
     assert abs(v[-1, 5]) < 0.05  # at rest at the limit
+
+
+def test_with_free_roll_wrist_3_holds_and_the_mouth_and_bore_follow():
+    """The tube is round: a target rolled about the bore moves no joint, and a target moved
+    and tilted is followed by the mouth and the bore axis with wrist 3 where it was."""
+    from pydrake.math import RotationMatrix
+
+    plant, dut = _dut(free_roll=True)
+    X = tool_pose(plant, HOME)
+    rolled = RigidTransform(X.rotation() @ RotationMatrix.MakeZRotation(0.3), X.translation())
+    np.testing.assert_allclose(dut.joint_velocity(HOME, rolled), 0.0, atol=1e-9)
+    plant, dut, simulator, context = _simulated(HOME, free_roll=True)
+    target = RigidTransform(X.rotation() @ RotationMatrix.MakeXRotation(0.1)
+                            @ RotationMatrix.MakeZRotation(1.0),
+                            X.translation() + [0.03, -0.02, 0.01])
+    dut.get_input_port(0).FixValue(context, target)
+    simulator.AdvanceTo(1.5)
+    q = dut.get_output_port(0).Eval(context)
+    X_q = tool_pose(plant, q)
+    np.testing.assert_allclose(X_q.translation(), target.translation(), atol=1e-5)
+    bore, bore_target = X_q.rotation().matrix()[:, 2], target.rotation().matrix()[:, 2]
+    assert np.degrees(np.arccos(min(1.0, bore @ bore_target))) < 0.01
+    assert abs(q[5] - HOME[5]) < 1e-12  # wrist 3: the roll alone, never moved

@@ -162,7 +162,7 @@ def _differential_ik(plant: MultibodyPlant, period: float, config: DifferentialI
         a_max = np.full(6, config.joint_acceleration_limit_rad_s2)
         return DampedDifferentialIk(plant, TOOL_FRAME, period, v_max, a_max, *limits,
                                     DampingConfig(config.singular_value_threshold,
-                                                  config.max_damping))
+                                                  config.max_damping, config.free_roll))
     params = DifferentialInverseKinematicsParameters(6, 6)
     params.set_joint_position_limits(limits)
     params.set_joint_velocity_limits((-v_max, v_max))

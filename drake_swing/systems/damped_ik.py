@@ -25,6 +25,14 @@ limiter stopped the robot on that), q <- q + T v within the joint range. Away fr
 singularities (sigma_min >= eps) it is the exact inverse, the same as Drake's; near one, the
 tool lags its reference along the weak direction instead of the joints running away, and the
 lag is what the estimate monitor's clearance check and the tool-error metric see.
+
+Free roll (`free_roll`, the default). The tube is round and its mouth lies on wrist 3's axis
+(ur5.urdf), so the roll about the bore moves nothing the program cares about: the task is
+the other five rows, J and V projected onto the tool's x and y axes for the rotation and kept
+whole for the position. Wrist 3's column then projects to zero and the minimum-norm solution
+leaves it where it is. Tracking the roll too wound wrist 3 to its -360 deg end of travel
+following a trolley turning on its hook (fault trial 1 of seed 0, with the go at 21 s): the
+braking then stopped every joint with the tube 60 mm in front of the swinging hook.
 """
 
 from dataclasses import dataclass
@@ -47,6 +55,7 @@ class DampingConfig:
     # and at the stand-off, and ran away from 0.1 down.
     singular_value_threshold: float = 0.1
     max_damping: float = 0.1  # lambda_max (the Jacobian's mixed units: rad and m)
+    free_roll: bool = True  # the roll about the bore is not a task (module docstring)
 
 
 class DampedDifferentialIk(LeafSystem):
@@ -103,6 +112,8 @@ class DampedDifferentialIk(LeafSystem):
         J = self._plant.CalcJacobianSpatialVelocity(
             self._plant_context, JacobianWrtVariable.kV, self._tool, np.zeros(3),
             self._plant.world_frame(), self._plant.world_frame())
+        if self._config.free_roll:
+            J, V = _without_roll(X, X_WE_desired, J, V, self._period)
         U, sigma, Wt = np.linalg.svd(J, full_matrices=False)
         eps, lam = self._config.singular_value_threshold, self._config.max_damping
         damping = lam**2 * max(0.0, 1.0 - (sigma[-1] / eps) ** 2)
@@ -131,6 +142,22 @@ class DampedDifferentialIk(LeafSystem):
         q_next = np.clip(q + self._period * v, self._q_lower, self._q_upper)
         discrete_state.get_mutable_vector(self._q).SetFromVector(q_next)
         discrete_state.get_mutable_vector(self._v).SetFromVector((q_next - q) / self._period)
+
+
+def _without_roll(X_WE: RigidTransform, X_WE_desired: RigidTransform, J: np.ndarray,
+                  V: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The task's rows without the roll about the tool's z axis (module docstring). The
+    rotation to make is the one that turns the bore onto the desired bore (about z x z_d):
+    the log of R_d R^T, projected, mixes a large roll into it and stalls short of the target."""
+    R = X_WE.rotation().matrix()
+    z, z_d = R[:, 2], X_WE_desired.rotation().matrix()[:, 2]
+    axis = np.cross(z, z_d)
+    s = np.linalg.norm(axis)
+    w = np.zeros(3) if s < 1e-15 else axis * (np.arctan2(s, z @ z_d) / s)
+    P = np.zeros((5, 6))
+    P[:2, :3] = R[:, :2].T
+    P[2:, 3:] = np.eye(3)
+    return P @ J, np.r_[R[:, :2].T @ w / period_s, V[3:]]
 
 
 def smallest_singular_value(plant: MultibodyPlant, tool_frame: str, q: np.ndarray) -> float:
