@@ -59,9 +59,11 @@ class SafetyConfig:
     disagreement_time_s: float = 0.5
     score_level_time_s: float = 2.0
     min_clearance_mm: float = 3.0
-    # No go this long after program.start_s: abort. A trolley turning on its hook may face the
-    # robot again only later (envelope trial 1 of seed 0: from 20.7 s, 10.7 s after start_s).
-    go_timeout_s: float = 20.0
+    # No go this long after program.start_s: abort. Envelope trial 1 of seed 0 (its trolley
+    # turning on its hook faces the robot again from 20.7 s) went at 21 s with 20 s and ended
+    # in contact each time (the arm reaching round the turned trolley, the estimate lost its
+    # yaw): a trolley that has not faced the robot for 10 s is not waited for.
+    go_timeout_s: float = 10.0
     # Go (and retry) only while the home pose lies this far in front of the trolley's plane
     # (y_B <= -approach_front_m, the hooks reach y_B = -0.09 m) with the bore facing it: the
     # approach, a straight line in B to the stand-off T1, then cannot cross the frame
