@@ -118,8 +118,9 @@ class World:
                                          q_home)
 
 
-def _add_trolley(plant: MultibodyPlant, parser: Parser, scenario: Scenario
-                 ) -> tuple[ModelInstanceIndex, TrolleyGeometry, MassProperties]:
+def add_trolley(plant: MultibodyPlant, parser: Parser, scenario: Scenario
+                ) -> tuple[ModelInstanceIndex, TrolleyGeometry, MassProperties]:
+    """The scenario's trolley (with its load and hook damping) on its pivot in `plant`."""
     trolley = parser.AddModels(url=TROLLEY_SDF_URL)[0]
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("pivot", trolley),
                      RigidTransform(scenario.trolley.p_WP))
@@ -181,7 +182,7 @@ def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
         builder)
     parser = Parser(plant)
     add_package(parser.package_map())
-    trolley, geometry, mass_properties = _add_trolley(plant, parser, scenario)
+    trolley, geometry, mass_properties = add_trolley(plant, parser, scenario)
     robot = _add_robot(plant, parser, scenario)
     plant.Finalize()
 

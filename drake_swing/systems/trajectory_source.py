@@ -259,16 +259,8 @@ class TrajectorySource(LeafSystem):
                             earlier_aborts=(*s.earlier_aborts, (s.t_abort, s.health_at_abort)))
 
     def approach_blocked(self, X_BE_home: RigidTransform) -> str:
-        """Why the approach from home (X_BE_home: the home pose in B now) may not start, "" if
-        it may: the mouth must lie `approach_front_m` in front of the trolley's plane y_B = 0
-        and the bore face it, so that the straight line in B to T1 (in front of the hook)
-        stays in front of every bar and hook."""
-        y_B, bore_y = X_BE_home.translation()[1], X_BE_home.rotation().matrix()[1, 2]
-        front = self._setup.approach_front_m
-        if y_B <= -front and bore_y > 0.0:
-            return ""
-        return (f"the approach from home would cross the trolley (home at y_B = {y_B:+.3f} m, "
-                f"bore facing the frame {bore_y:+.2f}; safety.approach_front_m = {front} m)")
+        """Why the approach from home may not start now ("" if it may): `approach_blocked`."""
+        return approach_blocked(X_BE_home, self._setup.approach_front_m)
 
     def finished(self, context: Context) -> float:
         """When the program ended: its unload done, or aborted at home for good (NaN: not)."""
@@ -383,6 +375,19 @@ class TrajectorySource(LeafSystem):
     def _calc_status(self, context: Context, output: BasicVector) -> None:
         s = self.program_state(context)
         output.SetFromVector([s.mode, s.t0, s.t_abort])
+
+
+def approach_blocked(X_BE_home: RigidTransform, approach_front_m: float) -> str:
+    """Why the approach from home (X_BE_home: the home pose in B now) may not start, "" if
+    it may: the mouth must lie `approach_front_m` in front of the trolley's plane y_B = 0
+    and the bore face it, so that the straight line in B to T1 (in front of the hook)
+    stays in front of every bar and hook."""
+    y_B, bore_y = X_BE_home.translation()[1], X_BE_home.rotation().matrix()[1, 2]
+    if y_B <= -approach_front_m and bore_y > 0.0:
+        return ""
+    return (f"the approach from home would cross the trolley (home at y_B = {y_B:+.3f} m, "
+            f"bore facing the frame {bore_y:+.2f}; safety.approach_front_m = "
+            f"{approach_front_m} m)")
 
 
 def blend_with_home(X_WE: RigidTransform, X_WE_home: RigidTransform, home: float) -> RigidTransform:
