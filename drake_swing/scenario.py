@@ -119,7 +119,7 @@ class DifferentialIkConfig:
     singular_value_threshold: float = DampingConfig.singular_value_threshold
     max_damping: float = DampingConfig.max_damping
     joint_acceleration_limit_rad_s2: float = 15.0
-    # damped: the tube's roll about its bore left free (wrist 3 holds; damped_ik docstring)
+    # damped: the tube's roll about its bore left free (wrist 3 holds; off: damped_ik docstring)
     free_roll: bool = DampingConfig.free_roll
 
 

@@ -26,13 +26,17 @@ singularities (sigma_min >= eps) it is the exact inverse, the same as Drake's; n
 tool lags its reference along the weak direction instead of the joints running away, and the
 lag is what the estimate monitor's clearance check and the tool-error metric see.
 
-Free roll (`free_roll`, the default). The tube is round and its mouth lies on wrist 3's axis
-(ur5.urdf), so the roll about the bore moves nothing the program cares about: the task is
-the other five rows, J and V projected onto the tool's x and y axes for the rotation and kept
-whole for the position. Wrist 3's column then projects to zero and the minimum-norm solution
-leaves it where it is. Tracking the roll too wound wrist 3 to its -360 deg end of travel
-following a trolley turning on its hook (fault trial 1 of seed 0, with the go at 21 s): the
-braking then stopped every joint with the tube 60 mm in front of the swinging hook.
+Free roll (`free_roll`, off by default). The tube is round and its mouth lies on wrist 3's
+axis (ur5.urdf), so the roll about the bore moves nothing the program cares about: the task is
+then the other five rows, J and V projected onto the tool's x and y axes for the rotation
+(the bore's error taken as the rotation turning z onto z_d) and kept whole for the position.
+Wrist 3's column projects to zero and the minimum-norm solution leaves it where it is.
+Tracking the roll too wound wrist 3 to its -360 deg end of travel following a trolley turning
+on its hook (fault trial 1 of seed 0, with the go at 21 s): the braking then stopped every
+joint with the tube 60 mm in front of the swinging hook. But as the default it turned the
+blackout fault's trial 2, a robot lagging 33-40 mm in its retried insertion, from a retreat
+that cleared the hook by 2.9 mm into one that touched it (-1.7 mm), and envelope trial 5 from
+loaded to aborted (README "The tube's roll"), so it stays an option until it is understood.
 """
 
 from dataclasses import dataclass
@@ -55,7 +59,7 @@ class DampingConfig:
     # and at the stand-off, and ran away from 0.1 down.
     singular_value_threshold: float = 0.1
     max_damping: float = 0.1  # lambda_max (the Jacobian's mixed units: rad and m)
-    free_roll: bool = True  # the roll about the bore is not a task (module docstring)
+    free_roll: bool = False  # the roll about the bore is not a task (module docstring)
 
 
 class DampedDifferentialIk(LeafSystem):
