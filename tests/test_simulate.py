@@ -11,8 +11,11 @@ from drake_swing.testing.support import small_cameras
 
 pytestmark = pytest.mark.slow  # runs the main job on small images
 
+# The paper's point mass: on 256 x 192 images the rigid body's posterior spread crosses the
+# 0.5 deg limit right after the go (test_safety.py), and with the 5x faster retreat its retry
+# came early enough to abort before step 4 too; these tests are about the outputs.
 TINY = small_cameras(256, 192) + """
-estimator: {cutoff_s: 2.0, acquisition_s: 1.0, num_particles: 300}
+estimator: {model: point_mass, cutoff_s: 2.0, acquisition_s: 1.0, num_particles: 300}
 program: {start_s: 2.0, t_approach_s: 2.0, t_move_s: 1.5, t_hold_s: 0.5}
 """
 
