@@ -5,7 +5,7 @@ Run: `.venv/bin/python benchmarks/trolley_alone.py [--space F] [--trials 30] [--
 sweep samples them) swings alone: a continuous plant without the robot or cameras, seconds per
 trial. Prints the yaw at a few times and, for the go window (program.start_s to start_s +
 safety.go_timeout_s) and the whole replay, the share of 0.1 s samples at which the approach
-check (drake_swing.systems.trajectory_source.approach_blocked) passes on the true pose. A
+check (drake_swing.systems.trajectory_source.approach_open) passes on the true pose. A
 trolley with 0 % in its go window faced away from the robot the whole time: no estimate could
 have started the approach (the sweep's `approach_open_s` is 0).
 """
@@ -26,7 +26,7 @@ from drake_swing.stations.simulated_world import add_trolley
 from drake_swing.stations.ur5 import make_control_plant, tool_pose
 from drake_swing.sweeps.sampling import sample_trial
 from drake_swing.sweeps.space import load_space, scenario_path
-from drake_swing.systems.trajectory_source import approach_blocked
+from drake_swing.systems.trajectory_source import approach_open
 
 STEP_S = 0.1
 YAW_AT_S = (10.0, 20.0, 60.0)
@@ -51,7 +51,7 @@ def replay(scenario: Scenario, duration_s: float) -> tuple[np.ndarray, np.ndarra
     for i, t in enumerate(times):
         simulator.AdvanceTo(t)
         X_BE_home = plant.EvalBodyPoseInWorld(context, body).inverse() @ X_WE_home
-        open_[i] = not approach_blocked(X_BE_home, scenario.safety.approach_front_m)
+        open_[i] = approach_open(X_BE_home, scenario.safety.approach_front_m)
         yaw[i] = np.degrees(plant.GetPositions(context, trolley)[2])
     return times, yaw, open_
 

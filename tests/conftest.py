@@ -5,6 +5,10 @@ whole session (each bounded to an hour, so it stops by itself), to test that the
 keeps real time on a loaded machine (README "Failing safe"):
 
     DRAKE_SWING_BUSY_CORES=1 .venv/bin/python -m pytest tests/test_run.py tests/test_ur_driver.py
+
+`make test` runs the tests on two pytest-xdist workers (`--dist loadgroup`). The modules that
+talk to the emulator all need 127.0.0.1:30004 (ur_rtde 1.6.5 connects to no other port), and
+some assert that nothing listens there, so they form one group: one worker, one at a time.
 """
 
 import os
@@ -18,7 +22,16 @@ from drake_swing.testing.support import HOME, HOST
 from drake_swing.testing.ur_emulator import DEFAULT_VERSION
 from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmulatorProcess
 
+_LOOPBACK_MODULES = ("test_fault_matrix", "test_run", "test_ur_driver", "test_ur_emulator")
+
 _SPIN = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Put every test of the emulator's modules in one xdist group (see the docstring)."""
+    for item in items:
+        if item.module is not None and item.module.__name__.rsplit(".", 1)[-1] in _LOOPBACK_MODULES:
+            item.add_marker(pytest.mark.xdist_group("loopback_ur_ports"))
 
 
 @pytest.fixture(scope="session", autouse=True)

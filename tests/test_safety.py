@@ -33,6 +33,9 @@ FAULTS = {
     "blackout_during_insertion":
         f"camera_faults: [{{camera: all, start_s: {BLACKOUT_S}, duration_s: 2.0, "
         f"kind: blackout}}]",
+    "one_camera_blacked_out_2s":
+        f"camera_faults: [{{camera: camera_right, start_s: {FREEZE_S}, duration_s: 2.0, "
+        f"kind: blackout}}]",
     "one_camera_frozen_2s":
         f"camera_faults: [{{camera: camera_left, start_s: {FREEZE_S}, duration_s: 2.0, "
         f"kind: freeze}}]",
@@ -102,6 +105,12 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         # The cameras disagree from the first frames: the robot never leaves home.
         assert m_abort_reason.startswith("no go") and m.outcome == "aborted"
         assert "disagrees" in m_abort_reason and not log["step4"].any() and m.retries == 0
+    elif name == "one_camera_blacked_out_2s":
+        # The other camera keeps the estimate fresh; the dark one's gap fails its own check.
+        assert "a camera delivers no image" in m_abort_reason
+        late = m_abort_time_s - (FREEZE_S + SafetyConfig().max_camera_gap_s)
+        assert -1.0 / 35.0 <= late <= 1.0 / 35.0 + 0.016
+        assert m.retries == 1
     elif name == "one_camera_frozen_2s":
         assert "repeats its image" in m_abort_reason
         # two repeats, then the update

@@ -312,7 +312,7 @@ class LoadingRecorder:
             ports["contact_results"].Eval(wc))
         if self._in_go_window(t):
             X_BE_home = X_BW @ program.X_WE_home
-            self._open_samples += not station.trajectory.approach_blocked(X_BE_home)
+            self._open_samples += station.trajectory.approach_open(X_BE_home)
         row = np.empty(18 + len(health))
         row[0] = t
         row[1:4], row[4:7], row[7:10] = truth[:3], x_pred[:3], est.x_hat[:3]

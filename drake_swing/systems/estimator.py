@@ -298,7 +298,9 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
     start = time.perf_counter()
     skipped = state.skipped + max(0, frame.seq - state.last_seq - 1) if state.last_seq >= 0 \
         else state.skipped
-    images = setup.observation.prepare(_fresh(state, frame.images))
+    repeated = _repeated(state, frame.images)
+    images = setup.observation.prepare(tuple(None if same else image for image, same
+                                             in zip(frame.images, repeated, strict=True)))
     acquiring = state.acquiring
     if state.filter is None:
         filt = initialise(setup, images)
@@ -320,8 +322,8 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
     rest = state.rest
     if acquiring:
         filt, rest, acquiring = _acquire(setup, filt, rest, frame.t_acquired, info_mean)
-    score, repeats, disagreement = camera_health(setup, state, frame, images, info_mean,
-                                                 filt.particles)
+    score, repeats, disagreement = camera_health(setup, state, frame, images, repeated,
+                                                 info_mean, filt.particles)
     return replace(state, filter=filt, rest=rest, acquiring=acquiring, last_seq=frame.seq,
                    t_frame=frame.t_acquired,
                    x_hat=info_mean, spread=np.sqrt(np.diag(info_cov)), ess=ess,
@@ -356,32 +358,30 @@ def _same_image(a: np.ndarray, b: np.ndarray) -> bool:
                                                    b.reshape(-1)[::_REPEAT_STRIDE])
 
 
-def _fresh(state: EstimatorState, images: tuple[np.ndarray | None, ...]
-           ) -> tuple[np.ndarray | None, ...]:
-    """The frame's images with each one that repeats its camera's previous image dropped."""
+def _repeated(state: EstimatorState, images: tuple[np.ndarray | None, ...]) -> tuple[bool, ...]:
+    """For each camera, whether its image repeats the camera's previous one (a frozen camera)."""
     previous = state.camera_images or (None,) * len(images)
-    return tuple(None if image is not None and before is not None
-                 and (before is image or _same_image(before, image)) else image
+    return tuple(image is not None and before is not None
+                 and (before is image or _same_image(before, image))
                  for image, before in zip(images, previous, strict=True))
 
 
 def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFrame,
-                  prepared: tuple[np.ndarray | None, ...], x_hat: np.ndarray,
-                  particles: np.ndarray
+                  prepared: tuple[np.ndarray | None, ...], repeated: tuple[bool, ...],
+                  x_hat: np.ndarray, particles: np.ndarray
                   ) -> tuple[tuple[float, ...], tuple[int, ...], tuple[float, ...]]:
     """Each camera's score of the estimate, its count of repeated images and its disagreement
-    with the estimate (EstimatorState)."""
+    with the estimate (EstimatorState); `repeated` from `_repeated`."""
     n = len(frame.images)
-    previous = state.camera_images or (None,) * n
     repeats = state.camera_repeats or (0,) * n
     every = max(1, particles.shape[0] // _AGREEMENT_PARTICLES)
     candidates = np.vstack([x_hat[None, :3], particles[::every, :3]])
     temperature = setup.observation.config.temperature
     scores, counts, disagreement = [], [], []
-    for c, (image, before) in enumerate(zip(frame.images, previous, strict=True)):
-        if image is None:
+    for c, image in enumerate(frame.images):
+        if image is None or repeated[c]:  # nothing fused from this camera: nothing to score
             scores.append(np.nan)
-            counts.append(repeats[c])
+            counts.append(repeats[c] + 1 if repeated[c] else repeats[c])
             disagreement.append(np.nan)
             continue
         alone = tuple(prepared[i] if i == c else None for i in range(n))
@@ -389,8 +389,7 @@ def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFra
         scores.append(float(score[0]) if seen[0] > 0 else np.nan)
         disagreement.append(float(np.max(score) - score[0]) / temperature if seen[0] > 0
                             else np.nan)
-        same = before is not None and (before is image or _same_image(before, image))
-        counts.append(repeats[c] + 1 if same else 0)
+        counts.append(0)
     return tuple(scores), tuple(counts), tuple(disagreement)
 
 

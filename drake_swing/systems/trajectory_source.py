@@ -262,6 +262,10 @@ class TrajectorySource(LeafSystem):
         """Why the approach from home may not start now ("" if it may): `approach_blocked`."""
         return approach_blocked(X_BE_home, self._setup.approach_front_m)
 
+    def approach_open(self, X_BE_home: RigidTransform) -> bool:
+        """Whether the approach from home may start now: `approach_open`."""
+        return approach_open(X_BE_home, self._setup.approach_front_m)
+
     def finished(self, context: Context) -> float:
         """When the program ended: its unload done, or aborted at home for good (NaN: not)."""
         s, t = self.program_state(context), context.get_time()
@@ -377,14 +381,20 @@ class TrajectorySource(LeafSystem):
         output.SetFromVector([s.mode, s.t0, s.t_abort])
 
 
+def approach_open(X_BE_home: RigidTransform, approach_front_m: float) -> bool:
+    """Whether the approach from home (X_BE_home: the home pose in B now) may start: the mouth
+    must lie `approach_front_m` in front of the trolley's plane y_B = 0 and the bore face it,
+    so that the straight line in B to T1 (in front of the hook) stays in front of every bar and
+    hook."""
+    return bool(X_BE_home.translation()[1] <= -approach_front_m
+                and X_BE_home.rotation().matrix()[1, 2] > 0.0)
+
+
 def approach_blocked(X_BE_home: RigidTransform, approach_front_m: float) -> str:
-    """Why the approach from home (X_BE_home: the home pose in B now) may not start, "" if
-    it may: the mouth must lie `approach_front_m` in front of the trolley's plane y_B = 0
-    and the bore face it, so that the straight line in B to T1 (in front of the hook)
-    stays in front of every bar and hook."""
-    y_B, bore_y = X_BE_home.translation()[1], X_BE_home.rotation().matrix()[1, 2]
-    if y_B <= -approach_front_m and bore_y > 0.0:
+    """Why the approach from home may not start (`approach_open`), "" if it may."""
+    if approach_open(X_BE_home, approach_front_m):
         return ""
+    y_B, bore_y = X_BE_home.translation()[1], X_BE_home.rotation().matrix()[1, 2]
     return (f"the approach from home would cross the trolley (home at y_B = {y_B:+.3f} m, "
             f"bore facing the frame {bore_y:+.2f}; safety.approach_front_m = "
             f"{approach_front_m} m)")
