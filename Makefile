@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test quick lint diagrams models bench clean
+.PHONY: demo test quick measure lint diagrams models bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,12 +17,16 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n 2 --dist loadgroup --durations=20
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -m "not measurement" --durations=20
 
 # The fast tier: no rendering, closed loop or emulator (about a minute).
 quick: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -m "not slow"
+
+# Long measurements kept out of `make test` (README "Rendering"): minutes of a core each.
+measure: $(STAMP)
+	$(BIN)/python -m pytest -m measurement -s
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

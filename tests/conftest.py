@@ -6,9 +6,11 @@ keeps real time on a loaded machine (README "Failing safe"):
 
     DRAKE_SWING_BUSY_CORES=1 .venv/bin/python -m pytest tests/test_run.py tests/test_ur_driver.py
 
-`make test` runs the tests on two pytest-xdist workers (`--dist loadgroup`). The modules that
-talk to the emulator all need 127.0.0.1:30004 (ur_rtde 1.6.5 connects to no other port), and
-some assert that nothing listens there, so they form one group: one worker, one at a time.
+`make test` runs the tests on two pytest-xdist workers (`--dist loadgroup`), a module's tests
+on one worker so that its module fixtures (closed-loop runs, rendered experiments) run once;
+a module fixture's parameters split it (each fault of tests/test_safety.py is a run). The
+modules that talk to the emulator all need 127.0.0.1:30004 (ur_rtde 1.6.5 connects to no
+other port), and some assert that nothing listens there, so they are one group.
 """
 
 import os
@@ -27,11 +29,25 @@ _LOOPBACK_MODULES = ("test_fault_matrix", "test_run", "test_ur_driver", "test_ur
 _SPIN = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
 
 
+def _xdist_group(item: pytest.Item) -> str:
+    """The worker group of a test: its module, or its module and the parameters of the
+    module fixtures it uses; the emulator's modules share one."""
+    module = item.module.__name__.rsplit(".", 1)[-1]
+    if module in _LOOPBACK_MODULES:
+        return "loopback_ur_ports"
+    callspec = getattr(item, "callspec", None)
+    fixtures = item._fixtureinfo.name2fixturedefs
+    shared = sorted(f"{name}={value}" for name, value in (callspec.params if callspec else {}
+                                                           ).items()
+                    if name in fixtures and fixtures[name][-1].scope != "function")
+    return module + "".join(f"[{p}]" for p in shared)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Put every test of the emulator's modules in one xdist group (see the docstring)."""
+    """Each test's xdist group (see the module docstring)."""
     for item in items:
-        if item.module is not None and item.module.__name__.rsplit(".", 1)[-1] in _LOOPBACK_MODULES:
-            item.add_marker(pytest.mark.xdist_group("loopback_ur_ports"))
+        if item.module is not None:
+            item.add_marker(pytest.mark.xdist_group(_xdist_group(item)))
 
 
 @pytest.fixture(scope="session", autouse=True)

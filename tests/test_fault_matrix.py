@@ -31,7 +31,7 @@ pytestmark = pytest.mark.slow  # drives the emulator in real time
 SMALL = small_cameras(128, 96) + "estimator: {num_particles: 200}\n"
 NAMES = ["camera_left", "camera_right"]
 SIZES = [(128, 96), (128, 96)]
-RUN_TIMEOUT_S = 120.0  # start-up on a loaded machine included; every case ends by itself
+RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included; each case ends
 # servoJ that may reach the controller after a fault (README "Failing safe"): the cycle
 # under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms).
 # For a signal the count starts at the test's mark, which precedes the signal's arrival by up

@@ -330,6 +330,7 @@ estimator: {{model: point_mass, cutoff_s: {ESTIMATOR_DURATION_S}}}""")
 
 
 @slow
+@pytest.mark.measurement  # 10 min of a core: `make measure`, not `make test`
 @pytest.mark.xfail(strict=True, reason=(
     "measured (3 seeds, 6 s, phi_x / phi_y RMSE after 2 s): moving VTK 0.049-0.051 / "
     "0.024-0.025 deg, raster 0.059 / 0.017-0.018 deg (gap 0.009 / 0.007 > seed spread 0.002); "

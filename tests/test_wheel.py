@@ -7,6 +7,7 @@ outside the repository.
 """
 
 import json
+import os
 import subprocess
 import sys
 import sysconfig
@@ -21,7 +22,10 @@ pytestmark = pytest.mark.slow
 
 
 def _run(args: list[str], cwd: Path, timeout: float = 300.0) -> subprocess.CompletedProcess:
-    result = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    # Without PYTHONPATH: a checkout on it would shadow the installed wheel.
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    result = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                            env=env)
     assert result.returncode == 0, f"{' '.join(args)}:\n{result.stdout}\n{result.stderr}"
     return result
 
