@@ -10,7 +10,8 @@ keeps real time on a loaded machine (README "Failing safe"):
 on one worker so that its module fixtures (closed-loop runs, rendered experiments) run once;
 a module fixture's parameters split it (each fault of tests/test_safety.py is a run). The
 modules that talk to the emulator all need 127.0.0.1:30004 (ur_rtde 1.6.5 connects to no
-other port), and some assert that nothing listens there, so they are one group.
+other port), and some assert that nothing listens there, so they are one group. Before the
+workers start, the estimator's kernels are compiled once (`pytest_configure`).
 """
 
 import os
@@ -20,6 +21,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from drake_swing.estimation.warm_up import all_kernels
 from drake_swing.testing.support import HOME, HOST
 from drake_swing.testing.ur_emulator import DEFAULT_VERSION
 from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmulatorProcess
@@ -27,6 +29,13 @@ from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmul
 _LOOPBACK_MODULES = ("test_fault_matrix", "test_run", "test_ur_driver", "test_ur_emulator")
 
 _SPIN = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Compile the estimator's kernels before any xdist worker starts; the workers load them
+    from numba's cache (drake_swing.estimation.warm_up)."""
+    if not hasattr(config, "workerinput"):
+        all_kernels()
 
 
 def _xdist_group(item: pytest.Item) -> str:
@@ -46,7 +55,7 @@ def _xdist_group(item: pytest.Item) -> str:
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Each test's xdist group (see the module docstring)."""
     for item in items:
-        if item.module is not None:
+        if getattr(item, "module", None) is not None:
             item.add_marker(pytest.mark.xdist_group(_xdist_group(item)))
 
 

@@ -104,6 +104,10 @@ _D = NUM_PARAMETERS + 1  # a dual number: value and the four theta-derivatives
 
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
+# _accelerations is called, not inlined in numba's IR: inlined 4x per RK4 substep it took numba
+# 218 s to compile the three kernels on a busy 2-core machine, 36 s called; the outputs are
+# bitwise the same and RK4 12 % slower (3.1 -> 3.5 ms of CPU at N = 1000, 2 substeps).
+_CALL = {"cache": True, "error_model": "numpy"}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -266,7 +270,7 @@ def _div(x, y):
             (x[4] - q * y[4]) * inv)
 
 
-@njit(**_INLINE)
+@njit(**_CALL)
 def _accelerations(a, b, c, pa, pb, pc, P, g):
     """ddphi of R4 in dual numbers; P the 15 parameter duals (`parameter_duals`)."""
     Jxx, Jyy, Jzz, Jxy, Jxz, Jyz = P[0], P[1], P[2], P[3], P[4], P[5]
