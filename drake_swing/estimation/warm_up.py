@@ -1,6 +1,6 @@
 """Compile every numba kernel of the estimator into numba's on-disk cache, in one process.
 
-A fresh checkout compiles them once (about two minutes of a core on this project's machine);
+A fresh checkout compiles them once (97 s of CPU on this project's 2-core machine, README);
 every later process loads them from the cache next to their modules. `make test` calls it
 before its workers start (tests/conftest.py), so that no test, and no sweep trial a test runs,
 pays the compilation against its own timeout.
