@@ -49,7 +49,8 @@ def _xdist_group(item: pytest.Item) -> str:
     shared = sorted(f"{name}={value}" for name, value in (callspec.params if callspec else {}
                                                            ).items()
                     if name in fixtures and fixtures[name][-1].scope != "function")
-    return module + "".join(f"[{p}]" for p in shared)
+    # No "]" in a group: xdist takes a node id's "@group" suffix only after its last "]".
+    return ":".join([module, *shared]).replace("[", "(").replace("]", ")")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
