@@ -91,6 +91,9 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         assert m_abort_time_s - BLACKOUT_S <= SafetyConfig().max_camera_gap_s + 2 * 0.008 + 1e-9
         # Out of the hook along its axis: the tube clears every bar by at least 3 mm.
         assert m.retreat_clearance_mm is not None and m.retreat_clearance_mm >= 3.0
+        # The trolley of the moving experiment faces the robot: the way home is open at once
+        # (the blend home starts at the first update back at the approach's start pose).
+        assert m.home_wait_s is not None and m.home_wait_s < 0.008 + 1e-9
         assert m.retries == 1  # the cameras come back: the program starts again
     elif name == "latency_spike_200ms":
         # Frames 0.2 s late leave a gap of 0.2 s plus a frame: past max_camera_gap_s.

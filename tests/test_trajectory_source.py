@@ -122,7 +122,7 @@ def test_vertical_hook_rejected():
 
 
 def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0,
-              approach_front_m=-np.inf):
+              approach_front_m=-np.inf, home_wait_s=0.0):
     """A trajectory source with safety on; `healthy(t)` drives its health input."""
     from dataclasses import replace
 
@@ -137,7 +137,7 @@ def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0,
 
     setup = replace(_setup(), safety=True, go_timeout_s=go_timeout_s, blend_s=blend_s,
                     max_retries=max_retries, retry_healthy_s=1.0,
-                    approach_front_m=approach_front_m)
+                    approach_front_m=approach_front_m, home_wait_s=home_wait_s)
     builder = DiagramBuilder()
     dut = builder.AddNamedSystem("dut", TrajectorySource(setup, 0.008, LOOKAHEAD))
     source = builder.AddSystem(Health())
@@ -232,7 +232,45 @@ def test_an_abort_in_step_4_retraces_the_way_in_then_goes_home():
 
 
 def _home_at(dut, setup, s):
-    return s.t_abort + dut._retreat_duration(s.tau_abort)
+    """When the retreat of `s` reaches home with the way home open (to within one update:
+    the blend home starts at the first update that finds the retreat back at X_BE_start)."""
+    return s.t_abort + dut._retreat_hold_after(s.tau_abort) + setup.blend_s
+
+
+def test_the_retreat_waits_in_front_of_a_turned_trolley_until_the_way_home_is_open():
+    """Turned 90 deg on its hook while the robot was in it, the trolley has home beside its
+    plane: the blend home, a line in W, would cross the frame, so the retreat holds X_BE_start
+    in B until the trolley faces the robot again (or home_wait_s has passed)."""
+    for home_wait_s, face_again_s in ((10.0, 1.5), (1.0, None)):
+        dut, context, simulator, setup = _safe_dut(lambda t: t < 5.5, approach_front_m=0.12,
+                                                   home_wait_s=home_wait_s)
+        simulator.AdvanceTo(5.52)
+        s = dut.program_state(context)
+        assert s.mode == 3.0
+        back = s.t_abort + dut._retreat_hold_after(s.tau_abort)  # at X_BE_start again
+        port = dut.GetInputPort("x_predicted")
+        turned = np.radians([0.0, 0.0, 90.0, 0.0, 0.0, 0.0])
+        port.FixValue(context, turned)
+        simulator.AdvanceTo(back + setup.blend_s + 0.2)  # home by now were the way open
+        assert dut.program_state(context).mode == 3.0
+        assert np.isnan(dut.home_wait_s(dut.program_state(context)))
+        X_BE, home = dut.reference_X_BE(context, context.get_time() + LOOKAHEAD)
+        np.testing.assert_array_equal(X_BE.GetAsMatrix4(), s.X_BE_start.GetAsMatrix4())
+        assert home == 0.0
+        X_WB = RigidTransform(RotationMatrix(rotation_xyz(turned[:3])), P_WP)
+        np.testing.assert_allclose(dut.GetOutputPort("X_WE_desired").Eval(context).GetAsMatrix4(),
+                                   (X_WB @ s.X_BE_start).GetAsMatrix4(), atol=1e-9)
+        if face_again_s is not None:
+            simulator.AdvanceTo(back + face_again_s)
+            port.FixValue(context, np.radians([0.0, 0.0, 10.0, 0.0, 0.0, 0.0]))
+        simulator.AdvanceTo(back + home_wait_s + setup.blend_s + 0.1)
+        end = dut.program_state(context)
+        # Seen open at an update, the blend starts at the reference's time, LOOKAHEAD ahead.
+        wait = home_wait_s if face_again_s is None else face_again_s + LOOKAHEAD
+        assert end.mode == 4.0 and dut.home_wait_s(end) == pytest.approx(wait, abs=0.009)
+        assert dut.finished(context) == pytest.approx(back + wait + setup.blend_s, abs=0.009)
+        X = dut.GetOutputPort("X_WE_desired").Eval(context)
+        np.testing.assert_allclose(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4(), atol=1e-12)
 
 
 def test_after_a_retreat_the_program_starts_again_once_healthy_then_ends():
@@ -246,9 +284,10 @@ def test_after_a_retreat_the_program_starts_again_once_healthy_then_ends():
     s = dut.program_state(context)
     assert s.mode == 4.0 and not np.isnan(s.healthy_since) and np.isnan(dut.finished(context))
     retry_at = max(home, 7.0) + setup.retry_healthy_s
-    simulator.AdvanceTo(retry_at + 0.02)
+    # Home within an update of `home`, healthy from the next update on, the retry one later.
+    simulator.AdvanceTo(retry_at + 0.03)
     s = dut.program_state(context)
-    assert s.mode == 2.0 and s.retries == 1 and retry_at - 0.01 <= s.t0 <= retry_at + 0.017
+    assert s.mode == 2.0 and s.retries == 1 and retry_at - 0.01 <= s.t0 <= retry_at + 0.025
     assert not s.aborted and s.earlier_aborts[0][0] == first.t_abort
     # The new attempt starts at home, at rest (the blend), not where the first one was.
     X = dut.GetOutputPort("X_WE_desired").Eval(context)
@@ -265,7 +304,7 @@ def test_retries_are_bounded_and_a_no_go_is_not_retried():
     home = _home_at(dut, setup, dut.program_state(context))
     simulator.AdvanceTo(home + 1.1)  # past go_timeout_s at home
     assert dut.program_state(context).mode == 4.0
-    assert dut.finished(context) == pytest.approx(home)
+    assert dut.finished(context) == pytest.approx(home, abs=0.008)
     # Flapping health: abort, retry, abort again; then no retry is left.
     dut, context, simulator, setup = _safe_dut(lambda t: (t % 8.0) < 5.5, max_retries=1,
                                                go_timeout_s=5.0)

@@ -70,6 +70,9 @@ class Metrics:
     ee_error_mm: dict  # rms, max of |p_BE - p_BE_desired| during step 4
     min_clearance_mm: float  # signed distance cylinder <-> trolley during step 4
     retreat_clearance_mm: float | None  # the same while retreating (None: no retreat)
+    # The last retreat's wait in front of the trolley for the way home (None: no retreat);
+    # safety.home_wait_s or more: it went home with the way still shut.
+    home_wait_s: float | None
     # Of the go window (program.start_s + safety.go_timeout_s), how long the approach check
     # passed on the TRUE trolley pose: 0 means the hook faced away the whole time, so no
     # estimate could have started the approach (the free yaw of a rigid trolley).
@@ -188,8 +191,9 @@ def _longest_run(scenario: Scenario, station: LoadingStation) -> float:
     if not safety.enabled:
         return p.start_s + t_end + PROGRAM_TAIL_S
     # A retreat takes at most the program's own time (retreat_speed_factor >= 1 is not
-    # required, so scale it), then the wait at home, then the program again.
-    retreat = t_end / min(1.0, safety.retreat_speed_factor) + p.blend_s
+    # required, so scale it), the wait for the way home and the blend home; then the wait at
+    # home, then the program again.
+    retreat = t_end / min(1.0, safety.retreat_speed_factor) + safety.home_wait_s + p.blend_s
     per_retry = retreat + safety.go_timeout_s + safety.retry_healthy_s + t_end
     return (p.start_s + safety.go_timeout_s + t_end + PROGRAM_TAIL_S
             + safety.max_retries * per_retry + retreat)
@@ -350,6 +354,7 @@ class LoadingRecorder:
             "frames": np.array([stats[0], est.processed, stats[2]]),
             "wall_time_s": np.array(wall_time_s), "sim_time_s": np.array(sim_time_s),
             "abort_time_s": np.array(self._abort_time(program_state, root_context)),
+            "home_wait_s": np.array(self._station.trajectory.home_wait_s(program_state)),
             "abort_reason": np.array(self._abort_reason(program_state, root_context)),
             "joint_limited": np.array(self._station.limiter.GetOutputPort("limited").Eval(
                 self._station.limiter.GetMyContextFromRoot(root_context))[0]),
@@ -446,6 +451,8 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
         min_clearance_mm=round(float(clearance.min()) * 1e3, 3) if clearance.size else None,
         retreat_clearance_mm=(round(float(log["retreat_clearance"].min()) * 1e3, 3)
                               if log["retreat_clearance"].size else None),
+        home_wait_s=(None if np.isnan(log["home_wait_s"])
+                     else round(float(log["home_wait_s"]), 3)),
         approach_open_s=round(float(log["approach_open_s"]), 3),
         contact=contact, loading_ok=loading_ok, outcome=outcome, abort_reason=abort_reason,
         abort_time_s=None if np.isnan(abort_time) else round(abort_time, 3),

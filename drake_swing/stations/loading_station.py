@@ -107,7 +107,8 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
                            T1, T2, p.steepness, X_WE_home, np.asarray(scenario.trolley.p_WP),
                            p.blend_s, safety.enabled, safety.go_timeout_s,
                            safety.retreat_speed_factor, safety.max_retries,
-                           safety.retry_healthy_s, safety.approach_front_m)
+                           safety.retry_healthy_s, safety.approach_front_m,
+                           safety.home_wait_s)
     trajectory = builder.AddNamedSystem("trajectory_source", TrajectorySource(
         program, period, c.predictor_lookahead_s, trolley))
     builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))

@@ -73,6 +73,9 @@ class SafetyConfig:
     # blind drifts (both cameras blacked out in the insertion, envelope trial 0 of seed 0: the
     # retreat's least clearance -0.02 mm, a touch, at 1, 2.2 mm at 3, 4.4 mm at 5).
     retreat_speed_factor: float = 5.0
+    # Back in front of the trolley, the retreat goes home only once the way there cannot cross
+    # the trolley (approach_front_m's check), waiting this long at most, then goes anyway.
+    home_wait_s: float = 10.0
     # After a retreat, the program starts again when the estimate has been healthy for
     # retry_healthy_s at home, at most max_retries times, within go_timeout_s of reaching home.
     max_retries: int = 1
@@ -83,7 +86,7 @@ class SafetyConfig:
         for name in ("max_estimate_age_s", "max_angle_std_deg", "max_camera_gap_s",
                      "max_disagreement", "disagreement_time_s",
                      "score_level_time_s", "go_timeout_s", "retreat_speed_factor",
-                     "retry_healthy_s", "approach_front_m"):
+                     "retry_healthy_s", "approach_front_m", "home_wait_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value!r}: must be > 0")

@@ -29,9 +29,17 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
 - abort and retreat: when the health fails while tracking (approach, insertion, hold, unload),
   the program turns back on the update that sees it: the reference runs back along the path
   it came, in the trolley frame, `retreat_speed_factor` times faster (out of the hook along the
-  hook's axis to the stand-off T1, then the approach back to X_BE_start), and then blends back
+  hook's axis to the stand-off T1, then the approach back to X_BE_start), holds X_BE_start
+  (in front of the trolley, following it) until the way home is open, and then blends back
   to X_WE_home in W. The path is the program's own, so it clears the bars as the way in did;
   a retreat is not cancelled;
+- the way home: the blend to X_WE_home is a straight line in W, so it starts only when home
+  lies in front of the trolley's plane with the bore facing it (`approach_open`, the go's own
+  check). A trolley turned on its hook while the robot was in it can put home behind its
+  plane, and the arm then swept through the frame on its way home (envelope trial 22 of
+  seed 0 at session 7's defaults: the upper arm grazed the trolley 4.5 s after the abort).
+  The wait is bounded by `home_wait_s`: after it the robot goes home anyway, since
+  following an estimate that is not healthy in front of the trolley is no safer for long;
 - retry: back home, the program starts again from step 2 (a new t0 and X_BE_start) once the
   estimate has been healthy for `retry_healthy_s`, at most `max_retries` times and only within
   `go_timeout_s` of reaching home; a no-go is not retried (it has waited its timeout already).
@@ -100,6 +108,7 @@ class ProgramSetup:
     max_retries: int = 0
     retry_healthy_s: float = 1.0
     approach_front_m: float = -np.inf  # go only with home this far in front of B's plane
+    home_wait_s: float = 0.0  # after a retreat: wait this long at most for the way home
 
 
 # Program modes (the `status` output).
@@ -119,6 +128,8 @@ class ProgramState(ContextValue):
     retries: int = 0  # how often the program started again after a retreat
     earlier_aborts: tuple[tuple[float, tuple[float, ...]], ...] = ()  # (t_abort, health) each
     healthy_since: float = np.nan  # at home after a retreat: since when the estimate is healthy
+    t_home: float = np.nan  # a retreat's blend home starts (NaN: not yet decided)
+    earlier_home_waits: tuple[float, ...] = ()  # each earlier retreat's wait for the way home
     # Waiting with a healthy estimate: why the approach may not start (a no-go's reason).
     blocked: str = ""
 
@@ -229,15 +240,41 @@ class TrajectorySource(LeafSystem):
             if tau < setup.program.t_end:
                 new = replace(s, mode=RETREAT, t_abort=t, tau_abort=tau,
                               health_at_abort=self._health(context))
-        elif s.mode == RETREAT and t - s.t_abort >= self._retreat_duration(s.tau_abort):
+        elif s.mode == RETREAT and np.isnan(s.t_home):
+            new = self._leave_for_home(context, s, t)
+        elif s.mode == RETREAT and t >= self._home_since(s):
             new = replace(s, mode=ABORTED)
         elif s.mode == ABORTED and self._may_retry(s, t):
             new = self._retry(context, s, t)
         if new is not s:
             state.get_mutable_abstract_state(self._state).set_value(new)
 
+    def _leave_for_home(self, context: Context, s: ProgramState, t: float) -> ProgramState:
+        """Back at X_BE_start: the blend home starts once the way home is open (module
+        docstring), at the reference's time t + lookahead so that the reference is continuous."""
+        t_hold = s.t_abort + self._retreat_hold_after(s.tau_abort)
+        t_ref = t + self._lookahead
+        if t_ref < t_hold:
+            return s
+        X_BE_home = self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
+        if self.approach_open(X_BE_home) or t_ref - t_hold >= self._setup.home_wait_s:
+            return replace(s, t_home=max(t_ref, t_hold))
+        return s
+
+    def home_wait_s(self, s: ProgramState) -> float:
+        """The longest wait of any retreat so far in front of the trolley for the way home
+        (NaN: no retreat has started home yet)."""
+        return max(self._home_waits(s), default=float("nan"))
+
+    def _home_waits(self, s: ProgramState) -> tuple[float, ...]:
+        if np.isnan(s.t0) or np.isnan(s.t_home):
+            return s.earlier_home_waits
+        wait = s.t_home - s.t_abort - self._retreat_hold_after(s.tau_abort)
+        return (*s.earlier_home_waits, wait)
+
     def _home_since(self, s: ProgramState) -> float:
-        return s.t_abort + self._retreat_duration(s.tau_abort)
+        """When a retreat reached home (NaN while its blend home has not started)."""
+        return s.t_home + self._retreat_phases(s.tau_abort)[4]
 
     def _may_retry(self, s: ProgramState, t: float) -> bool:
         setup = self._setup
@@ -256,7 +293,8 @@ class TrajectorySource(LeafSystem):
         if self.approach_blocked(X_BE):
             return s
         return ProgramState(mode=TRACK, t0=t, X_BE_start=X_BE, retries=s.retries + 1,
-                            earlier_aborts=(*s.earlier_aborts, (s.t_abort, s.health_at_abort)))
+                            earlier_aborts=(*s.earlier_aborts, (s.t_abort, s.health_at_abort)),
+                            earlier_home_waits=self._home_waits(s))
 
     def approach_blocked(self, X_BE_home: RigidTransform) -> str:
         """Why the approach from home may not start now ("" if it may): `approach_blocked`."""
@@ -288,14 +326,15 @@ class TrajectorySource(LeafSystem):
         return (s_abort, s_abort * p.t_move / f, u_abort, u_abort * p.t_approach / f,
                 max(self._setup.blend_s, 1e-3))
 
-    def _retreat_duration(self, tau_abort: float) -> float:
-        _, t_out, _, t_back, t_home = self._retreat_phases(tau_abort)
-        return t_out + t_back + t_home
+    def _retreat_hold_after(self, tau_abort: float) -> float:
+        """How long after the abort the retreat is back at X_BE_start."""
+        _, t_out, _, t_back, _ = self._retreat_phases(tau_abort)
+        return t_out + t_back
 
     def _retreat_X_BE(self, s: ProgramState, t: float) -> tuple[RigidTransform, float]:
         """The retreat's reference in B at t, and the weight of W's home pose (0 until home)."""
         setup = self._setup
-        s_abort, t_out, u_abort, t_back, t_home = self._retreat_phases(s.tau_abort)
+        s_abort, t_out, u_abort, t_back, t_blend = self._retreat_phases(s.tau_abort)
         r = t - s.t_abort
         if r < t_out:
             return interpolate(setup.T1, setup.T2, s_abort * (1.0 - r / t_out),
@@ -304,8 +343,9 @@ class TrajectorySource(LeafSystem):
         if r < t_back:
             return interpolate(s.X_BE_start, setup.T1, u_abort * (1.0 - r / t_back),
                                setup.steepness), 0.0
-        r -= t_back
-        return s.X_BE_start, float(beta(min(1.0, r / t_home), setup.steepness))
+        if np.isnan(s.t_home) or t <= s.t_home:
+            return s.X_BE_start, 0.0  # in front of the trolley, until the way home is open
+        return s.X_BE_start, float(beta(min(1.0, (t - s.t_home) / t_blend), setup.steepness))
 
     def reference_X_BE(self, context: Context, t: float) -> tuple[RigidTransform | None, float]:
         """The program's reference of E in B at time t (None while it is W's home pose), and
@@ -314,7 +354,7 @@ class TrajectorySource(LeafSystem):
         if s.mode in (WAIT, ABORTED) and s.X_BE_start is None:
             return None, 1.0
         if s.mode == ABORTED or (s.mode == RETREAT and t >= s.t_abort):
-            if s.mode == ABORTED and t >= s.t_abort + self._retreat_duration(s.tau_abort):
+            if s.mode == ABORTED and t >= self._home_since(s):
                 return s.X_BE_start, 1.0
             return self._retreat_X_BE(s, t)
         tau = t - s.t0
