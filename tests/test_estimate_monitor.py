@@ -55,7 +55,7 @@ class _Estimate(LeafSystem):
                                     else 0.4]])
 
 
-def _run(faults, duration=3.0, config=None, q=None):
+def _run(faults, duration=3.0, config=None, q=None, X_WE_reference=None):
     config = SafetyConfig() if config is None else config
     scenario = load_scenario()
     geometry = load_geometry()
@@ -76,6 +76,8 @@ def _run(faults, duration=3.0, config=None, q=None):
     dut.GetInputPort("x_now").FixValue(context, np.zeros(6))  # the trolley at phi = 0
     dut.GetInputPort("q_measured").FixValue(
         context, np.radians(scenario.robot.home_q_deg) if q is None else q)
+    if X_WE_reference is not None:
+        dut.GetInputPort("X_WE_reference").FixValue(context, X_WE_reference)
     rows = []
     for t in np.arange(T, duration, T):
         simulator.AdvanceTo(t)
@@ -88,6 +90,26 @@ def test_a_healthy_stream_stays_healthy():
     assert np.all(rows[20:, 1] == 1.0), rows[~(rows[:, 1] == 1.0)][:3]
     assert np.all(np.isinf(rows[20:, 7]))  # the tool is at home, not at the hook
     assert np.allclose(rows[20:, 8], 0.4)  # the largest camera disagreement is reported
+    assert np.all(np.isnan(rows[:, 9]))  # no reference connected: no tracking error
+
+
+def test_a_robot_away_from_its_reference_fails_the_tracking_check():
+    from pydrake.math import RigidTransform
+
+    from drake_swing.stations.ur5 import tool_pose
+
+    scenario = load_scenario()
+    X_WE_home = tool_pose(make_control_plant(scenario), np.radians(scenario.robot.home_q_deg))
+    limit = SafetyConfig().max_tracking_error_mm
+    for off_mm, healthy in ((0.0, True), (0.9 * limit, True), (1.1 * limit, False)):
+        X = RigidTransform(X_WE_home.rotation(),
+                           X_WE_home.translation() + [0.0, 0.0, 1e-3 * off_mm])
+        rows = _run(lambda t: {}, duration=0.5, X_WE_reference=X)
+        assert rows[-1, 9] == pytest.approx(off_mm, abs=1e-6)
+        assert rows[-1, 1] == float(healthy), off_mm
+        if not healthy:
+            assert rows[-1, 2] == 8 and "does not follow" in describe(rows[-1, 1:])
+            assert f"tool {off_mm:.1f} mm from it" in describe(rows[-1, 1:])
 
 
 @pytest.mark.parametrize("fault, code", [

@@ -131,9 +131,9 @@ def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0,
     class Health(LeafSystem):
         def __init__(self):
             super().__init__()
-            self.DeclareVectorOutputPort("health", 8, lambda c, o: o.SetFromVector(
+            self.DeclareVectorOutputPort("health", 9, lambda c, o: o.SetFromVector(
                 [float(healthy(c.get_time())), 0.0 if healthy(c.get_time()) else 4.0,
-                 0.0, 0.1, 0.3, 1.0, np.inf, 1.0]))
+                 0.0, 0.1, 0.3, 1.0, np.inf, 1.0, 2.0]))
 
     setup = replace(_setup(), safety=True, go_timeout_s=go_timeout_s, blend_s=blend_s,
                     max_retries=max_retries, retry_healthy_s=1.0,
@@ -336,6 +336,23 @@ def test_tracking_starts_at_rest_with_the_blend():
         speeds[blend] = np.linalg.norm(dut.GetOutputPort("V_WE_desired").Eval(context)[3:])
     assert speeds[0.0] > 0.05  # m/s: the trolley's motion at once
     assert speeds[1.0] < 0.02 * speeds[0.0]
+
+
+def test_the_reference_now_is_the_desired_pose_one_look_ahead_earlier():
+    """X_WE_desired is the reference LOOKAHEAD ahead; X_WE_reference the one at the context's
+    time: with the trolley at rest they are the same pose one look-ahead apart."""
+    dut, context = _dut(np.zeros(6))  # at rest at its equilibrium (THETA: the pivot's axis)
+    _start(dut, context, 1.0)
+    for t in (0.5, 1.3, 3.0, 5.5):  # home, the blend, the approach, the insertion
+        context.SetTime(t)
+        now = dut.GetOutputPort("X_WE_reference").Eval(context)
+        context.SetTime(t - LOOKAHEAD)
+        earlier = dut.GetOutputPort("X_WE_desired").Eval(context)
+        np.testing.assert_allclose(now.GetAsMatrix4(), earlier.GetAsMatrix4(), atol=1e-12)
+    context.SetTime(3.0)
+    ahead = dut.GetOutputPort("X_WE_desired").Eval(context).translation()
+    assert np.linalg.norm(ahead - dut.GetOutputPort("X_WE_reference").Eval(
+        context).translation()) > 1e-4  # the approach moves in the look-ahead
 
 
 def test_at_home_the_outputs_do_not_read_the_prediction():

@@ -73,6 +73,9 @@ class Metrics:
     # The last retreat's wait in front of the trolley for the way home (None: no retreat);
     # safety.home_wait_s or more: it went home with the way still shut.
     home_wait_s: float | None
+    # The tool's largest distance from the program's reference before the first abort (the
+    # whole run without one), from the monitor's tracking check (safety.max_tracking_error_mm).
+    max_tracking_error_mm: float | None
     # Of the go window (program.start_s + safety.go_timeout_s), how long the approach check
     # passed on the TRUE trolley pose: 0 means the hook faced away the whole time, so no
     # estimate could have started the approach (the free yaw of a rigid trolley).
@@ -344,7 +347,7 @@ class LoadingRecorder:
         return {
             "t": rows[:, 0], "phi_true": rows[:, 1:4], "phi_pred": rows[:, 4:7],
             "phi_hold": rows[:, 7:10], "p_BE": rows[:, 10:13], "p_BE_desired": rows[:, 13:16],
-            "step4": rows[:, 16].astype(bool), "health": rows[:, 17:25], "attempt": rows[:, 25],
+            "step4": rows[:, 16].astype(bool), "health": rows[:, 17:-1], "attempt": rows[:, -1],
             "t_frame": frames[:, 0],
             "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 5:],
             "estimator_ms": frames[:, 4], "clearance": np.array(self._clearance),
@@ -407,6 +410,13 @@ def _abort_text(health: tuple[float, ...]) -> str:
     return describe(np.array(health)) if health else "unknown"
 
 
+def _max_tracking_error_mm(log: dict) -> float | None:
+    aborts = np.r_[float(log["abort_time_s"]), log["retried_abort_times"]]
+    first_abort = np.nanmin(aborts) if np.isfinite(aborts).any() else np.inf
+    error = log["health"][log["t"] < first_abort, 8]  # the monitor's tracking error
+    return round(float(np.nanmax(error)), 3) if np.isfinite(error).any() else None
+
+
 def _rmse_deg(error: np.ndarray) -> list[float]:
     return np.degrees(np.sqrt(np.mean(error**2, axis=0))).round(5).tolist()
 
@@ -451,6 +461,7 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
         min_clearance_mm=round(float(clearance.min()) * 1e3, 3) if clearance.size else None,
         retreat_clearance_mm=(round(float(log["retreat_clearance"].min()) * 1e3, 3)
                               if log["retreat_clearance"].size else None),
+        max_tracking_error_mm=_max_tracking_error_mm(log),
         home_wait_s=(None if np.isnan(log["home_wait_s"])
                      else round(float(log["home_wait_s"]), 3)),
         approach_open_s=round(float(log["approach_open_s"]), 3),

@@ -125,6 +125,8 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     builder.Connect(predictor.GetOutputPort("x_now"), monitor.GetInputPort("x_now"))
     builder.Connect(world.GetOutputPort("q_measured"), monitor.GetInputPort("q_measured"))
     builder.Connect(monitor.GetOutputPort("health"), trajectory.GetInputPort("health"))
+    builder.Connect(trajectory.GetOutputPort("X_WE_reference"),
+                    monitor.GetInputPort("X_WE_reference"))
 
     cartesian = builder.AddNamedSystem("cartesian_filter", CartesianFilter(
         period, c.cartesian_filter, X_WE_home))

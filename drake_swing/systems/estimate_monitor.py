@@ -20,7 +20,11 @@ clearance, from the measured robot and the model's current trolley state (the pr
    bore wall must clear the hook by at least `min_clearance_mm`, from the measured tube mouth
    in the trolley frame of the model: clearance = bore radius - the hook's half diagonal - the
    mouth's distance from the hook axis. It sees the robot's tracking error, not the estimate's
-   (the camera checks do).
+   (the camera checks do);
+6. tracking: the tool is at most `max_tracking_error_mm` from where the program wants it now
+   (the trajectory source's `X_WE_reference`, the reference at the current time in the model's
+   trolley pose), from the measured joints: a robot that does not follow, e.g. a turned trolley
+   asking for a pose it cannot reach, is caught wherever it is, not only at the hook.
 
 A failed check is reported by the reason code of the first that fails (`REASONS`); the program
 (drake_swing.systems.trajectory_source) holds, aborts and retreats on it.
@@ -29,6 +33,8 @@ A failed check is reported by the reason code of the first that fails (`REASONS`
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
@@ -36,8 +42,12 @@ from drake_swing.math.euler import rotation_xyz
 
 REASONS = ("ok", "no estimate or a stale one", "posterior spread", "effective sample size",
            "a camera delivers no image", "a camera repeats its image", "a camera's image "
-           "disagrees with the estimate", "predicted clearance to the hook")
-_OK, _STALE, _SPREAD, _ESS, _GAP, _REPEAT, _SCORE, _CLEARANCE = range(len(REASONS))
+           "disagrees with the estimate", "predicted clearance to the hook",
+           "the robot does not follow its reference")
+_OK, _STALE, _SPREAD, _ESS, _GAP, _REPEAT, _SCORE, _CLEARANCE, _TRACKING = range(len(REASONS))
+# The `health` output: [healthy, reason code, age, std, ESS, score ratio, clearance,
+# disagreement, tracking error] (EstimateMonitor).
+HEALTH_SIZE = 9
 
 
 @dataclass
@@ -59,6 +69,12 @@ class SafetyConfig:
     disagreement_time_s: float = 0.5
     score_level_time_s: float = 2.0
     min_clearance_mm: float = 3.0
+    # The tool at most this far from the program's reference now (measured joints against the
+    # reference in the model's trolley pose). Loaded envelope trials stay within 2.3 mm of it in
+    # step 4; envelope trial 21 of seed 0 (trolley turned 50-60 deg) was 86 mm off (rms) in
+    # step 4 before the cameras' disagreement aborted it, fault trials retreated from the hook
+    # with the robot 40 mm behind.
+    max_tracking_error_mm: float = 20.0
     # No go this long after program.start_s: abort. Envelope trial 1 of seed 0 (its trolley
     # turning on its hook faces the robot again from 20.7 s) went at 21 s with 20 s and ended
     # in contact each time (the arm reaching round the turned trolley, the estimate lost its
@@ -86,7 +102,8 @@ class SafetyConfig:
         for name in ("max_estimate_age_s", "max_angle_std_deg", "max_camera_gap_s",
                      "max_disagreement", "disagreement_time_s",
                      "score_level_time_s", "go_timeout_s", "retreat_speed_factor",
-                     "retry_healthy_s", "approach_front_m", "home_wait_s"):
+                     "retry_healthy_s", "approach_front_m", "home_wait_s",
+                     "max_tracking_error_mm"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value!r}: must be > 0")
@@ -135,14 +152,17 @@ class EstimateMonitor(LeafSystem):
         - camera_health
         - x_now
         - q_measured
+        - X_WE_reference
         output_ports:
         - health
 
     ``t_hat``, ``spread``, ``ess`` and ``camera_health`` are the estimator's outputs, ``x_now``
-    the predictor's current trolley state, ``q_measured`` (6) the robot's joints. ``health``
-    (8) = [healthy (1/0), reason code (`REASONS`), estimate age s, largest angle std deg, ESS
-    fraction, lowest camera score ratio, clearance mm (inf: hook not at the bore), largest
-    camera disagreement in e-folds (averaged)].
+    the predictor's current trolley state, ``q_measured`` (6) the robot's joints,
+    ``X_WE_reference`` (RigidTransform) the trajectory source's reference at the current time
+    (unconnected: no tracking check). ``health`` (HEALTH_SIZE = 9) = [healthy (1/0), reason code
+    (`REASONS`), estimate age s, largest angle std deg, ESS fraction, lowest camera score ratio,
+    clearance mm (inf: hook not at the bore), largest camera disagreement in e-folds (averaged),
+    tracking error mm (NaN: no reference)].
     """
 
     def __init__(self, config: SafetyConfig, num_particles: int, num_cameras: int,
@@ -158,20 +178,23 @@ class EstimateMonitor(LeafSystem):
                            ("camera_health", 3 * num_cameras), ("x_now", 6),
                            ("q_measured", 6)):
             self.DeclareVectorInputPort(name, size)
+        self._reference = self.DeclareAbstractInputPort(
+            "X_WE_reference", AbstractValue.Make(RigidTransform()))
         # [running score level per camera (NaN: none yet), last image time per camera, t_hat
-        # of the last frame taken in, health (8), running disagreement per camera].
+        # of the last frame taken in, health (HEALTH_SIZE), running disagreement per camera].
         c = num_cameras
         self._state = self.DeclareDiscreteState(
-            np.r_[np.full(c, np.nan), np.full(c, np.nan), np.nan, 0.0, _STALE, np.full(6, np.nan),
-                  np.full(c, np.nan)])
+            np.r_[np.full(c, np.nan), np.full(c, np.nan), np.nan, 0.0, _STALE,
+                  np.full(HEALTH_SIZE - 2, np.nan), np.full(c, np.nan)])
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
-        self.DeclareVectorOutputPort("health", 8, self._calc_health,
+        self.DeclareVectorOutputPort("health", HEALTH_SIZE, self._calc_health,
                                      prerequisites_of_calc={self.xd_ticket()})
 
     def _split(self, s: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
         c = self._cameras
-        return s[:c], s[c:2 * c], float(s[2 * c]), s[2 * c + 1:2 * c + 9], s[2 * c + 9:]
+        h = 2 * c + 1 + HEALTH_SIZE
+        return s[:c], s[c:2 * c], float(s[2 * c]), s[2 * c + 1:h], s[h:]
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         level, last_image, t_seen, _, mean_disagreement = self._split(
@@ -217,12 +240,14 @@ class EstimateMonitor(LeafSystem):
             else np.inf
         ess = float(self.get_input_port(2).Eval(context)[0]) / self._n
         lowest = float(np.nanmin(ratio)) if np.any(np.isfinite(ratio)) else np.nan
-        clearance = self._clearance_mm(context)
+        p_WE = self._measured_p_WE(context)
+        clearance = self._clearance_mm(context, p_WE)
+        tracking = self._tracking_error_mm(context, p_WE)
         gap = np.max(t - np.where(np.isnan(last_image), -np.inf, last_image))
         # Averaged over disagreement_time_s: single frames of a true calibration reach values
         # that a biased one averages.
         worst = float(np.nanmax(disagreement)) if np.any(np.isfinite(disagreement)) else np.nan
-        values = [age, std_deg, ess, lowest, clearance, worst]
+        values = [age, std_deg, ess, lowest, clearance, worst, tracking]
         checks = [(age <= c.max_estimate_age_s, _STALE),
                   (std_deg <= c.max_angle_std_deg, _SPREAD),
                   (not ess < c.min_ess_fraction, _ESS),
@@ -230,15 +255,25 @@ class EstimateMonitor(LeafSystem):
                   (np.all(repeats < c.max_repeated_frames), _REPEAT),
                   (not lowest < c.min_score_ratio, _SCORE),
                   (not worst > c.max_disagreement, _SCORE),
-                  (not clearance < c.min_clearance_mm, _CLEARANCE)]
+                  (not clearance < c.min_clearance_mm, _CLEARANCE),
+                  (not tracking > c.max_tracking_error_mm, _TRACKING)]
         failed = next((code for ok, code in checks if not ok), _OK)
         return np.r_[float(failed == _OK), failed, values]
 
-    def _clearance_mm(self, context: Context) -> float:
+    def _measured_p_WE(self, context: Context) -> np.ndarray:
+        """The tube's mouth in W from the measured joints."""
+        self._plant.SetPositions(self._plant_context, self.get_input_port(5).Eval(context))
+        return self._tool.CalcPoseInWorld(self._plant_context).translation()
+
+    def _tracking_error_mm(self, context: Context, p_WE: np.ndarray) -> float:
+        """The mouth's distance from the program's reference now, mm (NaN: no reference)."""
+        if not self._reference.HasValue(context):
+            return float("nan")
+        return 1e3 * float(np.linalg.norm(p_WE - self._reference.Eval(context).translation()))
+
+    def _clearance_mm(self, context: Context, p_WE: np.ndarray) -> float:
         """Bore wall to hook, mm, from the measured mouth in the model's trolley frame."""
         h = self._hook
-        self._plant.SetPositions(self._plant_context, self.get_input_port(5).Eval(context))
-        p_WE = self._tool.CalcPoseInWorld(self._plant_context).translation()
         phi = self.get_input_port(4).Eval(context)[:3]
         p_BE = rotation_xyz(phi).T @ (p_WE - self._p_WP)
         d = p_BE - h.q_B
@@ -259,9 +294,10 @@ class EstimateMonitor(LeafSystem):
 def describe(health: np.ndarray) -> str:
     """A one-line account of a `health` vector, e.g. for an abort reason."""
     code = int(health[1])
-    age, std_deg, ess, ratio, clearance, worst = health[2:8]
+    age, std_deg, ess, ratio, clearance, worst, tracking = health[2:HEALTH_SIZE]
     detail = {_STALE: f"estimate age {age:.3f} s", _SPREAD: f"angle std {std_deg:.3f} deg",
               _ESS: f"ESS {100 * ess:.2f} % of the particles",
               _SCORE: f"camera score ratio {ratio:.2f}, disagreement {worst:.1f} e-folds",
-              _CLEARANCE: f"clearance {clearance:.2f} mm"}.get(code, "")
+              _CLEARANCE: f"clearance {clearance:.2f} mm",
+              _TRACKING: f"tool {tracking:.1f} mm from it"}.get(code, "")
     return REASONS[code] + (f" ({detail})" if detail else "")

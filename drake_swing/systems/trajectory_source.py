@@ -59,6 +59,7 @@ from drake_swing.math.euler import rotation_xyz
 from drake_swing.math.so3 import so3_exp, so3_log
 from drake_swing.math.trolley import Bar, MassProperties
 from drake_swing.systems.context_value import ContextValue
+from drake_swing.systems.estimate_monitor import HEALTH_SIZE
 from drake_swing.systems.predictor import derivatives
 
 _H = 0.002  # s, the central-difference step of the feed-forward
@@ -152,12 +153,15 @@ class TrajectorySource(LeafSystem):
         - X_WE_desired
         - V_WE_desired
         - A_WE_desired
+        - X_WE_reference
         - program
         - status
 
     ``x_predicted`` (6) and ``theta`` (4) come from the predictor and the estimator, ``health``
-    (8) from the EstimateMonitor (only its first entry, healthy, is read; unconnected: healthy).
-    ``V_WE_desired`` = [omega, v] and ``A_WE_desired`` = [alpha, a] (6) are in W. ``program``
+    (HEALTH_SIZE) from the EstimateMonitor (only its first entry, healthy, is read;
+    unconnected: healthy). ``V_WE_desired`` = [omega, v] and ``A_WE_desired`` = [alpha, a] (6)
+    are in W. ``X_WE_reference`` is the reference at the current time (the desired pose is
+    `lookahead_s` ahead), for the monitor's tracking check. ``program``
     (3) = [step (1-4, 5 after the program), s of eq. 36, 1 while in step 4]. ``status`` (3) =
     [mode (1 wait, 2 track, 3 retreat, 4 aborted at home), tracking start t0, abort time].
     """
@@ -172,16 +176,16 @@ class TrajectorySource(LeafSystem):
         self._period = period_s
         self.DeclareVectorInputPort("x_predicted", 6)
         self.DeclareVectorInputPort("theta", PORT_SIZE)
-        self.DeclareVectorInputPort("health", 8)
+        self.DeclareVectorInputPort("health", HEALTH_SIZE)
         self._state = self.DeclareAbstractState(AbstractValue.Make(ProgramState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         deps = {self.abstract_state_ticket(self._state), self.time_ticket(),
                 self.all_input_ports_ticket()}
-        # The three poses behind all three outputs, computed once per context (issue 14: the
-        # outputs computed them three times each).
+        # The poses behind the pose outputs, computed once per context (issue 14: the outputs
+        # computed them three times each).
         self._poses_cache = self.DeclareCacheEntry(
-            "X_WE_desired at t - h, t, t + h", ValueProducer(
-                allocate=lambda: AbstractValue.Make([RigidTransform()] * 3),
+            "X_WE_desired at t - h, t, t + h, and the reference now", ValueProducer(
+                allocate=lambda: AbstractValue.Make([RigidTransform()] * 4),
                 calc=lambda c, v: v.set_value(self._calc_poses(c))),
             prerequisites_of_calc=deps)
         self.DeclareAbstractOutputPort(
@@ -191,6 +195,9 @@ class TrajectorySource(LeafSystem):
                                      prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("A_WE_desired", 6, self._calc_acceleration,
                                      prerequisites_of_calc=deps)
+        self.DeclareAbstractOutputPort(
+            "X_WE_reference", lambda: AbstractValue.Make(RigidTransform()),
+            lambda c, o: o.set_value(self._poses(c)[3]), prerequisites_of_calc=deps)
         state_deps = {self.abstract_state_ticket(self._state), self.time_ticket()}
         self.DeclareVectorOutputPort("program", 3, self._calc_program,
                                      prerequisites_of_calc=state_deps)
@@ -379,22 +386,24 @@ class TrajectorySource(LeafSystem):
         return blend_with_home(X_WE, self._setup.X_WE_home, home)
 
     def _poses(self, context: Context) -> list[RigidTransform]:
-        """X_WE_desired at t - h, t, t + h (cached)."""
+        """X_WE_desired at t - h, t, t + h, and the reference at the current time (cached)."""
         return self._poses_cache.Eval(context)
 
     def _calc_poses(self, context: Context) -> list[RigidTransform]:
-        # The predicted trolley state is for t + lookahead; so is the program's reference.
+        # The predicted trolley state is for t + lookahead; so is the program's reference. The
+        # reference now takes the model's motion back by the look-ahead.
         t = context.get_time() + self._lookahead
         motion: list[tuple[np.ndarray, np.ndarray]] = []  # evaluated when first needed
-        return [self._pose(context, t + tau, tau, motion) for tau in (-_H, 0.0, _H)]
+        return [self._pose(context, t + tau, tau, motion)
+                for tau in (-_H, 0.0, _H, -self._lookahead)]
 
     def _calc_velocity(self, context: Context, output: BasicVector) -> None:
-        before, _, after = self._poses(context)
+        before, _, after, _ = self._poses(context)
         omega = so3_log(after.rotation() @ before.rotation().inverse()) / (2 * _H)
         output.SetFromVector(np.r_[omega, (after.translation() - before.translation()) / (2 * _H)])
 
     def _calc_acceleration(self, context: Context, output: BasicVector) -> None:
-        before, now, after = self._poses(context)
+        before, now, after, _ = self._poses(context)
         w_after = so3_log(after.rotation() @ now.rotation().inverse())
         w_before = so3_log(now.rotation() @ before.rotation().inverse())
         a = (after.translation() - 2 * now.translation() + before.translation()) / _H**2
