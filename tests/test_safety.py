@@ -75,6 +75,8 @@ def test_a_fault_never_ends_in_contact_or_a_refused_command(faulty_run):
     assert not m.contact
     assert m.outcome in ("loaded", "aborted")
     assert "protective stop" not in m.abort_reason  # no command the UR5 would refuse
+    # The tracking check is wired in the station: the monitor reads the reference every update.
+    assert np.isfinite(log["health"][:, 8]).all() and m.max_tracking_error_mm is not None
 
 
 def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
