@@ -93,23 +93,32 @@ def test_a_healthy_stream_stays_healthy():
     assert np.all(np.isnan(rows[:, 9]))  # no reference connected: no tracking error
 
 
-def test_a_robot_away_from_its_reference_fails_the_tracking_check():
+def test_a_robot_away_from_its_reference_at_the_trolley_fails_the_tracking_check():
+    """The tube's mouth at the stand-off T1 (trolley upright at rest), its reference off by
+    `off_mm`: unhealthy past max_tracking_error_mm. The same offsets at home, farther than
+    tracking_range_m from the hook, are reported but not judged."""
     from pydrake.math import RigidTransform
 
     from drake_swing.stations.ur5 import tool_pose
+    from drake_swing.systems.trajectory_source import hook_poses
 
     scenario = load_scenario()
-    X_WE_home = tool_pose(make_control_plant(scenario), np.radians(scenario.robot.home_q_deg))
+    plant = make_control_plant(scenario)
+    T1, _ = hook_poses(load_geometry().hook(scenario.program.hook),
+                       scenario.program.standoff_m, scenario.program.insertion_m)
+    q_T1 = _q_with_mouth_at(plant, scenario, T1, 0.0)
     limit = SafetyConfig().max_tracking_error_mm
-    for off_mm, healthy in ((0.0, True), (0.9 * limit, True), (1.1 * limit, False)):
-        X = RigidTransform(X_WE_home.rotation(),
-                           X_WE_home.translation() + [0.0, 0.0, 1e-3 * off_mm])
-        rows = _run(lambda t: {}, duration=0.5, X_WE_reference=X)
-        assert rows[-1, 9] == pytest.approx(off_mm, abs=1e-6)
-        assert rows[-1, 1] == float(healthy), off_mm
-        if not healthy:
-            assert rows[-1, 2] == 8 and "does not follow" in describe(rows[-1, 1:])
-            assert f"tool {off_mm:.1f} mm from it" in describe(rows[-1, 1:])
+    for q in (q_T1, None):  # at the stand-off, at home
+        X_WE = tool_pose(plant, np.radians(scenario.robot.home_q_deg) if q is None else q)
+        for off_mm in (0.0, 0.9 * limit, 1.1 * limit):
+            X = RigidTransform(X_WE.rotation(), X_WE.translation() + [0.0, 0.0, 1e-3 * off_mm])
+            rows = _run(lambda t: {}, duration=0.5, q=q, X_WE_reference=X)
+            assert rows[-1, 9] == pytest.approx(off_mm, abs=1e-6)
+            healthy = q is None or off_mm < limit
+            assert rows[-1, 1] == float(healthy), (off_mm, q is None)
+            if not healthy:
+                assert rows[-1, 2] == 8 and "does not follow" in describe(rows[-1, 1:])
+                assert f"tool {off_mm:.1f} mm from it" in describe(rows[-1, 1:])
 
 
 @pytest.mark.parametrize("fault, code", [

@@ -21,10 +21,14 @@ clearance, from the measured robot and the model's current trolley state (the pr
    in the trolley frame of the model: clearance = bore radius - the hook's half diagonal - the
    mouth's distance from the hook axis. It sees the robot's tracking error, not the estimate's
    (the camera checks do);
-6. tracking: the tool is at most `max_tracking_error_mm` from where the program wants it now
-   (the trajectory source's `X_WE_reference`, the reference at the current time in the model's
-   trolley pose), from the measured joints: a robot that does not follow, e.g. a turned trolley
-   asking for a pose it cannot reach, is caught wherever it is, not only at the hook.
+6. tracking: while the reference is within `tracking_range_m` of the hook's tip (the end of
+   the approach, insertion, hold, unload), the tool is at most `max_tracking_error_mm` from
+   where the program wants it now (the trajectory source's `X_WE_reference`, the reference at
+   the current time in the model's trolley pose), from the measured joints: a robot that does
+   not follow, e.g. a turned trolley asking for a pose it cannot reach, is caught before the
+   tube is at the hook. Farther out a lag is no danger yet (the damped IK lags 20 mm passing
+   the shoulder singularity early in envelope trial 5's approach, and recovers), and the check
+   still sees it if it lasts until the reference comes within range.
 
 A failed check is reported by the reason code of the first that fails (`REASONS`); the program
 (drake_swing.systems.trajectory_source) holds, aborts and retreats on it.
@@ -75,6 +79,9 @@ class SafetyConfig:
     # step 4 before the cameras' disagreement aborted it, fault trials retreated from the hook
     # with the robot 40 mm behind.
     max_tracking_error_mm: float = 20.0
+    # ... while the reference is this close to the hook's tip: the approach's last 0.19 m (the
+    # stand-off is 0.06 m), insertion, hold, unload.
+    tracking_range_m: float = 0.25
     # No go this long after program.start_s: abort. Envelope trial 1 of seed 0 (its trolley
     # turning on its hook faces the robot again from 20.7 s) went at 21 s with 20 s and ended
     # in contact each time (the arm reaching round the turned trolley, the estimate lost its
@@ -103,7 +110,7 @@ class SafetyConfig:
                      "max_disagreement", "disagreement_time_s",
                      "score_level_time_s", "go_timeout_s", "retreat_speed_factor",
                      "retry_healthy_s", "approach_front_m", "home_wait_s",
-                     "max_tracking_error_mm"):
+                     "max_tracking_error_mm", "tracking_range_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value!r}: must be > 0")
@@ -242,7 +249,7 @@ class EstimateMonitor(LeafSystem):
         lowest = float(np.nanmin(ratio)) if np.any(np.isfinite(ratio)) else np.nan
         p_WE = self._measured_p_WE(context)
         clearance = self._clearance_mm(context, p_WE)
-        tracking = self._tracking_error_mm(context, p_WE)
+        tracking, near = self._tracking_error_mm(context, p_WE)
         gap = np.max(t - np.where(np.isnan(last_image), -np.inf, last_image))
         # Averaged over disagreement_time_s: single frames of a true calibration reach values
         # that a biased one averages.
@@ -256,7 +263,7 @@ class EstimateMonitor(LeafSystem):
                   (not lowest < c.min_score_ratio, _SCORE),
                   (not worst > c.max_disagreement, _SCORE),
                   (not clearance < c.min_clearance_mm, _CLEARANCE),
-                  (not tracking > c.max_tracking_error_mm, _TRACKING)]
+                  (not (near and tracking > c.max_tracking_error_mm), _TRACKING)]
         failed = next((code for ok, code in checks if not ok), _OK)
         return np.r_[float(failed == _OK), failed, values]
 
@@ -265,18 +272,25 @@ class EstimateMonitor(LeafSystem):
         self._plant.SetPositions(self._plant_context, self.get_input_port(5).Eval(context))
         return self._tool.CalcPoseInWorld(self._plant_context).translation()
 
-    def _tracking_error_mm(self, context: Context, p_WE: np.ndarray) -> float:
-        """The mouth's distance from the program's reference now, mm (NaN: no reference)."""
+    def _tracking_error_mm(self, context: Context, p_WE: np.ndarray) -> tuple[float, bool]:
+        """The mouth's distance from the program's reference now, mm (NaN: no reference), and
+        whether the reference is within tracking_range_m of the hook's tip (in the model's B)."""
         if not self._reference.HasValue(context):
-            return float("nan")
-        return 1e3 * float(np.linalg.norm(p_WE - self._reference.Eval(context).translation()))
+            return float("nan"), False
+        p_WE_ref = self._reference.Eval(context).translation()
+        p_BE_ref = self._p_BW(context, p_WE_ref)
+        near = bool(np.linalg.norm(p_BE_ref - self._hook.q_B) <= self._config.tracking_range_m)
+        return 1e3 * float(np.linalg.norm(p_WE - p_WE_ref)), near
+
+    def _p_BW(self, context: Context, p_W: np.ndarray) -> np.ndarray:
+        """A point of W in the model's trolley frame B now."""
+        phi = self.get_input_port(4).Eval(context)[:3]
+        return rotation_xyz(phi).T @ (p_W - self._p_WP)
 
     def _clearance_mm(self, context: Context, p_WE: np.ndarray) -> float:
         """Bore wall to hook, mm, from the measured mouth in the model's trolley frame."""
         h = self._hook
-        phi = self.get_input_port(4).Eval(context)[:3]
-        p_BE = rotation_xyz(phi).T @ (p_WE - self._p_WP)
-        d = p_BE - h.q_B
+        d = self._p_BW(context, p_WE) - h.q_B
         axial = float(d @ h.z_B)
         if axial < -0.5 * h.standoff_m or axial > h.length_m:
             # Not at the hook: the approach ends at T1 (the stand-off in front of the tip),
