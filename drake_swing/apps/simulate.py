@@ -129,8 +129,8 @@ class _Contacts:
         self.cylinder = set(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("cylinder")))
         self.trolley = {g for b in plant.GetBodyIndices(world.trolley)
                         for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))}
-        self.robot_bodies = set(plant.GetBodyIndices(world.robot))
-        self.trolley_bodies = set(plant.GetBodyIndices(world.trolley))
+        self.robot = {g for b in plant.GetBodyIndices(world.robot)
+                      for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))}
 
     def clearance(self, query) -> float:
         """Smallest signed distance between cylinder and trolley (m), +inf beyond 0.1 m."""
@@ -141,11 +141,12 @@ class _Contacts:
                 best = min(best, pair.distance)
         return best
 
-    def touching(self, contact_results) -> bool:
-        for i in range(contact_results.num_point_pair_contacts()):
-            info = contact_results.point_pair_contact_info(i)
-            bodies = {info.bodyA_index(), info.bodyB_index()}
-            if bodies & self.robot_bodies and bodies & self.trolley_bodies:
+    def penetrating(self, query) -> bool:
+        """Whether a robot geometry penetrates a trolley geometry now (a geometry query: it
+        leaves the plant's contact solver and its caches alone)."""
+        for pair in query.ComputePointPairPenetration():
+            ids = {pair.id_A, pair.id_B}
+            if ids & self.robot and ids & self.trolley:
                 return True
         return False
 
@@ -234,8 +235,9 @@ class LoadingRecorder:
     At each sample time t (k * period_s) it reads, from the root Context after the step to t
     (what a publish event at t would see): the true trolley angles, the predictor's state, the
     latest estimate, the bore mouth in the true trolley frame and its reference, the
-    cylinder-trolley clearance during step 4 and any robot-trolley contact; and every new
-    estimate at the camera rate. `log()` returns the arrays `_score` and the plots use.
+    cylinder-trolley clearance during step 4; and every new estimate at the camera rate. Any
+    robot-trolley contact it checks after every plant step. `log()` returns the arrays `_score`
+    and the plots use.
     """
 
     def __init__(self, world: World, station: LoadingStation, period_s: float) -> None:
@@ -246,7 +248,7 @@ class LoadingRecorder:
         # samples at the robot rate, 5000 times a run (issue 14).
         w, s = station.world, station
         self._ports = {name: w.GetOutputPort(name) for name in
-                       ("trolley_state", "X_WB", "query_object", "contact_results")}
+                       ("trolley_state", "X_WB", "query_object")}
         self._x_now = s.predictor.GetOutputPort("x_now")
         self._health = s.monitor.GetOutputPort("health")
         self._stopped = [(system, system.GetOutputPort("stopped"))
@@ -267,6 +269,12 @@ class LoadingRecorder:
 
     def monitor(self, root_context: Context) -> EventStatus:
         t = root_context.get_time()
+        # Contact at every plant step, not only at the samples: an impact lasts a few steps
+        # (envelope trial 22 of seed 0: the trolley's yaw rate went from -5 to +48 deg/s
+        # between two samples that both saw no contact).
+        if not self._touched:
+            wc = self._station.world.GetMyContextFromRoot(root_context)
+            self._touched = self._contacts.penetrating(self._ports["query_object"].Eval(wc))
         if t < self._due:
             return EventStatus.DidNothing()
         self._next += self._period
@@ -315,8 +323,6 @@ class LoadingRecorder:
         if in4 or retreating:
             distance = self._contacts.clearance(ports["query_object"].Eval(wc))
             (self._clearance if in4 else self._retreat_clearance).append(distance)
-        self._touched = self._touched or self._contacts.touching(
-            ports["contact_results"].Eval(wc))
         if self._in_go_window(t):
             X_BE_home = X_BW @ program.X_WE_home
             self._open_samples += station.trajectory.approach_open(X_BE_home)
