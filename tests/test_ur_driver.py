@@ -164,8 +164,10 @@ def test_driver_tracks_a_joint_motion_at_125_hz(make_rig, emu) -> None:
     # q_measured is the newest 125 Hz package, 0 to 8 ms old depending on the phase between the
     # controller's cycle and the driver's: up to a cycle at the peak speed 0.63 rad/s (5 mrad);
     # on a loaded machine the odd package is a cycle or two later still (p99 8.8 mrad seen at
-    # load average 12), so the p99 bound is two cycles at the peak speed.
-    assert p99[lag] < 1.1e-2
+    # load average 12, 12.0 mrad with an envelope sweep and the test suite sharing both cores),
+    # so the p99 bound is three cycles at the peak speed (a driver that drops or mistimes
+    # commands is off by the motion's 0.4 rad).
+    assert p99[lag] < 1.6e-2
     assert errors[lag] < 0.02
     assert rms[lag] < 2e-3  # 1 % of the 0.2 rad motion
     assert rms[0] > 5 * rms[lag]  # the motion is large against the tolerance
