@@ -70,8 +70,8 @@ class Metrics:
     ee_error_mm: dict  # rms, max of |p_BE - p_BE_desired| during step 4
     min_clearance_mm: float  # signed distance cylinder <-> trolley during step 4
     retreat_clearance_mm: float | None  # the same while retreating (None: no retreat)
-    # The last retreat's wait in front of the trolley for the way home (None: no retreat);
-    # safety.home_wait_s or more: it went home with the way still shut.
+    # The longest wait of any retreat in front of the trolley for the way home (None: no
+    # retreat); safety.home_wait_s or more: it went home with the way still shut.
     home_wait_s: float | None
     # The tool's largest distance from the program's reference before the first abort (the
     # whole run without one), from the monitor's tracking check (safety.max_tracking_error_mm).
