@@ -219,6 +219,10 @@ class TrajectorySource(LeafSystem):
         phi = x[:3] + tau * x[3:] + 0.5 * tau * tau * phi_ddot
         return RigidTransform(RotationMatrix(rotation_xyz(phi)), self._setup.p_WP)
 
+    def _X_BE_home(self, context: Context) -> RigidTransform:
+        """W's home pose in the predicted trolley frame (at t + lookahead)."""
+        return self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
+
     def X_BE_start(self, context: Context) -> RigidTransform | None:
         """The end effector's pose in B recorded when tracking started (None before)."""
         return self.program_state(context).X_BE_start
@@ -233,7 +237,7 @@ class TrajectorySource(LeafSystem):
         if s.mode == WAIT and t >= setup.start_s:
             healthy = not setup.safety or self._healthy(context)
             # The pose in B and the approach check only with a healthy estimate to judge.
-            X_BE = self._X_WB(context, 0.0).inverse() @ setup.X_WE_home if healthy else None
+            X_BE = self._X_BE_home(context) if healthy else None
             blocked = self.approach_blocked(X_BE) if setup.safety and healthy else ""
             if healthy and not blocked:
                 # Program time 0 is start_s when tracking starts on time (the paper's).
@@ -263,8 +267,8 @@ class TrajectorySource(LeafSystem):
         t_ref = t + self._lookahead
         if t_ref < t_hold:
             return s
-        X_BE_home = self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
-        if self.approach_open(X_BE_home) or t_ref - t_hold >= self._setup.home_wait_s:
+        waited_out = t_ref - t_hold >= self._setup.home_wait_s
+        if waited_out or self.approach_open(self._X_BE_home(context)):
             return replace(s, t_home=max(t_ref, t_hold))
         return s
 
@@ -296,7 +300,7 @@ class TrajectorySource(LeafSystem):
             return replace(s, healthy_since=t)
         if t - s.healthy_since < self._setup.retry_healthy_s - 1e-9:
             return s
-        X_BE = self._X_WB(context, 0.0).inverse() @ self._setup.X_WE_home
+        X_BE = self._X_BE_home(context)
         if self.approach_blocked(X_BE):
             return s
         return ProgramState(mode=TRACK, t0=t, X_BE_start=X_BE, retries=s.retries + 1,
