@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from drake_swing.apps.cli import main
-from drake_swing.apps.simulate import settle_time
+from drake_swing.apps.simulate import _ContactLog, _Contacts, settle_time
+from drake_swing.scenario import load_scenario
+from drake_swing.stations.simulated_world import build_world
 from drake_swing.testing.support import small_cameras
 
 pytestmark = pytest.mark.slow  # runs the main job on small images
@@ -26,6 +28,43 @@ def test_settle_time():
     assert settle_time(t, estimate, 0.0, 0.1) == 4.0
     assert settle_time(t, np.zeros(10), 0.0, 0.1) == 0.0
     assert settle_time(t, np.r_[np.zeros(9), 1.0], 0.0, 0.1) is None
+
+
+def test_contact_query_names_the_robot_and_trolley_geometries():
+    scenario = load_scenario(scenario_text=small_cameras(128, 96))
+    world = build_world(scenario)
+    context = world.diagram.CreateDefaultContext()
+    world.set_initial_conditions(context, scenario)
+    plant_context = world.plant.GetMyMutableContextFromRoot(context)
+    query = world.diagram.GetOutputPort("query_object")
+    contacts = _Contacts(world)
+    world.plant.SetPositions(plant_context, world.trolley, np.zeros(3))
+    assert contacts.deepest_penetration(query.Eval(context)) is None  # robot at home
+    # Tilted 30 deg about x, the trolley's bottom bar swings into the robot's shoulder.
+    world.plant.SetPositions(plant_context, world.trolley, np.radians([-30.0, 0.0, 0.0]))
+    depth, robot, trolley = contacts.deepest_penetration(query.Eval(context))
+    assert (robot, trolley) == ("ur5::shoulder_link/Cylinder_1",
+                                "trolley::trolley/bottom_collision")
+    assert 0.02 < depth < 0.05
+
+
+def test_contact_log_makes_an_event_of_each_run_of_steps_in_contact():
+    log = _ContactLog()
+    touch = [None, (1e-4, "r1", "t1"), (3e-4, "r2", "t2"), (2e-4, "r1", "t1"), None,
+             (5e-5, "r3", "t3"), None]
+    for k, deepest in enumerate(touch):
+        log.add(0.001 * (k + 1), deepest)
+    assert log.count == 2
+    assert log.events == [
+        {"start_s": 0.002, "end_s": 0.004, "depth_mm": pytest.approx(0.3), "robot": "r2",
+         "trolley": "t2"},
+        {"start_s": 0.006, "end_s": 0.006, "depth_mm": pytest.approx(0.05), "robot": "r3",
+         "trolley": "t3"}]
+    for k in range(2 * _ContactLog.MAX_EVENTS):  # only the first ones are kept, all counted
+        log.add(1.0 + 0.002 * k, (1e-4, "r", "t"))
+        log.add(1.001 + 0.002 * k, None)
+    assert log.count == 2 + 2 * _ContactLog.MAX_EVENTS
+    assert len(log.events) == _ContactLog.MAX_EVENTS
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +95,7 @@ def test_outputs_exist_and_agree(tiny_run):
                                    and not m["abort_reason"])
         assert m["outcome"] == ("contact" if m["contact"] else "aborted" if m["abort_reason"]
                                 else "loaded" if m["loading_ok"] else "missed")
+        assert m["contact"] == (m["contact_count"] > 0) == bool(m["contact_events"])
         assert m["frames"]["processed"] == len(log["t_frame"])
         assert len(log["t"]) == len(log["phi_true"]) == len(log["p_BE"])
         at_cutoff = log["theta_hat"][log["t_frame"] <= 2.0][-1]  # cutoff_s of TINY

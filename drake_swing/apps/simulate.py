@@ -81,6 +81,11 @@ class Metrics:
     # estimate could have started the approach (the free yaw of a rigid trolley).
     approach_open_s: float
     contact: bool  # any contact between robot and trolley during the run
+    # Each contact, checked after every plant step: start_s, end_s (its first and last step in
+    # contact), depth_mm (deepest), robot, trolley (the geometries there); the first
+    # _ContactLog.MAX_EVENTS of contact_count.
+    contact_events: list[dict]
+    contact_count: int
     loading_ok: bool  # the whole program ran, within the tolerance, without contact
     outcome: str  # loaded | aborted | contact | missed (OUTCOMES)
     abort_reason: str  # why the program, the controller or the joint limiter stopped ("": none)
@@ -141,14 +146,54 @@ class _Contacts:
                 best = min(best, pair.distance)
         return best
 
-    def penetrating(self, query) -> bool:
-        """Whether a robot geometry penetrates a trolley geometry now (a geometry query: it
-        leaves the plant's contact solver and its caches alone)."""
+    def deepest_penetration(self, query) -> tuple[float, str, str] | None:
+        """The deepest robot-trolley penetration now, (depth m, robot geometry, trolley
+        geometry) by frame and geometry name; None if there is none. A geometry query: it
+        leaves the plant's contact solver and its caches alone."""
+        deepest = None
         for pair in query.ComputePointPairPenetration():
-            ids = {pair.id_A, pair.id_B}
-            if ids & self.robot and ids & self.trolley:
-                return True
-        return False
+            a, b = (pair.id_A, pair.id_B) if pair.id_A in self.robot else (pair.id_B, pair.id_A)
+            if a in self.robot and b in self.trolley and (deepest is None
+                                                          or pair.depth > deepest[0]):
+                deepest = (pair.depth, a, b)
+        if deepest is None:
+            return None
+        inspector = query.inspector()
+
+        def name(g) -> str:  # e.g. ur5::upper_arm_link/Cylinder_1
+            frame, geometry = inspector.GetName(inspector.GetFrameId(g)), inspector.GetName(g)
+            return f"{frame}/{geometry.split('::')[-1]}"
+
+        return deepest[0], name(deepest[1]), name(deepest[2])
+
+
+class _ContactLog:
+    """Robot-trolley contact as events: each run of consecutive plant steps in contact, with
+    its first and last step's time, its deepest penetration and the geometries there."""
+
+    MAX_EVENTS = 20  # the first ones are kept; `count` counts them all
+
+    def __init__(self) -> None:
+        self.events: list[dict] = []
+        self.count = 0
+        self._current: dict | None = None  # the event of the steps in contact now
+
+    def add(self, t: float, deepest: tuple[float, str, str] | None) -> None:
+        """The deepest penetration after the plant step to t (None: no contact)."""
+        if deepest is None:
+            self._current = None
+            return
+        depth_mm, robot, trolley = deepest[0] * 1e3, deepest[1], deepest[2]
+        if self._current is None:
+            self.count += 1
+            self._current = {"start_s": t, "end_s": t, "depth_mm": depth_mm,
+                             "robot": robot, "trolley": trolley}
+            if len(self.events) < self.MAX_EVENTS:
+                self.events.append(self._current)
+            return
+        self._current["end_s"] = t
+        if depth_mm > self._current["depth_mm"]:
+            self._current.update(depth_mm=depth_mm, robot=robot, trolley=trolley)
 
 
 def run_experiment(name: str, scenario: Scenario, output: Path | None, progress: bool = True,
@@ -258,7 +303,7 @@ class LoadingRecorder:
         self._clearance: list[float] = []
         self._retreat_clearance: list[float] = []
         self._open_samples = 0  # samples of the go window with the true hook approachable
-        self._touched = False
+        self._contact_log = _ContactLog()
         self._last_seq = -1
         self._next = period_s
         self._due = self._next - 1e-9  # the next sample is taken at or after this time
@@ -272,9 +317,9 @@ class LoadingRecorder:
         # Contact at every plant step, not only at the samples: an impact lasts a few steps
         # (envelope trial 22 of seed 0: the trolley's yaw rate went from -5 to +48 deg/s
         # between two samples that both saw no contact).
-        if not self._touched:
-            wc = self._station.world.GetMyContextFromRoot(root_context)
-            self._touched = self._contacts.penetrating(self._ports["query_object"].Eval(wc))
+        wc = self._station.world.GetMyContextFromRoot(root_context)
+        self._contact_log.add(t, self._contacts.deepest_penetration(
+            self._ports["query_object"].Eval(wc)))
         if t < self._due:
             return EventStatus.DidNothing()
         self._next += self._period
@@ -358,7 +403,13 @@ class LoadingRecorder:
             "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 5:],
             "estimator_ms": frames[:, 4], "clearance": np.array(self._clearance),
             "retreat_clearance": np.array(self._retreat_clearance),
-            "contact": np.array(self._touched),
+            "contact": np.array(self._contact_log.count > 0),
+            "contact_events": np.array([[e["start_s"], e["end_s"], e["depth_mm"]]
+                                        for e in self._contact_log.events]).reshape(-1, 3),
+            "contact_geometries": np.array([[e["robot"], e["trolley"]]
+                                            for e in self._contact_log.events],
+                                           dtype=str).reshape(-1, 2),
+            "contact_count": np.array(self._contact_log.count),
             "approach_open_s": np.array(self._open_samples * self._period),
             "frames": np.array([stats[0], est.processed, stats[2]]),
             "wall_time_s": np.array(wall_time_s), "sim_time_s": np.array(sim_time_s),
@@ -423,6 +474,13 @@ def _max_tracking_error_mm(log: dict) -> float | None:
     return round(float(np.nanmax(error)), 3) if np.isfinite(error).any() else None
 
 
+def _contact_events(log: dict) -> list[dict]:
+    return [{"start_s": round(float(start), 3), "end_s": round(float(end), 3),
+             "depth_mm": round(float(depth), 3), "robot": str(robot), "trolley": str(trolley)}
+            for (start, end, depth), (robot, trolley)
+            in zip(log["contact_events"], log["contact_geometries"], strict=True)]
+
+
 def _rmse_deg(error: np.ndarray) -> list[float]:
     return np.degrees(np.sqrt(np.mean(error**2, axis=0))).round(5).tolist()
 
@@ -471,7 +529,9 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
         home_wait_s=(None if np.isnan(log["home_wait_s"])
                      else round(float(log["home_wait_s"]), 3)),
         approach_open_s=round(float(log["approach_open_s"]), 3),
-        contact=contact, loading_ok=loading_ok, outcome=outcome, abort_reason=abort_reason,
+        contact=contact, contact_events=_contact_events(log),
+        contact_count=int(log["contact_count"]), loading_ok=loading_ok, outcome=outcome,
+        abort_reason=abort_reason,
         abort_time_s=None if np.isnan(abort_time) else round(abort_time, 3),
         retries=int(log["attempt"][-1]), joint_limited_periods=int(log["joint_limited"]),
         solver_failure=str(log["solver_failure"]),
@@ -624,7 +684,7 @@ def summary_table(document: dict) -> str:
     add("ee_error_mm rms / max", lambda m: f"{m['ee_error_mm']['rms']:.2f} / "
                                            f"{m['ee_error_mm']['max']:.2f}")
     add("min_clearance_mm", lambda m: f"{m['min_clearance_mm']}")
-    add("contact", lambda m: str(m["contact"]))
+    add("contact", lambda m: str(m["contact"]) + _first_contact(m))
     add("theta_true", lambda m: _theta_str(m["theta_true"]))
     add("theta_hat", lambda m: _theta_str(m["theta_hat"]))
     add("theta_settle_s", lambda m: str(m["theta_settle_s"]))
@@ -638,6 +698,15 @@ def summary_table(document: dict) -> str:
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True))
                      for r in rows)
+
+
+def _first_contact(m: dict) -> str:
+    """ (N times, first at T s: ROBOT / TROLLEY, D mm deep)" ("" without contact)."""
+    if not m.get("contact_events"):
+        return ""
+    e = m["contact_events"][0]
+    return (f" ({m['contact_count']}x, first {e['start_s']:.3f}-{e['end_s']:.3f} s: "
+            f"{e['robot']} / {e['trolley']}, {e['depth_mm']:.2f} mm)")
 
 
 def _theta_str(theta: list[float]) -> str:
