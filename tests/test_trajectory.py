@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from drake_swing.control.trajectory import LoadingProgram, beta, interpolate
+from drake_swing.control.trajectory import (
+    LoadingProgram,
+    around_axis,
+    around_axis_length,
+    beta,
+    interpolate,
+)
 from drake_swing.math.so3 import so3_exp, so3_log
 
 T1 = RigidTransform(RotationMatrix.MakeZRotation(0.3), [0.1, -0.2, -0.45])
@@ -73,3 +79,25 @@ def test_program_reference_is_continuous():
                                T1.translation(), atol=1e-12)
     np.testing.assert_allclose(program.X_BE(20.0, start, T1, T2).translation(),
                                T2.translation(), atol=1e-12)
+
+
+def test_the_way_round_an_axis_keeps_its_distance_and_ends_at_the_poses():
+    p_WO = np.array([0.0, 0.55, 1.65])
+    X_WA = RigidTransform(RollPitchYaw(0.3, -0.2, 1.0), p_WO + [0.6, -0.3, -0.5])
+    X_WC = RigidTransform(RollPitchYaw(-0.1, 0.4, -0.7), p_WO + [-0.2, -0.65, -0.4])
+    np.testing.assert_allclose(around_axis(X_WA, X_WC, p_WO, 0.0).GetAsMatrix4(),
+                               X_WA.GetAsMatrix4(), atol=1e-12)
+    np.testing.assert_allclose(around_axis(X_WA, X_WC, p_WO, 1.0).GetAsMatrix4(),
+                               X_WC.GetAsMatrix4(), atol=1e-12)
+    path = [around_axis(X_WA, X_WC, p_WO, s).translation() for s in np.linspace(0, 1, 201)]
+    radius = np.hypot(*(np.array(path) - p_WO)[:, :2].T)
+    r_a, r_c = radius[0], radius[-1]
+    assert np.all(radius >= min(r_a, r_c) - 1e-12) and np.all(radius <= max(r_a, r_c) + 1e-12)
+    # A straight line between the two cuts in towards the axis.
+    chord = [(1 - s) * X_WA.translation() + s * X_WC.translation() for s in np.linspace(0, 1, 201)]
+    assert np.min(np.hypot(*(np.array(chord) - p_WO)[:, :2].T)) < min(r_a, r_c) - 0.1
+    # The shorter way round (the ends are 79 deg apart) and the length bound.
+    angle = np.unwrap(np.arctan2(*(np.array(path) - p_WO)[:, 1::-1].T))
+    assert abs(angle[-1] - angle[0]) < np.pi
+    polyline = np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))
+    assert polyline <= around_axis_length(X_WA, X_WC, p_WO) + 1e-9

@@ -122,8 +122,9 @@ def test_vertical_hook_rejected():
 
 
 def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0,
-              approach_front_m=-np.inf, home_wait_s=0.0):
-    """A trajectory source with safety on; `healthy(t)` drives its health input."""
+              approach_front_m=-np.inf, home_wait_s=0.0, **setup_values):
+    """A trajectory source with safety on; `healthy(t)` drives its health input;
+    `setup_values`: further ProgramSetup fields."""
     from dataclasses import replace
 
     from pydrake.systems.framework import DiagramBuilder, LeafSystem
@@ -137,7 +138,8 @@ def _safe_dut(healthy, go_timeout_s=2.0, blend_s=0.5, max_retries=0,
 
     setup = replace(_setup(), safety=True, go_timeout_s=go_timeout_s, blend_s=blend_s,
                     max_retries=max_retries, retry_healthy_s=1.0,
-                    approach_front_m=approach_front_m, home_wait_s=home_wait_s)
+                    approach_front_m=approach_front_m, home_wait_s=home_wait_s,
+                    **setup_values)
     builder = DiagramBuilder()
     dut = builder.AddNamedSystem("dut", TrajectorySource(setup, 0.008, LOOKAHEAD))
     source = builder.AddSystem(Health())
@@ -271,6 +273,79 @@ def test_the_retreat_waits_in_front_of_a_turned_trolley_until_the_way_home_is_op
         assert dut.finished(context) == pytest.approx(back + wait + setup.blend_s, abs=0.009)
         X = dut.GetOutputPort("X_WE_desired").Eval(context)
         np.testing.assert_allclose(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4(), atol=1e-12)
+
+
+# The station's home (scenario defaults): 0.67 m from the pivot's vertical, the bore level
+# and turned 39.8 deg from W's x axis towards its y axis.
+_C, _S = np.cos(np.radians(39.8)), np.sin(np.radians(39.8))
+X_WE_STATION_HOME = RigidTransform(
+    RotationMatrix(np.column_stack([[_S, -_C, 0.0], [0.0, 0.0, -1.0], [_C, _S, 0.0]])),
+    [0.500, 0.100, 1.200])
+
+
+def _reach(X_WE, setup):
+    """The mouth's and the tube's far end's least distance from the bars' reach."""
+    from drake_swing.math.trolley import reach_distance
+
+    return min(reach_distance(X_WE.translation() - d * X_WE.rotation().col(2) - P_WP,
+                              setup.reach_points_B, setup.reach_tilt) for d in (0.0, 0.15))
+
+
+def test_the_retreat_goes_home_round_the_trolley_once_clear_of_its_reach():
+    """Back along the approach in B until the tube, and the way round the pivot's vertical
+    from there to home, keep the margin from wherever a bar can reach; then home in W."""
+    home = X_WE_STATION_HOME
+    geometry = load_geometry()
+    dut, context, simulator, setup = _safe_dut(
+        lambda t: t < 5.5, X_WE_home=home, reach_points_B=geometry.bar_points_B(),
+        reach_tilt=np.radians(25.0), reach_margin_m=0.04, home_speed_m_s=0.2)
+    assert _reach(home, setup) > 0.04  # home itself is clear
+    simulator.AdvanceTo(5.52)
+    s = dut.program_state(context)
+    assert s.mode == 3.0 and s.X_WE_round is None
+    hold_at = s.t_abort + dut._retreat_hold_after(s.tau_abort)
+    simulator.AdvanceTo(hold_at)
+    s = dut.program_state(context)
+    # Left the trolley's frame in the way back along the approach, before X_BE_start.
+    assert s.X_WE_round is not None and s.t_abort < s.t_home < hold_at
+    assert _reach(s.X_WE_round, setup) >= 0.04
+    # An update earlier the reference was still inside the reach (or its way round was).
+    X_WB = RigidTransform(RotationMatrix(rotation_xyz([0.02, 0.05, 0.0])), P_WP)
+    before = X_WB @ dut._retreat_X_BE(s, s.t_home - 0.008)[0]
+    from drake_swing.control.trajectory import around_axis, beta
+
+    assert min(_reach(around_axis(before, home, P_WP, u), setup)
+               for u in np.linspace(0, 1, 17)) < 0.04
+    # On the way: round the pivot's vertical, never nearer to it than its two ends.
+    radius = [np.hypot(*(dut.round_home_X_WE(context, s.t_home + u * s.round_s).translation()
+                         - P_WP)[:2]) for u in np.linspace(0.0, 1.0, 21)]
+    ends = np.hypot(*(s.X_WE_round.translation() - P_WP)[:2]), np.hypot(*(home.translation()
+                                                                          - P_WP)[:2])
+    assert min(radius) >= min(ends) - 1e-9
+    t = s.t_home + 0.4 * s.round_s
+    expected = around_axis(s.X_WE_round, home, P_WP, float(beta(0.4, setup.steepness)))
+    np.testing.assert_allclose(dut.round_home_X_WE(context, t).GetAsMatrix4(),
+                               expected.GetAsMatrix4(), atol=1e-12)
+    simulator.AdvanceTo(max(context.get_time(), s.t_home + s.round_s) + 0.02)
+    end = dut.program_state(context)
+    assert end.mode == 4.0 and dut.finished(context) == pytest.approx(s.t_home + s.round_s)
+    assert dut.home_wait_s(end) == 0.0
+    X = dut.GetOutputPort("X_WE_desired").Eval(context)
+    np.testing.assert_allclose(X.GetAsMatrix4(), home.GetAsMatrix4(), atol=1e-9)
+
+
+def test_the_retreat_keeps_to_the_trolley_frame_while_its_reach_is_too_near():
+    # A margin no way home can keep: back to X_BE_start in B and the blend home, as before.
+    geometry = load_geometry()
+    dut, context, simulator, setup = _safe_dut(
+        lambda t: t < 5.5, reach_points_B=geometry.bar_points_B(), reach_tilt=np.radians(25.0),
+        reach_margin_m=1.0)
+    simulator.AdvanceTo(5.52)
+    s = dut.program_state(context)
+    simulator.AdvanceTo(_home_at(dut, setup, s) + 0.02)
+    end = dut.program_state(context)
+    assert end.mode == 4.0 and end.X_WE_round is None
+    assert dut.finished(context) == pytest.approx(_home_at(dut, setup, s), abs=0.009)
 
 
 def test_after_a_retreat_the_program_starts_again_once_healthy_then_ends():

@@ -16,6 +16,7 @@ from drake_swing.math.trolley import (
     G,
     load_geometry,
     load_mass_properties,
+    reach_distance,
     to_sdf,
 )
 from drake_swing.resources import add_package, resolve
@@ -144,3 +145,46 @@ def test_geometry_errors_name_the_bar(tmp_path, monkeypatch):
     bad.write_text("bar_width_m: 0.008\nbars: []\n")
     with pytest.raises(ValueError, match="density_kg_m3"):
         trolley.load_geometry()
+
+
+def test_bar_points_lie_on_the_bars_at_most_the_spacing_apart():
+    geometry = load_geometry()
+    points = geometry.bar_points_B(0.01)
+    for bar in geometry.bars:
+        along = points[np.linalg.norm(np.cross(points - bar.p_B, bar.q_B - bar.p_B), axis=1)
+                       < 1e-12]
+        t = np.sort((along - bar.p_B) @ (bar.q_B - bar.p_B)) / bar.length**2
+        t = t[(t > -1e-12) & (t < 1 + 1e-12)]
+        assert t[0] == pytest.approx(0.0) and t[-1] == pytest.approx(1.0)
+        assert np.max(np.diff(t)) * bar.length <= 0.01 + 1e-12
+
+
+def test_reach_distance_bounds_every_turned_and_tilted_pose_and_is_attained():
+    """Against sampled trolley poses R = Rx Ry Rz (the joints' order): any yaw, B's z axis
+    tilted about any horizontal axis by up to the bound (half of them by the bound itself)."""
+    from drake_swing.math.euler import rotation_xyz
+
+    rng = np.random.default_rng(3)
+    points = load_geometry().bar_points_B(0.02)
+    max_tilt = np.radians(25.0)
+    poses = []
+    for k in range(6000):
+        axis_angle, yaw = rng.uniform(0, 2 * np.pi), rng.uniform(-np.pi, np.pi)
+        tilt = max_tilt if k % 2 else rng.uniform(0, max_tilt)
+        # The tilt about the horizontal axis at axis_angle, as x-y Euler angles (its
+        # twist about z is one more yaw).
+        k = np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0])
+        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        R_tilt = np.eye(3) + np.sin(tilt) * K + (1 - np.cos(tilt)) * K @ K
+        phi_y = np.arcsin(np.clip(R_tilt[0, 2], -1, 1))
+        phi_x = np.arctan2(-R_tilt[1, 2], R_tilt[2, 2])
+        poses.append(rotation_xyz(np.array([phi_x, phi_y, yaw])))
+    reached = np.concatenate([points @ R.T for R in poses])
+    for q in ([0.5, -0.45, -0.45], [0.2, -0.1, -0.6], [0.0, -0.65, -1.15], [0.9, 0.3, -0.2]):
+        q = np.array(q)
+        bound = reach_distance(q, points, max_tilt)
+        sampled = np.min(np.linalg.norm(reached - q, axis=1))
+        assert bound <= sampled + 1e-9  # a lower bound of every pose's distance
+        assert sampled - bound < 0.01, (q, bound, sampled)  # and nearly attained
+    # Inside the frame's own plane, on a bar: no distance.
+    assert reach_distance(np.array([0.3, 0.0, -0.7]), points, 0.0) == pytest.approx(0.0)

@@ -240,9 +240,12 @@ def _longest_run(scenario: Scenario, station: LoadingStation) -> float:
     if not safety.enabled:
         return p.start_s + t_end + PROGRAM_TAIL_S
     # A retreat takes at most the program's own time (retreat_speed_factor >= 1 is not
-    # required, so scale it), the wait for the way home and the blend home; then the wait at
-    # home, then the program again.
-    retreat = t_end / min(1.0, safety.retreat_speed_factor) + safety.home_wait_s + p.blend_s
+    # required, so scale it), the wait for the way home and the blend home, or the way home
+    # round the trolley (within the UR5's reach, 0.85 m, of a base 0.65 m from the pivot: a
+    # path of at most pi 1.5 m + 3 m); then the wait at home, then the program again.
+    round_home_s = (np.pi * 1.5 + 3.0) / safety.home_speed_m_s
+    retreat = (t_end / min(1.0, safety.retreat_speed_factor) + safety.home_wait_s
+               + max(p.blend_s, round_home_s))
     per_retry = retreat + safety.go_timeout_s + safety.retry_healthy_s + t_end
     return (p.start_s + safety.go_timeout_s + t_end + PROGRAM_TAIL_S
             + safety.max_retries * per_retry + retreat)
@@ -358,8 +361,10 @@ class LoadingRecorder:
         x_pred = self._x_now.Eval(station.predictor.GetMyContextFromRoot(root_context))
         tc = station.trajectory.GetMyContextFromRoot(root_context)
         X_BE, home = station.trajectory.reference_X_BE(tc, t)
-        X_WE_des = (program.X_WE_home if X_BE is None else
-                    blend_with_home(X_WB @ X_BE, program.X_WE_home, home))
+        X_WE_des = station.trajectory.round_home_X_WE(tc, t)
+        if X_WE_des is None:
+            X_WE_des = (program.X_WE_home if X_BE is None else
+                        blend_with_home(X_WB @ X_BE, program.X_WE_home, home))
         X_BW = X_WB.inverse()
         in4 = station.trajectory.in_step4(tc, t)
         health = self._health.Eval(station.monitor.GetMyContextFromRoot(root_context))

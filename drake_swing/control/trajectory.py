@@ -103,3 +103,29 @@ class LoadingProgram:
         if t < self.t_approach:
             return interpolate(X_BE_start, T1, t / self.t_approach, k)
         return interpolate(T1, T2, self.s(t), k)
+
+
+def around_axis(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray, s: float
+                ) -> RigidTransform:
+    """The pose a fraction s in [0, 1] of the way from X_WA to X_WC round the vertical line
+    through p_WO: the position in cylinder coordinates about it (radius, angle the shorter way
+    round, height) and the orientation along the geodesic, each interpolated linearly in s.
+    Its distance from the line is then between the two ends' throughout, where a straight
+    line would cut in towards it (to r cos(delta / 2) for ends delta apart)."""
+    a, c = X_WA.translation() - p_WO, X_WC.translation() - p_WO
+    r_a, r_c = np.hypot(a[0], a[1]), np.hypot(c[0], c[1])
+    angle_a = np.arctan2(a[1], a[0])
+    delta = (np.arctan2(c[1], c[0]) - angle_a + np.pi) % (2.0 * np.pi) - np.pi
+    r, angle = (1.0 - s) * r_a + s * r_c, angle_a + s * delta
+    p = p_WO + np.array([r * np.cos(angle), r * np.sin(angle), (1.0 - s) * a[2] + s * c[2]])
+    R_AC = X_WA.rotation().inverse() @ X_WC.rotation()
+    return RigidTransform(X_WA.rotation() @ so3_exp(s * so3_log(R_AC)), p)
+
+
+def around_axis_length(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray) -> float:
+    """An upper bound of the length of `around_axis`'s path of the position: the sum of its
+    arc at the mean radius, its change of radius and its change of height."""
+    a, c = X_WA.translation() - p_WO, X_WC.translation() - p_WO
+    r_a, r_c = np.hypot(a[0], a[1]), np.hypot(c[0], c[1])
+    delta = (np.arctan2(c[1], c[0]) - np.arctan2(a[1], a[0]) + np.pi) % (2.0 * np.pi) - np.pi
+    return float(0.5 * (r_a + r_c) * abs(delta) + abs(r_c - r_a) + abs(c[2] - a[2]))

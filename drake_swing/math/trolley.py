@@ -111,6 +111,12 @@ class TrolleyGeometry:
         names = ", ".join(b.name for b in self.hooks)
         raise ValueError(f"no loading hook named {name!r}; the trolley has: {names}")
 
+    def bar_points_B(self, spacing_m: float = 0.01) -> np.ndarray:
+        """(N, 3) points along every bar's centre line, at most `spacing_m` apart, in B."""
+        return np.concatenate([
+            b.p_B + np.linspace(0.0, 1.0, max(2, int(np.ceil(b.length / spacing_m)) + 1))[:, None]
+            * (b.q_B - b.p_B) for b in self.bars])
+
     def bar_rotation(self, bar: Bar) -> np.ndarray:
         """R_BX of a bar's own frame X, whose z axis runs along the bar from p to q."""
         z = (bar.q_B - bar.p_B) / bar.length
@@ -244,3 +250,35 @@ def write_sdf(geometry_url: str = TROLLEY_GEOMETRY_URL, sdf_url: str = TROLLEY_S
     path = resolve(sdf_url)
     path.write_text(to_sdf(load_geometry(geometry_url)))
     return path
+
+
+def reach_distance(p_PQ: np.ndarray, points_B: np.ndarray, max_tilt: float) -> float:
+    """Least distance from a point Q fixed in W (p_PQ from the pivot, z up) to any place that
+    one of `points_B` can take with the trolley turned to any yaw and its z axis tilted at most
+    `max_tilt` (rad) from the vertical.
+
+    With R_WB = Rx(phi_x) Ry(phi_y) Rz(phi_z) the yaw acts first, so a point p_B keeps its
+    distance L from the pivot and its angle gamma_0 from straight down under it. Rx Ry with B's
+    z axis tilted by alpha is a rotation by alpha about a horizontal axis after one more yaw,
+    which changes a direction's angle from straight down by at most alpha, and by exactly alpha
+    for the yaw that puts the point in that rotation's plane. Over all yaws and tilts up to
+    max_tilt the point sweeps the sphere's zone gamma in [gamma_0 - max_tilt, gamma_0 +
+    max_tilt], a surface of revolution about the vertical through the pivot. In Q's
+    meridian half-plane (r = horizontal distance from that vertical, h = height) the zone is
+    the arc L (sin gamma, -cos gamma), and Q's distance to it is | |Q| - L | where Q's own angle
+    lies within the arc, else the distance to the arc's nearer end.
+    """
+    r_q, h_q = float(np.hypot(p_PQ[0], p_PQ[1])), float(p_PQ[2])
+    length = np.linalg.norm(points_B, axis=1)
+    gamma0 = np.arctan2(np.hypot(points_B[:, 0], points_B[:, 1]), -points_B[:, 2])
+    low = np.clip(gamma0 - max_tilt, 0.0, np.pi)
+    high = np.clip(gamma0 + max_tilt, 0.0, np.pi)
+    gamma_q = np.arctan2(r_q, -h_q)
+
+    def to_end(gamma: np.ndarray) -> np.ndarray:
+        return np.hypot(r_q - length * np.sin(gamma), h_q + length * np.cos(gamma))
+
+    within = (gamma_q >= low) & (gamma_q <= high)
+    d = np.where(within, np.abs(np.hypot(r_q, h_q) - length),
+                 np.minimum(to_end(low), to_end(high)))
+    return float(d.min())

@@ -99,6 +99,14 @@ class SafetyConfig:
     # Back in front of the trolley, the retreat goes home only once the way there cannot cross
     # the trolley (approach_front_m's check), waiting this long at most, then goes anyway.
     home_wait_s: float = 10.0
+    # The way home round the trolley (drake_swing.systems.trajectory_source): taken as soon as
+    # the tube, along the whole way, keeps reach_margin_m from wherever a bar can be with the
+    # trolley turned any way and tilted up to reach_tilt_deg (the envelope's trolleys: rest
+    # tilts up to 13 deg and swings up to 10 deg about them), at home_speed_m_s on average.
+    # The margin: the tube's 20 mm outer radius, the bar's 5.7 mm half diagonal and 14 mm.
+    reach_tilt_deg: float = 25.0
+    reach_margin_m: float = 0.04
+    home_speed_m_s: float = 0.2
     # After a retreat, the program starts again when the estimate has been healthy for
     # retry_healthy_s at home, at most max_retries times, within go_timeout_s of reaching home.
     max_retries: int = 1
@@ -110,7 +118,8 @@ class SafetyConfig:
                      "max_disagreement", "disagreement_time_s",
                      "score_level_time_s", "go_timeout_s", "retreat_speed_factor",
                      "retry_healthy_s", "approach_front_m", "home_wait_s",
-                     "max_tracking_error_mm", "tracking_range_m"):
+                     "max_tracking_error_mm", "tracking_range_m", "reach_tilt_deg",
+                     "reach_margin_m", "home_speed_m_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value!r}: must be > 0")

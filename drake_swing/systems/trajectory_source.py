@@ -46,23 +46,31 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
   `finished` says when the program has nothing left to do.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
 
-from drake_swing.control.trajectory import LoadingProgram, beta, interpolate
+from drake_swing.control.trajectory import (
+    LoadingProgram,
+    around_axis,
+    around_axis_length,
+    beta,
+    interpolate,
+)
 from drake_swing.estimation.dynamics import PORT_SIZE
 from drake_swing.math.euler import rotation_xyz
 from drake_swing.math.so3 import so3_exp, so3_log
-from drake_swing.math.trolley import Bar, MassProperties
+from drake_swing.math.trolley import Bar, MassProperties, reach_distance
 from drake_swing.systems.context_value import ContextValue
 from drake_swing.systems.estimate_monitor import HEALTH_SIZE
 from drake_swing.systems.predictor import derivatives
 
 _H = 0.002  # s, the central-difference step of the feed-forward
+_ROUND_SAMPLES = 17  # poses along the way home round the trolley checked against its reach
+_TUBE_LENGTH_M = 0.15  # the tube behind its mouth, along -z_E (models/ur5/README.md)
 
 
 @dataclass
@@ -110,6 +118,12 @@ class ProgramSetup:
     retry_healthy_s: float = 1.0
     approach_front_m: float = -np.inf  # go only with home this far in front of B's plane
     home_wait_s: float = 0.0  # after a retreat: wait this long at most for the way home
+    # The way home round the trolley (module docstring): points along its bars (in B), the
+    # tilt they are assumed to reach, the tube's least distance from them, and the mean speed.
+    reach_points_B: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    reach_tilt: float = 0.0  # rad
+    reach_margin_m: float = np.inf
+    home_speed_m_s: float = 0.2
 
 
 # Program modes (the `status` output).
@@ -131,6 +145,10 @@ class ProgramState(ContextValue):
     healthy_since: float = np.nan  # at home after a retreat: since when the estimate is healthy
     t_home: float = np.nan  # a retreat's blend home starts (NaN: not yet decided)
     earlier_home_waits: tuple[float, ...] = ()  # each earlier retreat's wait for the way home
+    # The way home round the trolley, when the retreat took it: its start pose (in W, at
+    # t_home) and its duration (None, NaN: the blend home from X_BE_start, if any).
+    X_WE_round: RigidTransform | None = None
+    round_s: float = np.nan
     # Waiting with a healthy estimate: why the approach may not start (a no-go's reason).
     blocked: str = ""
 
@@ -265,12 +283,41 @@ class TrajectorySource(LeafSystem):
         docstring), at the reference's time t + lookahead so that the reference is continuous."""
         t_hold = s.t_abort + self._retreat_hold_after(s.tau_abort)
         t_ref = t + self._lookahead
+        round_home = self._round_home_from(context, s, t_ref)
+        if round_home is not None:
+            return replace(s, t_home=t_ref, X_WE_round=round_home[0], round_s=round_home[1])
         if t_ref < t_hold:
             return s
         waited_out = t_ref - t_hold >= self._setup.home_wait_s
         if waited_out or self.approach_open(self._X_BE_home(context)):
             return replace(s, t_home=max(t_ref, t_hold))
         return s
+
+    def _round_home_from(self, context: Context, s: ProgramState, t_ref: float
+                         ) -> tuple[RigidTransform, float] | None:
+        """The retreat's reference at t_ref in W and the way home's duration, if the way
+        round the trolley from there is clear of its reach (module docstring); else None."""
+        setup = self._setup
+        if not setup.reach_points_B.size:
+            return None
+        X_WE = self._X_WB(context, 0.0) @ self._retreat_X_BE(s, t_ref)[0]
+        for u in np.linspace(0.0, 1.0, _ROUND_SAMPLES):
+            X = around_axis(X_WE, setup.X_WE_home, setup.p_WP, u)
+            for depth in (0.0, _TUBE_LENGTH_M):  # the mouth and the tube's far end
+                p_PQ = X.translation() - depth * X.rotation().col(2) - setup.p_WP
+                if reach_distance(p_PQ, setup.reach_points_B, setup.reach_tilt) \
+                        < setup.reach_margin_m:
+                    return None
+        length = around_axis_length(X_WE, setup.X_WE_home, setup.p_WP)
+        return X_WE, max(setup.blend_s, length / setup.home_speed_m_s, 1e-3)
+
+    def round_home_X_WE(self, context: Context, t: float) -> RigidTransform | None:
+        """The reference at t on the way home round the trolley, in W (None: not on it)."""
+        s = self.program_state(context)
+        if s.X_WE_round is None or t < s.t_home or s.mode not in (RETREAT, ABORTED):
+            return None
+        u = float(beta(min(1.0, (t - s.t_home) / s.round_s), self._setup.steepness))
+        return around_axis(s.X_WE_round, self._setup.X_WE_home, self._setup.p_WP, u)
 
     def home_wait_s(self, s: ProgramState) -> float:
         """The longest wait of any retreat so far in front of the trolley for the way home
@@ -280,11 +327,14 @@ class TrajectorySource(LeafSystem):
     def _home_waits(self, s: ProgramState) -> tuple[float, ...]:
         if np.isnan(s.t0) or np.isnan(s.t_home):
             return s.earlier_home_waits
-        wait = s.t_home - s.t_abort - self._retreat_hold_after(s.tau_abort)
+        # Negative when the way round the trolley was clear before X_BE_start: no wait.
+        wait = max(0.0, s.t_home - s.t_abort - self._retreat_hold_after(s.tau_abort))
         return (*s.earlier_home_waits, wait)
 
     def _home_since(self, s: ProgramState) -> float:
-        """When a retreat reached home (NaN while its blend home has not started)."""
+        """When a retreat reached home (NaN while its way home has not started)."""
+        if s.X_WE_round is not None:
+            return s.t_home + s.round_s
         return s.t_home + self._retreat_phases(s.tau_abort)[4]
 
     def _may_retry(self, s: ProgramState, t: float) -> bool:
@@ -378,6 +428,9 @@ class TrajectorySource(LeafSystem):
               motion: list[tuple[np.ndarray, np.ndarray]]) -> RigidTransform:
         """X_WE_desired at t; `motion` holds the predicted motion once a pose has needed it
         (at home none does: the predictor's look-ahead is then not evaluated at all)."""
+        round_home = self.round_home_X_WE(context, t)
+        if round_home is not None:
+            return round_home
         X_BE, home = self.reference_X_BE(context, t)
         if X_BE is None or home >= 1.0:
             return self._setup.X_WE_home
