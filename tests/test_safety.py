@@ -11,7 +11,7 @@ import pytest
 from drake_swing.apps.simulate import EXPERIMENTS, run_experiment
 from drake_swing.scenario import load_scenario
 from drake_swing.systems.command_limits import CommandLimits
-from drake_swing.systems.estimate_monitor import SafetyConfig
+from drake_swing.systems.estimate_monitor import HEALTH_TRACKING_MM, SafetyConfig
 from drake_swing.testing.support import small_cameras
 
 pytestmark = pytest.mark.slow  # closed-loop runs
@@ -76,7 +76,8 @@ def test_a_fault_never_ends_in_contact_or_a_refused_command(faulty_run):
     assert m.outcome in ("loaded", "aborted")
     assert "protective stop" not in m.abort_reason  # no command the UR5 would refuse
     # The tracking check is wired in the station: the monitor reads the reference every update.
-    assert np.isfinite(log["health"][:, 8]).all() and m.max_tracking_error_mm is not None
+    assert np.isfinite(log["health"][:, HEALTH_TRACKING_MM]).all()
+    assert m.max_tracking_error_mm is not None
 
 
 def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):

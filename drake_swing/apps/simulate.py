@@ -39,7 +39,7 @@ from drake_swing.scenario import Scenario, ScenarioError, load_scenario
 from drake_swing.stations.loading_station import LoadingStation, simulated_station
 from drake_swing.stations.simulated_world import World
 from drake_swing.stations.ur5 import TOOL_FRAME
-from drake_swing.systems.estimate_monitor import describe
+from drake_swing.systems.estimate_monitor import HEALTH_TRACKING_MM, describe
 from drake_swing.systems.estimator import with_model_defaults
 from drake_swing.systems.trajectory_source import (
     ABORTED,
@@ -475,7 +475,7 @@ def _abort_text(health: tuple[float, ...]) -> str:
 def _max_tracking_error_mm(log: dict) -> float | None:
     aborts = np.r_[float(log["abort_time_s"]), log["retried_abort_times"]]
     first_abort = np.nanmin(aborts) if np.isfinite(aborts).any() else np.inf
-    error = log["health"][log["t"] < first_abort, 8]  # the monitor's tracking error
+    error = log["health"][log["t"] < first_abort, HEALTH_TRACKING_MM]
     return round(float(np.nanmax(error)), 3) if np.isfinite(error).any() else None
 
 

@@ -52,6 +52,7 @@ _OK, _STALE, _SPREAD, _ESS, _GAP, _REPEAT, _SCORE, _CLEARANCE, _TRACKING = range
 # The `health` output: [healthy, reason code, age, std, ESS, score ratio, clearance,
 # disagreement, tracking error] (EstimateMonitor).
 HEALTH_SIZE = 9
+HEALTH_TRACKING_MM = 8  # the tracking error's entry
 
 
 @dataclass

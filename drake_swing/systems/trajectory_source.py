@@ -29,16 +29,28 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
 - abort and retreat: when the health fails while tracking (approach, insertion, hold, unload),
   the program turns back on the update that sees it: the reference runs back along the path
   it came, in the trolley frame, `retreat_speed_factor` times faster (out of the hook along the
-  hook's axis to the stand-off T1, then the approach back to X_BE_start), holds X_BE_start
-  (in front of the trolley, following it) until the way home is open, and then blends back
-  to X_WE_home in W. The path is the program's own, so it clears the bars as the way in did;
-  a retreat is not cancelled;
-- the way home: the blend to X_WE_home is a straight line in W, so it starts only when home
-  lies in front of the trolley's plane with the bore facing it (`approach_open`, the go's own
-  check). A trolley turned on its hook while the robot was in it can put home behind its
-  plane, and the arm then swept through the frame on its way home (envelope trial 22 of
-  seed 0 at session 7's defaults: the upper arm grazed the trolley 4.5 s after the abort).
-  The wait is bounded by `home_wait_s`: after it the robot goes home anyway, since
+  hook's axis to the stand-off T1, then the approach back to X_BE_start) until it can go home
+  round the trolley (below); else it holds X_BE_start (in front of the trolley, following it)
+  until the way home is open, and then blends back to X_WE_home in W. The path is the
+  program's own, so it clears the bars as the way in did; a retreat is not cancelled;
+- the way home round the trolley: at every update of the retreat (after the way out of the
+  hook, where the tube is within the trolley's reach anyway) the reference's pose in W is
+  tried as the start of a way home round the vertical through the pivot
+  (drake_swing.control.trajectory.around_axis: radius, angle and height interpolated, so it
+  never comes nearer to that line than its two ends). If the tube's mouth and far end keep
+  `reach_margin_m` from every place a bar can take, the trolley turned any way and tilted up
+  to `reach_tilt` (drake_swing.math.trolley.reach_distance), at 17 poses along it, the
+  reference leaves the trolley frame there and goes home that way in W, in `blend_s` or at
+  `home_speed_m_s` on average if longer. Nothing the trolley does within that tilt can then
+  reach the tube, and the arm no longer follows a trolley that it may not be able to follow
+  (envelope trial 22 of seed 0, turned 50 deg: following X_BE_start in B wound wrist 1 to
+  its end of travel, 150 mm behind its reference, until Drake's contact solver failed);
+- the way home otherwise: the blend to X_WE_home is a straight line in W, so it starts only
+  when home lies in front of the trolley's plane with the bore facing it (`approach_open`,
+  the go's own check). A trolley turned on its hook while the robot was in it can put home
+  behind its plane, and the arm then swept through the frame on its way home (envelope trial
+  22 of seed 0 at session 7's defaults: the upper arm grazed the trolley 4.5 s after the
+  abort). The wait is bounded by `home_wait_s`: after it the robot goes home anyway, since
   following an estimate that is not healthy in front of the trolley is no safer for long;
 - retry: back home, the program starts again from step 2 (a new t0 and X_BE_start) once the
   estimate has been healthy for `retry_healthy_s`, at most `max_retries` times and only within
@@ -143,7 +155,7 @@ class ProgramState(ContextValue):
     retries: int = 0  # how often the program started again after a retreat
     earlier_aborts: tuple[tuple[float, tuple[float, ...]], ...] = ()  # (t_abort, health) each
     healthy_since: float = np.nan  # at home after a retreat: since when the estimate is healthy
-    t_home: float = np.nan  # a retreat's blend home starts (NaN: not yet decided)
+    t_home: float = np.nan  # a retreat's way home starts (NaN: not yet decided)
     earlier_home_waits: tuple[float, ...] = ()  # each earlier retreat's wait for the way home
     # The way home round the trolley, when the retreat took it: its start pose (in W, at
     # t_home) and its duration (None, NaN: the blend home from X_BE_start, if any).
