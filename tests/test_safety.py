@@ -78,6 +78,8 @@ def test_a_fault_never_ends_in_contact_or_a_refused_command(faulty_run):
     # The tracking check is wired in the station: the monitor reads the reference every update.
     assert np.isfinite(log["health"][:, HEALTH_TRACKING_MM]).all()
     assert m.max_tracking_error_mm is not None
+    retreats = len(m.retried_aborts) + m.abort_reason.startswith("abort and retreat")
+    assert 0 <= m.round_homes <= retreats
 
 
 def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):

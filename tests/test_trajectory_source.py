@@ -307,7 +307,7 @@ def test_the_retreat_goes_home_round_the_trolley_once_clear_of_its_reach():
     simulator.AdvanceTo(hold_at)
     s = dut.program_state(context)
     # Left the trolley's frame in the way back along the approach, before X_BE_start.
-    assert s.X_WE_round is not None and s.t_abort < s.t_home < hold_at
+    assert s.X_WE_round is not None and s.t_abort < s.t_home < hold_at and s.round_homes == 1
     assert _reach(s.X_WE_round, setup) >= 0.04
     # An update earlier the reference was still inside the reach (or its way round was).
     X_WB = RigidTransform(RotationMatrix(rotation_xyz([0.02, 0.05, 0.0])), P_WP)
@@ -344,7 +344,7 @@ def test_the_retreat_keeps_to_the_trolley_frame_while_its_reach_is_too_near():
     s = dut.program_state(context)
     simulator.AdvanceTo(_home_at(dut, setup, s) + 0.02)
     end = dut.program_state(context)
-    assert end.mode == 4.0 and end.X_WE_round is None
+    assert end.mode == 4.0 and end.X_WE_round is None and end.round_homes == 0
     assert dut.finished(context) == pytest.approx(_home_at(dut, setup, s), abs=0.009)
 
 

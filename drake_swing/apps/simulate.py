@@ -73,6 +73,8 @@ class Metrics:
     # The longest wait of any retreat in front of the trolley for the way home (None: no
     # retreat); safety.home_wait_s or more: it went home with the way still shut.
     home_wait_s: float | None
+    # How many of the run's retreats went home round the trolley (the rest by the blend).
+    round_homes: int
     # The tool's largest distance from the program's reference before the first abort (the
     # whole run without one), from the monitor's tracking check (safety.max_tracking_error_mm).
     max_tracking_error_mm: float | None
@@ -420,6 +422,7 @@ class LoadingRecorder:
             "wall_time_s": np.array(wall_time_s), "sim_time_s": np.array(sim_time_s),
             "abort_time_s": np.array(self._abort_time(program_state, root_context)),
             "home_wait_s": np.array(self._station.trajectory.home_wait_s(program_state)),
+            "round_homes": np.array(program_state.round_homes),
             "abort_reason": np.array(self._abort_reason(program_state, root_context)),
             "joint_limited": np.array(self._station.limiter.GetOutputPort("limited").Eval(
                 self._station.limiter.GetMyContextFromRoot(root_context))[0]),
@@ -533,6 +536,7 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
         max_tracking_error_mm=_max_tracking_error_mm(log),
         home_wait_s=(None if np.isnan(log["home_wait_s"])
                      else round(float(log["home_wait_s"]), 3)),
+        round_homes=int(log["round_homes"]),
         approach_open_s=round(float(log["approach_open_s"]), 3),
         contact=contact, contact_events=_contact_events(log),
         contact_count=int(log["contact_count"]), loading_ok=loading_ok, outcome=outcome,

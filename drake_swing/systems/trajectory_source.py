@@ -161,6 +161,7 @@ class ProgramState(ContextValue):
     # t_home) and its duration (None, NaN: the blend home from X_BE_start, if any).
     X_WE_round: RigidTransform | None = None
     round_s: float = np.nan
+    round_homes: int = 0  # retreats so far (this one included) that went home round it
     # Waiting with a healthy estimate: why the approach may not start (a no-go's reason).
     blocked: str = ""
 
@@ -297,7 +298,8 @@ class TrajectorySource(LeafSystem):
         t_ref = t + self._lookahead
         round_home = self._round_home_from(context, s, t_ref)
         if round_home is not None:
-            return replace(s, t_home=t_ref, X_WE_round=round_home[0], round_s=round_home[1])
+            return replace(s, t_home=t_ref, X_WE_round=round_home[0], round_s=round_home[1],
+                           round_homes=s.round_homes + 1)
         if t_ref < t_hold:
             return s
         waited_out = t_ref - t_hold >= self._setup.home_wait_s
@@ -367,7 +369,8 @@ class TrajectorySource(LeafSystem):
             return s
         return ProgramState(mode=TRACK, t0=t, X_BE_start=X_BE, retries=s.retries + 1,
                             earlier_aborts=(*s.earlier_aborts, (s.t_abort, s.health_at_abort)),
-                            earlier_home_waits=self._home_waits(s))
+                            earlier_home_waits=self._home_waits(s),
+                            round_homes=s.round_homes)
 
     def approach_blocked(self, X_BE_home: RigidTransform) -> str:
         """Why the approach from home may not start now ("" if it may): `approach_blocked`."""
