@@ -99,5 +99,7 @@ def test_the_way_round_an_axis_keeps_its_distance_and_ends_at_the_poses():
     # The shorter way round (the ends are 79 deg apart) and the length bound.
     angle = np.unwrap(np.arctan2(*(np.array(path) - p_WO)[:, 1::-1].T))
     assert abs(angle[-1] - angle[0]) < np.pi
-    polyline = np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))
-    assert polyline <= around_axis_length(X_WA, X_WC, p_WO) + 1e-9
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    bound = around_axis_length(X_WA, X_WC, p_WO)
+    assert steps.sum() <= bound + 1e-9
+    assert np.max(steps) * 200 <= bound + 1e-9  # and of the speed anywhere on it

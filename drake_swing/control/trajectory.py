@@ -123,9 +123,10 @@ def around_axis(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray, s:
 
 
 def around_axis_length(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray) -> float:
-    """An upper bound of the length of `around_axis`'s path of the position: the sum of its
-    arc at the mean radius, its change of radius and its change of height."""
+    """An upper bound of the length of `around_axis`'s path of the position, and of the
+    position's speed in s anywhere on it: the sum of its arc at the larger radius, its change
+    of radius and its change of height."""
     a, c = X_WA.translation() - p_WO, X_WC.translation() - p_WO
     r_a, r_c = np.hypot(a[0], a[1]), np.hypot(c[0], c[1])
     delta = (np.arctan2(c[1], c[0]) - np.arctan2(a[1], a[0]) + np.pi) % (2.0 * np.pi) - np.pi
-    return float(0.5 * (r_a + r_c) * abs(delta) + abs(r_c - r_a) + abs(c[2] - a[2]))
+    return float(max(r_a, r_c) * abs(delta) + abs(r_c - r_a) + abs(c[2] - a[2]))

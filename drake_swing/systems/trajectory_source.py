@@ -39,7 +39,8 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
   (drake_swing.control.trajectory.around_axis: radius, angle and height interpolated, so it
   never comes nearer to that line than its two ends). If the tube's mouth and far end keep
   `reach_margin_m` from every place a bar can take, the trolley turned any way and tilted up
-  to `reach_tilt` (drake_swing.math.trolley.reach_distance), at 17 poses along it, the
+  to `reach_tilt` (drake_swing.math.trolley.reach_distance), at poses along it at most
+  `_ROUND_SPACING_M` apart, the
   reference leaves the trolley frame there and goes home that way in W, in `blend_s` or at
   `home_speed_m_s` on average if longer. Nothing the trolley does within that tilt can then
   reach the tube, and the arm no longer follows a trolley that it may not be able to follow
@@ -81,7 +82,11 @@ from drake_swing.systems.estimate_monitor import HEALTH_SIZE
 from drake_swing.systems.predictor import derivatives
 
 _H = 0.002  # s, the central-difference step of the feed-forward
-_ROUND_SAMPLES = 17  # poses along the way home round the trolley checked against its reach
+# The way home round the trolley is checked against the trolley's reach at poses where the
+# tube's mouth and far end move at most this far from one to the next (at least 17 poses;
+# around_axis_length bounds the mouth's speed, the turn the far end's): a distance moves no
+# more than its point, so between them the tube keeps the margin less 5 mm.
+_ROUND_SPACING_M = 0.01
 _TUBE_LENGTH_M = 0.15  # the tube behind its mouth, along -z_E (models/ur5/README.md)
 
 
@@ -315,14 +320,16 @@ class TrajectorySource(LeafSystem):
         if not setup.reach_points_B.size:
             return None
         X_WE = self._X_WB(context, 0.0) @ self._retreat_X_BE(s, t_ref)[0]
-        for u in np.linspace(0.0, 1.0, _ROUND_SAMPLES):
+        length = around_axis_length(X_WE, setup.X_WE_home, setup.p_WP)
+        turn = np.linalg.norm(so3_log(X_WE.rotation().inverse() @ setup.X_WE_home.rotation()))
+        poses = max(17, int(np.ceil((length + _TUBE_LENGTH_M * turn) / _ROUND_SPACING_M)) + 1)
+        for u in np.linspace(0.0, 1.0, poses):
             X = around_axis(X_WE, setup.X_WE_home, setup.p_WP, u)
             for depth in (0.0, _TUBE_LENGTH_M):  # the mouth and the tube's far end
                 p_PQ = X.translation() - depth * X.rotation().col(2) - setup.p_WP
                 if reach_distance(p_PQ, setup.reach_points_B, setup.reach_tilt) \
                         < setup.reach_margin_m:
                     return None
-        length = around_axis_length(X_WE, setup.X_WE_home, setup.p_WP)
         return X_WE, max(setup.blend_s, length / setup.home_speed_m_s, 1e-3)
 
     def round_home_X_WE(self, context: Context, t: float) -> RigidTransform | None:
@@ -425,7 +432,8 @@ class TrajectorySource(LeafSystem):
 
     def reference_X_BE(self, context: Context, t: float) -> tuple[RigidTransform | None, float]:
         """The program's reference of E in B at time t (None while it is W's home pose), and
-        the weight of the home pose blended in (1: at home)."""
+        the weight of the home pose blended in (1: at home). On the way home round the
+        trolley the reference is in W instead: `round_home_X_WE`."""
         s, setup = self.program_state(context), self._setup
         if s.mode in (WAIT, ABORTED) and s.X_BE_start is None:
             return None, 1.0
