@@ -70,16 +70,15 @@ def test_the_joint_limiter_passes_a_normal_run_unchanged(swinging_run):
 def test_home_is_out_of_the_trolleys_reach_so_a_retreat_can_go_round_it():
     """With the defaults, the way home round the trolley ends where the tube keeps the margin
     (trajectory_source): else no retreat could take it."""
-    from drake_swing.math.trolley import load_geometry, reach_distance
+    from drake_swing.math.trolley import TrolleyReach, load_geometry
 
     scenario = load_scenario()
     safety = scenario.safety
     X_WE_home = tool_pose(make_control_plant(scenario), np.radians(scenario.robot.home_q_deg))
-    points = load_geometry().bar_points_B()
+    reach = TrolleyReach.of(load_geometry().bar_points_B(), np.radians(safety.reach_tilt_deg))
     p_WP = np.array(scenario.trolley.p_WP)
-    clearance = min(reach_distance(X_WE_home.translation() - d * X_WE_home.rotation().col(2)
-                                   - p_WP, points, np.radians(safety.reach_tilt_deg))
-                    for d in (0.0, 0.15))
+    clearance = reach.distance(np.array([X_WE_home.translation() - d * X_WE_home.rotation().col(2)
+                                         - p_WP for d in (0.0, 0.15)])).min()
     assert clearance == pytest.approx(0.115, abs=0.001)  # README "Safety"
     assert clearance > safety.reach_margin_m
 

@@ -97,7 +97,12 @@ def test_outputs_exist_and_agree(tiny_run):
                                 else "loaded" if m["loading_ok"] else "missed")
         assert m["contact"] == (m["contact_count"] > 0) == bool(m["contact_events"])
         assert m["frames"]["processed"] == len(log["t_frame"])
-        assert len(log["t"]) == len(log["phi_true"]) == len(log["p_BE"])
+        assert len(log["t"]) == len(log["phi_true"]) == len(log["p_BE"]) == len(log["q"])
+        # The program's mode (1 wait, 2 track, 3 retreat, 4 aborted) and the joints, from home.
+        assert set(np.unique(log["program_mode"])) <= {1.0, 2.0, 3.0, 4.0}
+        assert log["program_mode"][0] == 1.0 and 2.0 in log["program_mode"]
+        np.testing.assert_allclose(np.degrees(log["q"][0]), [28.6, -80.1, -85.5, -14.4, 101.2,
+                                                             0.0], atol=0.05)
         at_cutoff = log["theta_hat"][log["t_frame"] <= 2.0][-1]  # cutoff_s of TINY
         np.testing.assert_allclose(m["theta_hat"], at_cutoff, atol=1e-6)
         assert m["realtime_factor"] > 0

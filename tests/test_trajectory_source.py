@@ -6,7 +6,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_swing.control.trajectory import LoadingProgram
 from drake_swing.math.euler import rotation_xyz
-from drake_swing.math.trolley import load_geometry
+from drake_swing.math.trolley import TrolleyReach, load_geometry
 from drake_swing.systems.predictor import integrate
 from drake_swing.systems.trajectory_source import ProgramSetup, TrajectorySource, hook_poses
 
@@ -285,10 +285,8 @@ X_WE_STATION_HOME = RigidTransform(
 
 def _reach(X_WE, setup):
     """The mouth's and the tube's far end's least distance from the bars' reach."""
-    from drake_swing.math.trolley import reach_distance
-
-    return min(reach_distance(X_WE.translation() - d * X_WE.rotation().col(2) - P_WP,
-                              setup.reach_points_B, setup.reach_tilt) for d in (0.0, 0.15))
+    return min(setup.reach.distance(X_WE.translation() - d * X_WE.rotation().col(2) - P_WP)[0]
+               for d in (0.0, 0.15))
 
 
 def test_the_retreat_goes_home_round_the_trolley_once_clear_of_its_reach():
@@ -297,8 +295,9 @@ def test_the_retreat_goes_home_round_the_trolley_once_clear_of_its_reach():
     home = X_WE_STATION_HOME
     geometry = load_geometry()
     dut, context, simulator, setup = _safe_dut(
-        lambda t: t < 5.5, X_WE_home=home, reach_points_B=geometry.bar_points_B(),
-        reach_tilt=np.radians(25.0), reach_margin_m=0.04, home_speed_m_s=0.2)
+        lambda t: t < 5.5, X_WE_home=home,
+        reach=TrolleyReach.of(geometry.bar_points_B(), np.radians(25.0)), reach_margin_m=0.04,
+        home_speed_m_s=0.2)
     assert _reach(home, setup) > 0.04  # home itself is clear
     simulator.AdvanceTo(5.52)
     s = dut.program_state(context)
@@ -338,7 +337,7 @@ def test_the_retreat_keeps_to_the_trolley_frame_while_its_reach_is_too_near():
     # A margin no way home can keep: back to X_BE_start in B and the blend home, as before.
     geometry = load_geometry()
     dut, context, simulator, setup = _safe_dut(
-        lambda t: t < 5.5, reach_points_B=geometry.bar_points_B(), reach_tilt=np.radians(25.0),
+        lambda t: t < 5.5, reach=TrolleyReach.of(geometry.bar_points_B(), np.radians(25.0)),
         reach_margin_m=1.0)
     simulator.AdvanceTo(5.52)
     s = dut.program_state(context)

@@ -14,9 +14,9 @@ from drake_swing.math.trolley import (
     TROLLEY_JOINTS,
     TROLLEY_SDF_URL,
     G,
+    TrolleyReach,
     load_geometry,
     load_mass_properties,
-    reach_distance,
     to_sdf,
 )
 from drake_swing.resources import add_package, resolve
@@ -180,11 +180,14 @@ def test_reach_distance_bounds_every_turned_and_tilted_pose_and_is_attained():
         phi_x = np.arctan2(-R_tilt[1, 2], R_tilt[2, 2])
         poses.append(rotation_xyz(np.array([phi_x, phi_y, yaw])))
     reached = np.concatenate([points @ R.T for R in poses])
-    for q in ([0.5, -0.45, -0.45], [0.2, -0.1, -0.6], [0.0, -0.65, -1.15], [0.9, 0.3, -0.2]):
-        q = np.array(q)
-        bound = reach_distance(q, points, max_tilt)
+    queries = np.array([[0.5, -0.45, -0.45], [0.2, -0.1, -0.6], [0.0, -0.65, -1.15],
+                        [0.9, 0.3, -0.2]])
+    bounds = TrolleyReach.of(points, max_tilt).distance(queries)  # all at once
+    for q, bound in zip(queries, bounds, strict=True):
         sampled = np.min(np.linalg.norm(reached - q, axis=1))
         assert bound <= sampled + 1e-9  # a lower bound of every pose's distance
         assert sampled - bound < 0.01, (q, bound, sampled)  # and nearly attained
+        assert TrolleyReach.of(points, max_tilt).distance(q)[0] == bound  # one at a time
     # Inside the frame's own plane, on a bar: no distance.
-    assert reach_distance(np.array([0.3, 0.0, -0.7]), points, 0.0) == pytest.approx(0.0)
+    assert TrolleyReach.of(points, 0.0).distance(np.array([0.3, 0.0, -0.7]))[0] \
+        == pytest.approx(0.0)

@@ -45,7 +45,6 @@ from drake_swing.systems.trajectory_source import (
     ABORTED,
     RETREAT,
     ProgramState,
-    blend_with_home,
 )
 
 EXPERIMENTS = {"stationary": scenario_file("stationary.yaml"),
@@ -285,7 +284,8 @@ class LoadingRecorder:
     At each sample time t (k * period_s) it reads, from the root Context after the step to t
     (what a publish event at t would see): the true trolley angles, the predictor's state, the
     latest estimate, the bore mouth in the true trolley frame and its reference, the
-    cylinder-trolley clearance during step 4; and every new estimate at the camera rate. Any
+    cylinder-trolley clearance during step 4, the program's mode and the measured joints; and
+    every new estimate at the camera rate. Any
     robot-trolley contact it checks after every plant step. `log()` returns the arrays `_score`
     and the plots use.
     """
@@ -304,6 +304,7 @@ class LoadingRecorder:
         self._stopped = [(system, system.GetOutputPort("stopped"))
                          for system in (world.servo, station.limiter)]
         self._rows: list[np.ndarray] = []
+        self._robot_rows: list[np.ndarray] = []  # program mode, measured joints
         self._frames: list[np.ndarray] = []
         self._clearance: list[float] = []
         self._retreat_clearance: list[float] = []
@@ -362,11 +363,7 @@ class LoadingRecorder:
             station.estimator.GetMyContextFromRoot(root_context))
         x_pred = self._x_now.Eval(station.predictor.GetMyContextFromRoot(root_context))
         tc = station.trajectory.GetMyContextFromRoot(root_context)
-        X_BE, home = station.trajectory.reference_X_BE(tc, t)
-        X_WE_des = station.trajectory.round_home_X_WE(tc, t)
-        if X_WE_des is None:
-            X_WE_des = (program.X_WE_home if X_BE is None else
-                        blend_with_home(X_WB @ X_BE, program.X_WE_home, home))
+        X_WE_des = station.trajectory.reference_X_WE(tc, t, lambda: X_WB)
         X_BW = X_WB.inverse()
         in4 = station.trajectory.in_step4(tc, t)
         health = self._health.Eval(station.monitor.GetMyContextFromRoot(root_context))
@@ -378,6 +375,8 @@ class LoadingRecorder:
         if self._in_go_window(t):
             X_BE_home = X_BW @ program.X_WE_home
             self._open_samples += station.trajectory.approach_open(X_BE_home)
+        self._robot_rows.append(np.r_[state.mode, self._world.plant.GetPositions(
+            plant_context, self._world.robot)])
         row = np.empty(18 + len(health))
         row[0] = t
         row[1:4], row[4:7], row[7:10] = truth[:3], x_pred[:3], est.x_hat[:3]
@@ -396,6 +395,7 @@ class LoadingRecorder:
 
     def log(self, root_context: Context, wall_time_s: float, sim_time_s: float) -> dict:
         rows, frames = np.array(self._rows), np.array(self._frames)
+        robot_rows = np.array(self._robot_rows)
         wc = self._station.world.GetMyContextFromRoot(root_context)
         stats = self._station.world.GetOutputPort("camera_stats").Eval(wc)
         est = self._station.estimator.estimator_state(
@@ -406,6 +406,7 @@ class LoadingRecorder:
             "t": rows[:, 0], "phi_true": rows[:, 1:4], "phi_pred": rows[:, 4:7],
             "phi_hold": rows[:, 7:10], "p_BE": rows[:, 10:13], "p_BE_desired": rows[:, 13:16],
             "step4": rows[:, 16].astype(bool), "health": rows[:, 17:-1], "attempt": rows[:, -1],
+            "program_mode": robot_rows[:, 0], "q": robot_rows[:, 1:],
             "t_frame": frames[:, 0],
             "phi_hat": frames[:, 1:4], "theta_hat": frames[:, 5:],
             "estimator_ms": frames[:, 4], "clearance": np.array(self._clearance),

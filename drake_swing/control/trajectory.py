@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.math import RigidTransform
 
-from drake_swing.math.so3 import so3_exp, so3_log
+from drake_swing.math.so3 import geodesic
 
 
 def logistic(z: np.ndarray) -> np.ndarray:
@@ -55,9 +55,8 @@ def interpolate(T1: RigidTransform, T2: RigidTransform, s: float, k: float = 10.
     if not 0.0 <= s <= 1.0:
         raise ValueError(f"interpolate: s = {s} must be in [0, 1]")
     b = float(beta(s, k))
-    R1 = T1.rotation()
-    R = R1 @ so3_exp(so3_log(R1.inverse() @ T2.rotation()) * b)
-    return RigidTransform(R, (T2.translation() - T1.translation()) * b + T1.translation())
+    return RigidTransform(geodesic(T1.rotation(), T2.rotation(), b),
+                          (T2.translation() - T1.translation()) * b + T1.translation())
 
 
 @dataclass(frozen=True)
@@ -105,6 +104,16 @@ class LoadingProgram:
         return interpolate(T1, T2, self.s(t), k)
 
 
+def _about_axis(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, float, float, float, float]:
+    """The two positions from p_WO, their distances from the vertical through it, the first
+    one's angle about it and the angle to the second the shorter way round."""
+    a, c = X_WA.translation() - p_WO, X_WC.translation() - p_WO
+    angle_a = float(np.arctan2(a[1], a[0]))
+    delta = float((np.arctan2(c[1], c[0]) - angle_a + np.pi) % (2.0 * np.pi) - np.pi)
+    return a, c, float(np.hypot(a[0], a[1])), float(np.hypot(c[0], c[1])), angle_a, delta
+
+
 def around_axis(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray, s: float
                 ) -> RigidTransform:
     """The pose a fraction s in [0, 1] of the way from X_WA to X_WC round the vertical line
@@ -112,21 +121,15 @@ def around_axis(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray, s:
     round, height) and the orientation along the geodesic, each interpolated linearly in s.
     Its distance from the line is then between the two ends' throughout, where a straight
     line would cut in towards it (to r cos(delta / 2) for ends delta apart)."""
-    a, c = X_WA.translation() - p_WO, X_WC.translation() - p_WO
-    r_a, r_c = np.hypot(a[0], a[1]), np.hypot(c[0], c[1])
-    angle_a = np.arctan2(a[1], a[0])
-    delta = (np.arctan2(c[1], c[0]) - angle_a + np.pi) % (2.0 * np.pi) - np.pi
+    a, c, r_a, r_c, angle_a, delta = _about_axis(X_WA, X_WC, p_WO)
     r, angle = (1.0 - s) * r_a + s * r_c, angle_a + s * delta
     p = p_WO + np.array([r * np.cos(angle), r * np.sin(angle), (1.0 - s) * a[2] + s * c[2]])
-    R_AC = X_WA.rotation().inverse() @ X_WC.rotation()
-    return RigidTransform(X_WA.rotation() @ so3_exp(s * so3_log(R_AC)), p)
+    return RigidTransform(geodesic(X_WA.rotation(), X_WC.rotation(), s), p)
 
 
 def around_axis_length(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray) -> float:
     """An upper bound of the length of `around_axis`'s path of the position, and of the
     position's speed in s anywhere on it: the sum of its arc at the larger radius, its change
     of radius and its change of height."""
-    a, c = X_WA.translation() - p_WO, X_WC.translation() - p_WO
-    r_a, r_c = np.hypot(a[0], a[1]), np.hypot(c[0], c[1])
-    delta = (np.arctan2(c[1], c[0]) - np.arctan2(a[1], a[0]) + np.pi) % (2.0 * np.pi) - np.pi
+    a, c, r_a, r_c, _, delta = _about_axis(X_WA, X_WC, p_WO)
     return float(max(r_a, r_c) * abs(delta) + abs(r_c - r_a) + abs(c[2] - a[2]))

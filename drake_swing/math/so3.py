@@ -22,3 +22,9 @@ def so3_log(R: RotationMatrix) -> np.ndarray:
     """log: SO(3) -> so(3) as a rotation vector (angle in [0, pi])."""
     angle_axis = R.ToAngleAxis()
     return angle_axis.angle() * angle_axis.axis()
+
+
+def geodesic(R_A: RotationMatrix, R_C: RotationMatrix, s: float) -> RotationMatrix:
+    """The rotation a fraction s of the way from R_A to R_C along the geodesic:
+    R_A exp(s log(R_A^T R_C))."""
+    return R_A @ so3_exp(s * so3_log(R_A.inverse() @ R_C))

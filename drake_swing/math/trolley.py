@@ -252,10 +252,10 @@ def write_sdf(geometry_url: str = TROLLEY_GEOMETRY_URL, sdf_url: str = TROLLEY_S
     return path
 
 
-def reach_distance(p_PQ: np.ndarray, points_B: np.ndarray, max_tilt: float) -> float:
-    """Least distance from a point Q fixed in W (p_PQ from the pivot, z up) to any place that
-    one of `points_B` can take with the trolley turned to any yaw and its z axis tilted at most
-    `max_tilt` (rad) from the vertical.
+@dataclass(frozen=True)
+class TrolleyReach:
+    """Where points of the trolley (in B) can be with the trolley turned to any yaw and its z
+    axis tilted at most `max_tilt` (rad) from the vertical, as distances from fixed points.
 
     With R_WB = Rx(phi_x) Ry(phi_y) Rz(phi_z) the yaw acts first, so a point p_B keeps its
     distance L from the pivot and its angle gamma_0 from straight down under it. Rx Ry with B's
@@ -263,22 +263,36 @@ def reach_distance(p_PQ: np.ndarray, points_B: np.ndarray, max_tilt: float) -> f
     which changes a direction's angle from straight down by at most alpha, and by exactly alpha
     for the yaw that puts the point in that rotation's plane. Over all yaws and tilts up to
     max_tilt the point sweeps the sphere's zone gamma in [gamma_0 - max_tilt, gamma_0 +
-    max_tilt], a surface of revolution about the vertical through the pivot. In Q's
+    max_tilt], a surface of revolution about the vertical through the pivot. In a point Q's
     meridian half-plane (r = horizontal distance from that vertical, h = height) the zone is
     the arc L (sin gamma, -cos gamma), and Q's distance to it is | |Q| - L | where Q's own angle
-    lies within the arc, else the distance to the arc's nearer end.
+    lies within the arc, else the distance to the arc's nearer end. Each point's L, arc and
+    arc ends are computed once here; `distance` takes many Q at once.
     """
-    r_q, h_q = float(np.hypot(p_PQ[0], p_PQ[1])), float(p_PQ[2])
-    length = np.linalg.norm(points_B, axis=1)
-    gamma0 = np.arctan2(np.hypot(points_B[:, 0], points_B[:, 1]), -points_B[:, 2])
-    low = np.clip(gamma0 - max_tilt, 0.0, np.pi)
-    high = np.clip(gamma0 + max_tilt, 0.0, np.pi)
-    gamma_q = np.arctan2(r_q, -h_q)
 
-    def to_end(gamma: np.ndarray) -> np.ndarray:
-        return np.hypot(r_q - length * np.sin(gamma), h_q + length * np.cos(gamma))
+    length: np.ndarray  # (N,) L of each point
+    low: np.ndarray  # (N,) the arc's ends, angles from straight down
+    high: np.ndarray
+    ends: tuple[np.ndarray, ...]  # (r, -h) of the arc's two ends: L sin, L cos of low, high
 
-    within = (gamma_q >= low) & (gamma_q <= high)
-    d = np.where(within, np.abs(np.hypot(r_q, h_q) - length),
-                 np.minimum(to_end(low), to_end(high)))
-    return float(d.min())
+    @classmethod
+    def of(cls, points_B: np.ndarray, max_tilt: float) -> TrolleyReach:
+        gamma0 = np.arctan2(np.hypot(points_B[:, 0], points_B[:, 1]), -points_B[:, 2])
+        length = np.linalg.norm(points_B, axis=1)
+        low = np.clip(gamma0 - max_tilt, 0.0, np.pi)
+        high = np.clip(gamma0 + max_tilt, 0.0, np.pi)
+        return cls(length, low, high, (length * np.sin(low), length * np.cos(low),
+                                       length * np.sin(high), length * np.cos(high)))
+
+    def distance(self, p_PQ: np.ndarray) -> np.ndarray:
+        """(M,) least distance of each of the points Q fixed in W (M x 3, from the pivot, z
+        up) to any place a trolley point can take."""
+        p_PQ = np.atleast_2d(p_PQ)
+        r_q, h_q = np.hypot(p_PQ[:, 0], p_PQ[:, 1])[:, None], p_PQ[:, 2][:, None]
+        gamma_q = np.arctan2(r_q, -h_q)
+        r_low, h_low, r_high, h_high = self.ends
+        within = (gamma_q >= self.low) & (gamma_q <= self.high)
+        d = np.where(within, np.abs(np.hypot(r_q, h_q) - self.length),
+                     np.minimum(np.hypot(r_q - r_low, h_q + h_low),
+                                np.hypot(r_q - r_high, h_q + h_high)))
+        return d.min(axis=1)

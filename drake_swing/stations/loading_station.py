@@ -29,7 +29,7 @@ from pydrake.systems.primitives import ConstantValueSource
 
 from drake_swing.control.trajectory import LoadingProgram
 from drake_swing.math.pinhole import PinholeCamera
-from drake_swing.math.trolley import TrolleyGeometry
+from drake_swing.math.trolley import TrolleyGeometry, TrolleyReach
 from drake_swing.scenario import DifferentialIkConfig, Scenario
 from drake_swing.stations.cameras import estimator_cameras
 from drake_swing.stations.simulated_world import World
@@ -108,9 +108,10 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
                            p.blend_s, safety.enabled, safety.go_timeout_s,
                            safety.retreat_speed_factor, safety.max_retries,
                            safety.retry_healthy_s, safety.approach_front_m,
-                           safety.home_wait_s, geometry.bar_points_B(),
-                           np.radians(safety.reach_tilt_deg), safety.reach_margin_m,
-                           safety.home_speed_m_s)
+                           safety.home_wait_s,
+                           TrolleyReach.of(geometry.bar_points_B(),
+                                           np.radians(safety.reach_tilt_deg)),
+                           safety.reach_margin_m, safety.home_speed_m_s)
     trajectory = builder.AddNamedSystem("trajectory_source", TrajectorySource(
         program, period, c.predictor_lookahead_s, trolley))
     builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))

@@ -39,7 +39,7 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
   (drake_swing.control.trajectory.around_axis: radius, angle and height interpolated, so it
   never comes nearer to that line than its two ends). If the tube's mouth and far end keep
   `reach_margin_m` from every place a bar can take, the trolley turned any way and tilted up
-  to `reach_tilt` (drake_swing.math.trolley.reach_distance), at poses along it at most
+  to its `reach` (drake_swing.math.trolley.TrolleyReach), at poses along it at most
   `_ROUND_SPACING_M` apart, the
   reference leaves the trolley frame there and goes home that way in W, in `blend_s` or at
   `home_speed_m_s` on average if longer. Nothing the trolley does within that tilt can then
@@ -59,7 +59,8 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
   `finished` says when the program has nothing left to do.
 """
 
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -75,8 +76,8 @@ from drake_swing.control.trajectory import (
 )
 from drake_swing.estimation.dynamics import PORT_SIZE
 from drake_swing.math.euler import rotation_xyz
-from drake_swing.math.so3 import so3_exp, so3_log
-from drake_swing.math.trolley import Bar, MassProperties, reach_distance
+from drake_swing.math.so3 import geodesic, so3_log
+from drake_swing.math.trolley import Bar, MassProperties, TrolleyReach
 from drake_swing.systems.context_value import ContextValue
 from drake_swing.systems.estimate_monitor import HEALTH_SIZE
 from drake_swing.systems.predictor import derivatives
@@ -135,10 +136,9 @@ class ProgramSetup:
     retry_healthy_s: float = 1.0
     approach_front_m: float = -np.inf  # go only with home this far in front of B's plane
     home_wait_s: float = 0.0  # after a retreat: wait this long at most for the way home
-    # The way home round the trolley (module docstring): points along its bars (in B), the
-    # tilt they are assumed to reach, the tube's least distance from them, and the mean speed.
-    reach_points_B: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    reach_tilt: float = 0.0  # rad
+    # The way home round the trolley (module docstring; None: never taken): where its bars
+    # can be, the tube's least distance from there, and the mean speed.
+    reach: TrolleyReach | None = None
     reach_margin_m: float = np.inf
     home_speed_m_s: float = 0.2
 
@@ -317,20 +317,28 @@ class TrajectorySource(LeafSystem):
         """The retreat's reference at t_ref in W and the way home's duration, if the way
         round the trolley from there is clear of its reach (module docstring); else None."""
         setup = self._setup
-        if not setup.reach_points_B.size:
+        if setup.reach is None:
             return None
         X_WE = self._X_WB(context, 0.0) @ self._retreat_X_BE(s, t_ref)[0]
+        # The start first: within the reach (in the hook, near it) the rest is not needed.
+        if not self._clear_of_reach([X_WE]):
+            return None
         length = around_axis_length(X_WE, setup.X_WE_home, setup.p_WP)
         turn = np.linalg.norm(so3_log(X_WE.rotation().inverse() @ setup.X_WE_home.rotation()))
         poses = max(17, int(np.ceil((length + _TUBE_LENGTH_M * turn) / _ROUND_SPACING_M)) + 1)
-        for u in np.linspace(0.0, 1.0, poses):
-            X = around_axis(X_WE, setup.X_WE_home, setup.p_WP, u)
-            for depth in (0.0, _TUBE_LENGTH_M):  # the mouth and the tube's far end
-                p_PQ = X.translation() - depth * X.rotation().col(2) - setup.p_WP
-                if reach_distance(p_PQ, setup.reach_points_B, setup.reach_tilt) \
-                        < setup.reach_margin_m:
-                    return None
+        if not self._clear_of_reach([around_axis(X_WE, setup.X_WE_home, setup.p_WP, u)
+                                     for u in np.linspace(0.0, 1.0, poses)[1:]]):
+            return None
         return X_WE, max(setup.blend_s, length / setup.home_speed_m_s, 1e-3)
+
+    def _clear_of_reach(self, poses: list[RigidTransform]) -> bool:
+        """Whether the tube's mouth and far end keep the margin from the trolley's reach at
+        every one of the poses of E."""
+        setup = self._setup
+        points = [X.translation() - depth * X.rotation().col(2) for X in poses
+                  for depth in (0.0, _TUBE_LENGTH_M)]
+        return bool(setup.reach.distance(np.array(points) - setup.p_WP).min()
+                    >= setup.reach_margin_m)
 
     def round_home_X_WE(self, context: Context, t: float) -> RigidTransform | None:
         """The reference at t on the way home round the trolley, in W (None: not on it)."""
@@ -447,23 +455,33 @@ class TrajectorySource(LeafSystem):
             return X_BE, 1.0 - float(beta(max(tau, 0.0) / setup.blend_s, setup.steepness))
         return X_BE, 0.0
 
-    def _pose(self, context: Context, t: float, tau: float,
-              motion: list[tuple[np.ndarray, np.ndarray]]) -> RigidTransform:
-        """X_WE_desired at t; `motion` holds the predicted motion once a pose has needed it
-        (at home none does: the predictor's look-ahead is then not evaluated at all)."""
+    def reference_X_WE(self, context: Context, t: float, X_WB: Callable[[], RigidTransform]
+                       ) -> RigidTransform:
+        """The program's reference at t in W with the trolley at X_WB(), which is asked for
+        only while the reference is in the trolley frame (the desired pose: the prediction;
+        the recorder: the true pose)."""
         round_home = self.round_home_X_WE(context, t)
         if round_home is not None:
             return round_home
         X_BE, home = self.reference_X_BE(context, t)
         if X_BE is None or home >= 1.0:
             return self._setup.X_WE_home
-        if not motion:
-            motion.append(self._motion(context))
-        X_WE = self._X_WB(context, tau, motion[0]) @ X_BE
+        X_WE = X_WB() @ X_BE
         if home <= 0.0:
             return X_WE
         # Blend in W between the home pose and the tracked one (eq. 33's form, weight given).
         return blend_with_home(X_WE, self._setup.X_WE_home, home)
+
+    def _pose(self, context: Context, t: float, tau: float,
+              motion: list[tuple[np.ndarray, np.ndarray]]) -> RigidTransform:
+        """X_WE_desired at t; `motion` holds the predicted motion once a pose has needed it
+        (at home none does: the predictor's look-ahead is then not evaluated at all)."""
+        def X_WB() -> RigidTransform:
+            if not motion:
+                motion.append(self._motion(context))
+            return self._X_WB(context, tau, motion[0])
+
+        return self.reference_X_WE(context, t, X_WB)
 
     def _poses(self, context: Context) -> list[RigidTransform]:
         """X_WE_desired at t - h, t, t + h, and the reference at the current time (cached)."""
@@ -531,7 +549,5 @@ def approach_blocked(X_BE_home: RigidTransform, approach_front_m: float) -> str:
 
 def blend_with_home(X_WE: RigidTransform, X_WE_home: RigidTransform, home: float) -> RigidTransform:
     """(1 - home) X_WE + home X_WE_home, by eq. 33's interpolation with a given weight."""
-    R = X_WE.rotation() @ so3_exp(home * so3_log(X_WE.rotation().inverse()
-                                                 @ X_WE_home.rotation()))
     p = (1.0 - home) * X_WE.translation() + home * X_WE_home.translation()
-    return RigidTransform(R, p)
+    return RigidTransform(geodesic(X_WE.rotation(), X_WE_home.rotation(), home), p)
