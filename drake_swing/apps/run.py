@@ -21,10 +21,11 @@ run raises `RunFailed` naming the cause (`RunInterrupted` for a signal, with the
 closing is added to the message instead of hiding the one that ended the run.
 
 Before the driver connects (arming the controller's watchdog and the driver's cycle checks),
-`warm_up` renders every simulated camera in the run's context and runs one estimator step on
-a full-size frame in a scratch context, the garbage collector is frozen, and the process's
-threads ask for real-time scheduling (`control_rt_priority`, restored after the run):
-nothing slow is left for the first cycles.
+the simulated camera rig of ``--camera sim`` is started and has rendered once (the filter step
+then gets one numba thread fewer: the rig has a core of its own), `warm_up` runs
+one estimator step on a full-size frame in a scratch context, the garbage collector is frozen,
+and the process's threads ask for real-time scheduling (`control_rt_priority`, restored after
+the run): nothing slow is left for the first cycles.
 """
 
 import argparse
@@ -40,6 +41,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
@@ -59,9 +61,10 @@ from drake_swing.hardware.ur_driver import (
     UrDriverConfig,
 )
 from drake_swing.scenario import Scenario, ScenarioError, load_scenario
+from drake_swing.stations.camera_rig import CameraRigError
 from drake_swing.stations.hardware_world import HardwareWorld, build_hardware_world
 from drake_swing.stations.loading_station import LoadingStation, build_loading_station
-from drake_swing.systems.camera_source import CameraFrame, to_grey
+from drake_swing.systems.camera_source import CameraFrame
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 CONTROL_RT_PRIORITY = 70  # below the ur_rtde client's (UrDriverConfig.client_rt_priority)
@@ -123,26 +126,27 @@ class _StopSignals:
         return check
 
 
-def warm_up(hw: HardwareWorld, station: LoadingStation, scenario: Scenario,
-            root_context: Context) -> None:
-    """Renders every simulated camera in the run's context and runs one estimator step in a
-    scratch context (module docstring): the first render (VTK, GL) and the first full-size
-    filter step (allocations, numba's thread pool) happen here, before anything is armed,
-    not in the first control cycles."""
+def warm_up(station: LoadingStation, scenario: Scenario) -> None:
+    """Runs one estimator step on a full-size frame in a scratch context (module docstring):
+    the first full-size filter step (allocations, numba's thread pool) happens here, before
+    anything is armed, not in the first control cycles. (The simulated camera rig renders its
+    first images before it says it is ready: drake_swing.stations.camera_rig.)"""
     names = tuple(c.name for c in scenario.cameras)
     images = [np.full((c.height, c.width), 128, np.uint8) for c in scenario.cameras]
-    if hw.sim_world is not None:
-        # In the run's own context: each context has its own copy of the render engine.
-        # Evaluating an input port changes no state.
-        source = hw.sim_world.camera_source
-        source_context = source.GetMyContextFromRoot(root_context)
-        images = [to_grey(source.get_input_port(i).Eval(source_context).data)
-                  for i in range(len(names))]
     estimator = station.estimator
     context = estimator.CreateDefaultContext()
     frame = CameraFrame(0, 0.0, 0.0, names, tuple(images))
     estimator.get_input_port(0).FixValue(context, AbstractValue.Make(frame))
     estimator._poll(context, context.get_mutable_state())  # noqa: SLF001  (a scratch step)
+
+
+def _estimator_threads(hw: HardwareWorld) -> int:
+    """numba threads for the filter step: one fewer with the simulated camera rig, which needs
+    a core of its own (at the run's real-time priority the workers would take it from it: the
+    rig fell to 0.93 of real time and the estimate went stale, README "Live run")."""
+    if hw.camera_rig is not None:
+        numba.set_num_threads(max(1, numba.get_num_threads() - 1))
+    return numba.get_num_threads()
 
 
 @dataclass
@@ -164,6 +168,7 @@ class RunSummary:
     servo_stop_acknowledged: bool = False  # at the end of the run (False after a loss)
     scheduling: str = ""  # what the control loop and the ur_rtde client got (README)
     driver_timing: dict[str, float] = field(default_factory=dict)
+    camera_rig: dict | None = None  # the simulated cameras' own statistics (--camera sim)
     recording: str | None = None
 
 
@@ -246,6 +251,7 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
     start = time.perf_counter()
     gc_frozen = False
     scheduling_before: dict | None = None
+    threads_before = numba.get_num_threads()
     try:
         hw = build_hardware_world(scenario, robot_ip, camera_spec, driver_config,
                                   record_dir=record_dir)
@@ -254,11 +260,12 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         station = build_loading_station(scenario, hw.diagram, hw.cameras, hw.geometry)
         simulator = Simulator(station.diagram)
         context = simulator.get_mutable_context()
-        hw.set_initial_conditions(context, scenario)
         station.set_initial_conditions(context, scenario)
         simulator.set_target_realtime_rate(1.0)
         simulator.set_monitor(signals.monitor(station.diagram))
-        warm_up(hw, station, scenario, context)
+        hw.start_cameras()
+        threads = _estimator_threads(hw)
+        warm_up(station, scenario)
         gc.collect()
         gc.freeze()  # what exists now is never scanned again: shorter collector pauses
         gc_frozen = True
@@ -267,6 +274,9 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         hw.driver.open()
         summary.scheduling = (f"control loop {scheduling}, ur_rtde client "
                               f"{hw.driver.client_scheduling}")
+        if hw.camera_rig is not None:
+            summary.scheduling += (f", camera rig {hw.camera_rig.scheduling}, estimator on "
+                                   f"{threads} numba thread{'s' if threads > 1 else ''}")
         info = hw.driver.controller
         if info is not None:
             summary.controller_version = ".".join(str(v) for v in info.version)
@@ -295,6 +305,7 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         restore_scheduling(scheduling_before)
     if gc_frozen:
         gc.unfreeze()
+    numba.set_num_threads(threads_before)
     if failure is not None and not summary.stopped:
         summary.stopped = True
         summary.stop_kind = ("interrupted" if isinstance(failure, Interrupted) else
@@ -311,7 +322,7 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         raise RunInterrupted(_interrupted_message(failure.signum, summary) + also,
                              failure.signum) from None
     if isinstance(failure, RobotStopped | UrConnectionError | CameraSpecError | RecordingError
-                  | OutputError | OSError):
+                  | CameraRigError | OutputError | OSError):
         raise RunFailed(f"{failure}{also}") from failure
     if failure is not None:
         if problems:
@@ -324,8 +335,16 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         f"factor {summary.realtime_factor:.2f}); {summary.commands_sent} commands, cycle "
         f"{timing.get('interval_mean_ms', math.nan):.2f} +- "
         f"{timing.get('interval_std_ms', math.nan):.2f} ms (max "
-        f"{timing.get('interval_max_ms', math.nan):.1f} ms)")
+        f"{timing.get('interval_max_ms', math.nan):.1f} ms){_rig_line(summary.camera_rig)}")
     return summary
+
+
+def _rig_line(report: dict | None) -> str:
+    if report is None:
+        return ""
+    return (f"; camera rig realtime factor {report['realtime_factor']:.2f}, "
+            f"{report['frames_sent']} frames, sent {report['send_lag_mean_ms']:.1f} ms (max "
+            f"{report['send_lag_max_ms']:.1f} ms) after their delivery time")
 
 
 def _stop_and_close(hw: HardwareWorld | None, station: LoadingStation | None,
@@ -349,6 +368,8 @@ def _stop_and_close(hw: HardwareWorld | None, station: LoadingStation | None,
         hw.close()  # the driver again (no-op), the captures, the recording's final manifest
     except Exception as e:  # noqa: BLE001
         problems.append(str(e))
+    if hw.camera_rig is not None:
+        summary.camera_rig = hw.camera_rig.report
     if hw.recorder is not None:
         summary.recording = str(hw.recorder.directory)
     return problems

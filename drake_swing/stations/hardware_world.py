@@ -11,12 +11,11 @@
 so `build_loading_station(scenario, hw.diagram, hw.cameras, hw.geometry)` wires Figure 3
 around it unchanged. `camera_spec` picks the cameras:
 
-* ``sim``: hardware in the loop. The simulated world
-(drake_swing.stations.simulated_world.build_world) renders
-  and swings the trolley and its CameraSource delivers the frames; the real robot comes from
-  UrDriver. The simulated robot is commanded to hold its home pose (it does not follow the
-  real one, so the simulated trolley never feels the real tool). Its ground truth is exported
-  as well: trolley_state, X_WB.
+* ``sim``: hardware in the loop. The simulated world's cameras and trolley run in a process
+  of their own (drake_swing.stations.camera_rig.SimulatedCameraRig), on another core, and
+  deliver their frames as live cameras would; the real robot comes from UrDriver. The simulated
+  robot holds its home pose (it does not follow the real one, so the simulated trolley never
+  feels the real tool).
 * ``replay:DIR``: the frames of a FrameRecorder directory at their recorded times.
 * ``opencv:SPEC[,SPEC]``: one OpenCV capture per scenario camera, in order (device index,
   video file or GStreamer pipeline; separate with ';' when a pipeline contains commas).
@@ -32,8 +31,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from drake_swing.hardware.cameras import (
     CameraSpecError,
@@ -46,8 +44,8 @@ from drake_swing.hardware.ur_driver import UrDriver, UrDriverConfig
 from drake_swing.math.pinhole import PinholeCamera
 from drake_swing.math.trolley import TrolleyGeometry, load_geometry
 from drake_swing.scenario import Scenario
+from drake_swing.stations.camera_rig import SimulatedCameraRig
 from drake_swing.stations.cameras import camera_model, estimator_cameras
-from drake_swing.stations.simulated_world import World, build_world
 from drake_swing.stations.ur5 import command_limits
 
 CAMERA_SPEC_FORMS = "sim, replay:DIR or opencv:SPEC[,SPEC]"
@@ -79,26 +77,34 @@ class HardwareWorld:
 
     diagram: Diagram
     driver: UrDriver
-    camera_source: LeafSystem | None  # None for sim: the simulated world's CameraSource
+    camera_source: LeafSystem
     cameras: list[PinholeCamera]
     geometry: TrolleyGeometry
-    sim_world: World | None = None
     recorder: FrameRecorder | None = None
 
-    def set_initial_conditions(self, root_context: Context, scenario: Scenario) -> None:
-        """The simulated trolley's initial state (sim); the robot's comes from the robot."""
-        if self.sim_world is not None:
-            self.sim_world.set_initial_conditions(root_context, scenario)
+    @property
+    def camera_rig(self) -> SimulatedCameraRig | None:
+        """The simulated cameras' process (camera spec ``sim``), else None."""
+        source = self.camera_source
+        return source if isinstance(source, SimulatedCameraRig) else None
+
+    def start_cameras(self) -> None:
+        """Starts the simulated camera rig and waits until it is ready (others start at their
+        first poll)."""
+        if self.camera_rig is not None:
+            self.camera_rig.start()
 
     def close(self) -> None:
-        """Stops the robot link (servoStop, stopScript), the captures and the recorder."""
+        """Stops the robot link (servoStop, stopScript), the cameras and the recorder."""
         try:
             self.driver.close()
         finally:
-            if isinstance(self.camera_source, OpenCvCameraSource):
-                self.camera_source.close()
-            if self.recorder is not None:
-                self.recorder.close()
+            try:
+                if isinstance(self.camera_source, OpenCvCameraSource | SimulatedCameraRig):
+                    self.camera_source.close()
+            finally:
+                if self.recorder is not None:
+                    self.recorder.close()
 
 
 def build_hardware_world(scenario: Scenario, robot_ip: str, camera_spec: str,
@@ -110,28 +116,17 @@ def build_hardware_world(scenario: Scenario, robot_ip: str, camera_spec: str,
     sizes = [(c.width, c.height) for c in scenario.cameras]
     tick = scenario.simulation.time_step_s
     q_home = np.radians(scenario.robot.home_q_deg)
-
     builder = DiagramBuilder()
     config = driver_config or make_driver_config(scenario)
     driver = builder.AddNamedSystem("ur_driver", UrDriver(robot_ip, config, q_home))
-    sim_world = None
-    source: LeafSystem | None = None
     if kind == "sim":
-        sim_world = build_world(scenario)
-        builder.AddNamedSystem("simulated_world", sim_world.diagram)
-        hold = builder.AddNamedSystem("simulated_robot_home", ConstantVectorSource(q_home))
-        builder.Connect(hold.get_output_port(), sim_world.diagram.GetInputPort("q_desired"))
-        frame_port = sim_world.diagram.GetOutputPort("camera_frame")
-        stats_port = sim_world.diagram.GetOutputPort("camera_stats")
-        for name in ("trolley_state", "X_WB"):
-            builder.ExportOutput(sim_world.diagram.GetOutputPort(name), name)
+        source: LeafSystem = SimulatedCameraRig(scenario, tick)
+    elif kind == "replay":
+        source = ReplayCameraSource(Path(argument), names, tick, sizes)
     else:
-        if kind == "replay":
-            source = ReplayCameraSource(Path(argument), names, tick, sizes)
-        else:
-            source = OpenCvCameraSource(split_capture_specs(argument), names, tick, sizes)
-        builder.AddNamedSystem("camera_source", source)
-        frame_port, stats_port = source.GetOutputPort("frame"), source.GetOutputPort("stats")
+        source = OpenCvCameraSource(split_capture_specs(argument), names, tick, sizes)
+    builder.AddNamedSystem("camera_source", source)
+    frame_port, stats_port = source.GetOutputPort("frame"), source.GetOutputPort("stats")
 
     recorder = None
     if record_dir is not None:
@@ -151,4 +146,4 @@ def build_hardware_world(scenario: Scenario, robot_ip: str, camera_spec: str,
     diagram = builder.Build()
     diagram.set_name("hardware_world")
     cameras = estimator_cameras(scenario, {c.name: camera_model(c) for c in scenario.cameras})
-    return HardwareWorld(diagram, driver, source, cameras, load_geometry(), sim_world, recorder)
+    return HardwareWorld(diagram, driver, source, cameras, load_geometry(), recorder)

@@ -99,7 +99,7 @@ class World:
     plant: MultibodyPlant
     robot: ModelInstanceIndex
     trolley: ModelInstanceIndex
-    servo: UrServo
+    servo: UrServo | None  # None when built with hold_home
     camera_source: CameraSource
     cameras: dict[str, PinholeCamera]
     geometry: TrolleyGeometry
@@ -114,8 +114,15 @@ class World:
         q_home = np.radians(scenario.robot.home_q_deg)
         self.plant.SetPositions(plant_context, self.robot, q_home)
         self.plant.SetVelocities(plant_context, self.robot, np.zeros(6))
-        self.servo.set_initial_positions(self.servo.GetMyMutableContextFromRoot(root_context),
-                                         q_home)
+        if self.servo is not None:
+            self.servo.set_initial_positions(
+                self.servo.GetMyMutableContextFromRoot(root_context), q_home)
+            return
+        # hold_home: locked joints leave the plant's solver the trolley's three.
+        for index in self.plant.GetJointIndices(self.robot):
+            joint = self.plant.get_joint(index)
+            if joint.num_velocities() > 0:
+                joint.Lock(plant_context)
 
 
 def add_trolley(plant: MultibodyPlant, parser: Parser, scenario: Scenario
@@ -170,10 +177,14 @@ def _add_robot(plant: MultibodyPlant, parser: Parser, scenario: Scenario) -> Mod
     return robot
 
 
-def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
+def build_world(scenario: Scenario, meshcat: Meshcat | None = None, hold_home: bool = False
+                ) -> World:
     """Builds the simulated world diagram of `scenario` (module docstring).
 
-    With `meshcat`, the scene is also drawn there at 30 Hz (e.g. for a recording).
+    With `meshcat`, the scene is also drawn there at 30 Hz (e.g. for a recording). With
+    `hold_home` the robot has no servo and no q_desired input: it stays at its home pose, its
+    joints locked (set_initial_conditions), for a world that only swings the trolley in front
+    of the cameras (drake_swing.stations.camera_rig).
     """
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
@@ -198,11 +209,18 @@ def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
 
     servo_config = scenario.robot.servo
     q_home = np.radians(scenario.robot.home_q_deg)
-    # The simulated controller checks every command as the live driver does.
-    servo = builder.AddNamedSystem("ur_servo", UrServo(
-        q_home, servo_config.period_s, servo_config.delay_s, servo_config.time_constant_s,
-        command_limits(scenario)))
-    builder.Connect(servo.GetOutputPort("x_reference"), plant.get_desired_state_input_port(robot))
+    if hold_home:
+        servo = None
+        x_home = builder.AddNamedSystem("robot_home", ConstantVectorSource(
+            np.concatenate([q_home, np.zeros(6)])))
+        builder.Connect(x_home.get_output_port(), plant.get_desired_state_input_port(robot))
+    else:
+        # The simulated controller checks every command as the live driver does.
+        servo = builder.AddNamedSystem("ur_servo", UrServo(
+            q_home, servo_config.period_s, servo_config.delay_s, servo_config.time_constant_s,
+            command_limits(scenario)))
+        builder.Connect(servo.GetOutputPort("x_reference"),
+                        plant.get_desired_state_input_port(robot))
 
     source = builder.AddNamedSystem("camera_source", CameraSource(
         [c.name for c in scenario.cameras], scenario.camera_timing,
@@ -216,7 +234,8 @@ def build_world(scenario: Scenario, meshcat: Meshcat | None = None) -> World:
         int(plant.GetBodyByName(TROLLEY_BODY, trolley).index())))
     builder.Connect(plant.get_body_poses_output_port(), pose.get_input_port(0))
 
-    builder.ExportInput(servo.GetInputPort("q_desired"), "q_desired")
+    if servo is not None:
+        builder.ExportInput(servo.GetInputPort("q_desired"), "q_desired")
     demux = builder.AddNamedSystem("robot_state_split", Demultiplexer([6, 6]))
     builder.Connect(plant.get_state_output_port(robot), demux.get_input_port(0))
     builder.ExportOutput(demux.get_output_port(0), "q_measured")
