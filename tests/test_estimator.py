@@ -5,6 +5,9 @@ the estimator as the system under test, on the full 1024 x 768 cameras.
 """
 
 import dataclasses
+import os
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -20,6 +23,7 @@ from drake_swing.systems.estimator import (
     estimator_step,
 )
 from drake_swing.testing.estimator_run import run_estimator
+from drake_swing.testing.support import hard_timeout
 
 pytestmark = pytest.mark.slow  # filters rendered frames
 
@@ -193,3 +197,144 @@ def test_outputs_before_the_first_frame(model):
     np.testing.assert_allclose(theta[:3], setup.theta_initial[:3])
     assert (theta[3] == 1.0) == (model == "point_mass")
     assert setup.theta_initial.size == (3 if model == "point_mass" else 4)
+
+
+# ---------------------------------------------------------------- in the background (live run)
+
+NAMES = ("camera_left", "camera_right")
+
+
+def _frames(scenario, count: int) -> list[CameraFrame]:
+    rng = np.random.default_rng(11)
+    cam = scenario.cameras[0]
+    return [CameraFrame(k, k / 35.0, k / 35.0 + 0.025, NAMES, (rng.integers(
+        0, 255, (cam.height, cam.width), dtype=np.uint8), None)) for k in range(count)]
+
+
+def _poll(dut, context, frame) -> None:
+    dut.get_input_port(0).FixValue(context, frame)
+    dut._poll(context, context.get_mutable_state())  # noqa: SLF001  (one poll, no Simulator)
+
+
+def _poll_until(dut, context, frame, seq: int) -> None:
+    """Polls with `frame` until the step of frame `seq` is in the Context."""
+    with hard_timeout(60.0):
+        while dut.estimator_state(context).last_seq != seq:
+            _poll(dut, context, frame)
+            time.sleep(0.001)
+
+
+@pytest.fixture()
+def held(monkeypatch):
+    """Background steps wait for `release` before they run."""
+    import drake_swing.systems.estimator as module
+
+    release = threading.Event()
+    step = module.estimator_step
+
+    def held_step(*args):
+        assert release.wait(30.0)
+        return step(*args)
+
+    monkeypatch.setattr(module, "estimator_step", held_step)
+    return release
+
+
+def test_the_background_step_gives_the_polled_estimates():
+    scenario, setup = _synthetic()
+    frames = _frames(scenario, 4)
+    polled, dut = ParticleFilterEstimator(setup, 0.001), ParticleFilterEstimator(
+        setup, 0.001, background=True)
+    pc, bc = polled.CreateDefaultContext(), dut.CreateDefaultContext()
+    try:
+        for frame in frames:
+            _poll(polled, pc, frame)
+            _poll_until(dut, bc, frame, frame.seq)
+            got, want = dut.estimator_state(bc), polled.estimator_state(pc)
+            for field in ("particles", "log_weights", "theta", "alpha"):
+                np.testing.assert_array_equal(getattr(got.filter, field),
+                                              getattr(want.filter, field))
+            np.testing.assert_array_equal(dut.GetOutputPort("x_hat").Eval(bc),
+                                          polled.GetOutputPort("x_hat").Eval(pc))
+    finally:
+        dut.close()
+
+
+def test_a_frame_that_comes_while_a_step_runs_waits_and_only_the_newest_is_taken(held):
+    scenario, setup = _synthetic()
+    f0, f1, f2 = _frames(scenario, 3)
+    dut = ParticleFilterEstimator(setup, 0.001, background=True)
+    context = dut.CreateDefaultContext()
+    try:
+        _poll(dut, context, f0)  # starts frame 0's step
+        _poll(dut, context, f1)  # busy: frame 1 waits
+        assert dut.estimator_state(context).last_seq == -1  # nothing published yet
+        held.set()
+        _poll_until(dut, context, f2, 0)  # frame 0's result; frame 2 is the newest now
+        _poll_until(dut, context, f2, 2)
+        state = dut.estimator_state(context)
+        assert state.processed == 2 and state.skipped == 1
+    finally:
+        held.set()
+        dut.close()
+
+
+def test_a_step_started_from_another_contexts_state_is_dropped(held):
+    scenario, setup = _synthetic()
+    (f0,) = _frames(scenario, 1)
+    dut = ParticleFilterEstimator(setup, 0.001, background=True)
+    a, b = dut.CreateDefaultContext(), dut.CreateDefaultContext()
+    b_state = dut.estimator_state(b)
+    try:
+        _poll(dut, a, f0)  # a step from a's state
+        held.set()
+        with hard_timeout(60.0):
+            while not dut._background._job[2].done():  # noqa: SLF001
+                time.sleep(0.001)
+        _poll(dut, b, None)  # b (no new frame) must not take a's result
+        assert dut.estimator_state(b) is b_state
+        _poll_until(dut, a, f0, 0)  # a starts again and gets its own
+    finally:
+        dut.close()
+
+
+def test_a_background_steps_error_is_raised_in_a_poll():
+    scenario, setup = _synthetic()
+    f0, f1 = _frames(scenario, 2)
+    dut = ParticleFilterEstimator(setup, 0.001, background=True)
+    context = dut.CreateDefaultContext()
+    try:
+        _poll_until(dut, context, f0, 0)
+        late = dataclasses.replace(f1, t_acquired=f0.t_acquired)  # not after frame 0
+        with hard_timeout(60.0), pytest.raises(ValueError, match="not after the previous one"):
+            while True:
+                _poll(dut, context, late)
+                time.sleep(0.001)
+    finally:
+        dut.close()
+
+
+def test_the_background_worker_runs_just_below_its_real_time_poll_thread():
+    scenario, setup = _synthetic()
+    (f0,) = _frames(scenario, 1)
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except PermissionError:
+        pytest.skip("real-time scheduling not permitted here")
+    dut = ParticleFilterEstimator(setup, 0.001, background=True)
+    context = dut.CreateDefaultContext()
+    try:
+        _poll(dut, context, f0)  # the worker starts from this (real-time) thread
+    finally:
+        os.sched_setscheduler(0, *before)
+    try:
+        _poll_until(dut, context, f0, 0)
+        worker = dut._background._executor  # noqa: SLF001
+
+        def scheduling():
+            return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+
+        assert worker.submit(scheduling).result() == (os.SCHED_FIFO, 10 - 5)
+    finally:
+        dut.close()

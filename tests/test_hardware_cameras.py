@@ -319,8 +319,17 @@ def test_not_a_video_and_wrong_count_and_wrong_size(tmp_path) -> None:
 @pytest.mark.parametrize("spec", ["bogus", "replay:", "opencv:", "usb:0"])
 def test_bad_camera_spec_names_it(spec) -> None:
     with pytest.raises(CameraSpecError, match=f"camera spec '{spec}': expected sim, "
-                                              r"replay:DIR or opencv:SPEC\[,SPEC\]"):
+                                              r"sim:PRIORITY, replay:DIR or opencv:SPEC\[,SPEC\]"):
         parse_camera_spec(spec)
+
+
+def test_the_camera_rigs_priority_stays_below_the_control_loops() -> None:
+    assert parse_camera_spec("sim") == ("sim", "")
+    assert parse_camera_spec("sim:60") == ("sim", "60")
+    for spec in ("sim:70", "sim:0", "sim:high", "sim:"):
+        with pytest.raises(CameraSpecError, match=f"camera spec '{spec}': the camera rig's "
+                                                  "SCHED_FIFO priority must be an integer 1-69"):
+            parse_camera_spec(spec)
 
 
 def test_hardware_world_rejects_a_bad_spec_before_connecting() -> None:

@@ -27,7 +27,9 @@ from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
 
 pytestmark = pytest.mark.slow  # drives the emulator in real time
 
-SMALL = small_cameras(128, 96) + "estimator: {num_particles: 200}\n"
+# The raster renders the simulated cameras, as a dry run at the paper's resolution should.
+SMALL = small_cameras(128, 96) + ("estimator: {num_particles: 200}\n"
+                                  "simulation: {renderer: raster}\n")
 
 
 def cli(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
@@ -71,6 +73,9 @@ def test_cli_run_with_simulated_cameras_drives_the_emulator(sim_run) -> None:
     assert summary["commands_sent"] == 250  # every 8 ms of simulated time
     assert summary["frames_delivered"] >= 60  # 35 Hz
     assert summary["estimates"] >= 0.9 * summary["frames_delivered"]
+    # The cameras came from the rig's own process, which said what it sent when it stopped.
+    assert "camera rig" in summary["scheduling"]
+    assert summary["camera_rig"]["frames_sent"] >= summary["frames_delivered"]
     # What reached the controller: one control script, servoing, then a clean stop.
     before, after = sim_run["before"], sim_run["after"]
     assert sim_run["programs"] == ["rtde_control"]
@@ -133,7 +138,8 @@ def test_cli_run_against_no_robot_fails_quickly_naming_it(emu) -> None:
 
 def test_cli_run_rejects_a_bad_camera_spec(capsys) -> None:
     assert main(["run", "--robot-ip", HOST, "--camera", "usb:0", "--duration", "1"]) == 1
-    assert "camera spec 'usb:0': expected sim, replay:DIR or opencv:SPEC" in capsys.readouterr().err
+    assert ("camera spec 'usb:0': expected sim, sim:PRIORITY, replay:DIR or opencv:SPEC"
+            in capsys.readouterr().err)
 
 
 def test_cli_run_rejects_a_bad_duration(capsys) -> None:

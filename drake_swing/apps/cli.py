@@ -78,8 +78,10 @@ def make_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--robot-ip", required=True, help="the UR controller's address")
     p.add_argument("--camera", required=True, metavar="SPEC",
-                   help="sim | replay:DIR | opencv:SPEC[,SPEC] (device index, video file or "
-                        "GStreamer pipeline per scenario camera)")
+                   help="sim[:PRIORITY] (the simulated cameras, their process at normal "
+                        "scheduling or SCHED_FIFO PRIORITY 1-69) | replay:DIR | "
+                        "opencv:SPEC[,SPEC] (device index, video file or GStreamer pipeline "
+                        "per scenario camera)")
     p.add_argument("--duration", type=float, required=True,
                    help="simulated seconds (wall-clock seconds at realtime rate 1)")
     p.add_argument("--output", type=Path, default=None,

@@ -43,7 +43,6 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, EventStatus
 
@@ -134,16 +133,15 @@ def warm_up(station: LoadingStation, scenario: Scenario) -> None:
     names = tuple(c.name for c in scenario.cameras)
     images = [np.full((c.height, c.width), 128, np.uint8) for c in scenario.cameras]
     estimator = station.estimator
-    context = estimator.CreateDefaultContext()
     frame = CameraFrame(0, 0.0, 0.0, names, tuple(images))
-    estimator.get_input_port(0).FixValue(context, AbstractValue.Make(frame))
-    estimator._poll(context, context.get_mutable_state())  # noqa: SLF001  (a scratch step)
+    estimator.step(estimator.estimator_state(estimator.CreateDefaultContext()), frame)
 
 
 def _estimator_threads(hw: HardwareWorld) -> int:
     """numba threads for the filter step: one fewer with the simulated camera rig, which needs
-    a core of its own (at the run's real-time priority the workers would take it from it: the
-    rig fell to 0.93 of real time and the estimate went stale, README "Live run")."""
+    a core of its own (with two threads, the step then in the control thread at its real-time
+    priority, the rig fell to 0.93 of real time and the estimate went stale, README "Live
+    run")."""
     if hw.camera_rig is not None:
         numba.set_num_threads(max(1, numba.get_num_threads() - 1))
     return numba.get_num_threads()
@@ -257,7 +255,8 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
                                   record_dir=record_dir)
         if output is not None:
             hw.driver.client_log = Path(output) / "ur_rtde.log"
-        station = build_loading_station(scenario, hw.diagram, hw.cameras, hw.geometry)
+        station = build_loading_station(scenario, hw.diagram, hw.cameras, hw.geometry,
+                                        background_estimator=hw.camera_rig is None)
         simulator = Simulator(station.diagram)
         context = simulator.get_mutable_context()
         station.set_initial_conditions(context, scenario)
@@ -368,6 +367,8 @@ def _stop_and_close(hw: HardwareWorld | None, station: LoadingStation | None,
         hw.close()  # the driver again (no-op), the captures, the recording's final manifest
     except Exception as e:  # noqa: BLE001
         problems.append(str(e))
+    if station is not None:
+        station.estimator.close()  # its worker thread, after a step under way
     if hw.camera_rig is not None:
         summary.camera_rig = hw.camera_rig.report
     if hw.recorder is not None:

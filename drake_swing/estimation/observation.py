@@ -264,7 +264,7 @@ def _load(image, k, W):
             | (np.uint32(image[j + uint64(W + 1)]) << np.uint32(24)))
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, nogil=True)
 def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, score, visible):
     """Scores particles i0 .. i0 + _BLOCK - 1 (fewer at the end) into score and visible."""
     n = min(_BLOCK, phi.shape[0] - i0)
@@ -354,7 +354,7 @@ def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, 
         visible[i0 + i] = count[i]
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False, parallel=True, nogil=True)
 def _contrast_parallel(phi, points_B, segments_B, M, b, images, sizes, lam, sides, cap, score,
                        visible):
     for blk in prange((phi.shape[0] + _BLOCK - 1) // _BLOCK):
@@ -362,7 +362,7 @@ def _contrast_parallel(phi, points_B, segments_B, M, b, images, sizes, lam, side
                score, visible)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, nogil=True)
 def _contrast_serial(phi, points_B, segments_B, M, b, images, sizes, lam, sides, cap, score,
                      visible):
     for blk in range((phi.shape[0] + _BLOCK - 1) // _BLOCK):

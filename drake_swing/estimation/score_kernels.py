@@ -116,7 +116,7 @@ def _window_max(buf: np.ndarray, length: int, start: float) -> float:
     return top
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _sorted_inputs(order: np.ndarray, w: np.ndarray, dmean: np.ndarray, L_inv: np.ndarray,
                    alpha: np.ndarray, log_w: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -143,7 +143,7 @@ def _sorted_inputs(order: np.ndarray, w: np.ndarray, dmean: np.ndarray, L_inv: n
     return wS, lwS, GB
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(parallel=True, cache=True, fastmath=False, nogil=True)
 def _windowed_alpha(u: np.ndarray, t: np.ndarray, row_order: np.ndarray, hint: np.ndarray,
                     wS: np.ndarray, lwS: np.ndarray, s: np.ndarray, GB: np.ndarray,
                     lw_max: float, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
@@ -215,7 +215,7 @@ def _windowed_alpha(u: np.ndarray, t: np.ndarray, row_order: np.ndarray, hint: n
     return out, window
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _scatter(w: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Scatter matrix (n + 1, n + 1) of the points (w_j, z_j) about their mean."""
     m, n = w.shape

@@ -6,7 +6,7 @@ the camera source) took the loop's core from it: at 1024 x 768 the dry run kept 
 time on an idle machine (README "Live run"). So the world runs in a child process, on the other
 core, and the loop receives its frames as it would a live camera's.
 
-The child (``python -m drake_swing.stations.camera_rig FD RING_FD``, started by
+The child (``python -m drake_swing.stations.camera_rig FD RING_FD PRIORITY``, started by
 `SimulatedCameraRig.start`) builds drake_swing.stations.simulated_world.build_world(scenario,
 hold_home=True): the trolley swinging from the scenario's initial state, the simulated robot at
 home with its joints locked (it never follows the real one, so the simulated trolley never
@@ -18,7 +18,10 @@ frame its CameraSource delivers, waits for the wall clock to reach that frame's 
 acquisition (t = 0 plus its t_acquired). Pacing at each frame, not at each plant step as
 Drake's realtime rate does, saves the rig a tenth of a core. The camera timing, drops, noise and
 `camera_faults` are the CameraSource's, seeded by the scenario's random_seed as in `simulate`.
-OpenCV runs on one thread there: its pool cost a sixth more CPU for the same images.
+OpenCV runs on one thread there: its pool cost a sixth more CPU for the same images. The
+child runs at normal scheduling, below the run's real-time threads, or at SCHED_FIFO
+`rt_priority` when given (``--camera sim:PRIORITY``; `_scheduling` says why it is not the
+default).
 
 The parent maps the stamps to its simulated time as OpenCvCameraSource does (the offset
 t_sim - t_monotonic taken at the first poll): a frame is delivered at the first poll after it
@@ -67,9 +70,7 @@ from drake_swing.systems.context_value import ContextValue
 
 READY_TIMEOUT_S = 120.0  # building the world and its first render (VTK: a few seconds)
 STOP_TIMEOUT_S = 2.0
-# Below the control loop's 70 (apps.run.CONTROL_RT_PRIORITY) and the ur_rtde client's 80: the
-# rig stands for cameras, hardware of their own, so normal processes must not starve it.
-RT_PRIORITY = 60
+RIG_MAX_PRIORITY = 69  # below the control loop's SCHED_FIFO 70 (apps.run.CONTROL_RT_PRIORITY)
 RING_SLOTS = 16
 STOP_POLL_STEPS = 10  # the child looks for the parent's stop every 10 plant steps (its poll
 # costs as much as a step)  # frames in shared memory: 0.45 s at 35 Hz
@@ -145,7 +146,7 @@ def _shapes(scenario: Scenario) -> list[tuple[int, int]]:
 # ---------------------------------------------------------------------------- the child
 
 
-def _child_main(fd: int, ring_fd: int) -> None:
+def _child_main(fd: int, ring_fd: int, rt_priority: int) -> None:
     os.dup2(2, 1)
     for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(s, signal.SIG_IGN)  # the parent decides (module docstring)
@@ -154,7 +155,7 @@ def _child_main(fd: int, ring_fd: int) -> None:
         scenario = conn.recv()
         ring = _Ring(ring_fd, _shapes(scenario))
         world = _ChildWorld(scenario)
-        conn.send(("ready", set_realtime_priority(RT_PRIORITY, all_threads=True)))
+        conn.send(("ready", _scheduling(rt_priority)))
         if conn.recv()[0] != "go":
             os._exit(0)
         conn.send(("bye", world.run(conn, ring)))
@@ -166,6 +167,20 @@ def _child_main(fd: int, ring_fd: int) -> None:
         except OSError:
             pass
     os._exit(0)  # no Drake or VTK destructors: nothing of this process needs them
+
+
+def _scheduling(rt_priority: int) -> str:
+    """Normal scheduling unless `rt_priority` (module docstring), below every real-time
+    thread of the run: at SCHED_FIFO 60 the rig takes a core from the driver's path, and the
+    fault matrix, with one core kept busy, saw one servoJ more after a fault than its bounds
+    allow (README "Live run"); without it a paper-resolution rig starves on two cores."""
+    if rt_priority > 0:
+        return set_realtime_priority(rt_priority, all_threads=True)
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    return "normal scheduling"
 
 
 class _ChildWorld:
@@ -246,15 +261,16 @@ class SimulatedCameraRig(LeafSystem):
     `close()`, whose statistics are `report`.
     """
 
-    def __init__(self, scenario: Scenario, tick_s: float) -> None:
+    def __init__(self, scenario: Scenario, tick_s: float, rt_priority: int = 0) -> None:
         super().__init__()
         self._scenario = scenario
+        self._rt_priority = rt_priority
         self._names = tuple(c.name for c in scenario.cameras)
         self._process: subprocess.Popen | None = None
         self._conn: Connection | None = None
         self._ring: _Ring | None = None
         self._failure: str | None = None
-        self.scheduling = ""  # what the child got (set_realtime_priority), once started
+        self.scheduling = ""  # how the child runs, once started
         self.report: dict | None = None
         self._state = self.DeclareAbstractState(AbstractValue.Make(_RigState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(tick_s, 0.0, self._poll)
@@ -275,7 +291,7 @@ class SimulatedCameraRig(LeafSystem):
         parent_sock, child_sock = socket.socketpair()
         try:
             self._ring = _Ring(ring_fd, _shapes(self._scenario), create=True)
-            self._process = self._spawn(child_sock.fileno(), ring_fd)
+            self._process = self._spawn(child_sock.fileno(), ring_fd, self._rt_priority)
         finally:
             child_sock.close()
             os.close(ring_fd)  # each process keeps its mapping
@@ -299,13 +315,14 @@ class SimulatedCameraRig(LeafSystem):
         self.scheduling = value
 
     @staticmethod
-    def _spawn(fd: int, ring_fd: int) -> subprocess.Popen:
+    def _spawn(fd: int, ring_fd: int, rt_priority: int) -> subprocess.Popen:
         package_root = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
             [package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         return subprocess.Popen(
-            [sys.executable, "-m", "drake_swing.stations.camera_rig", str(fd), str(ring_fd)],
+            [sys.executable, "-m", "drake_swing.stations.camera_rig", str(fd), str(ring_fd),
+             str(rt_priority)],
             pass_fds=(fd, ring_fd), stdin=subprocess.DEVNULL, env=env,
             start_new_session=True)  # no terminal signal reaches it
 
@@ -415,4 +432,4 @@ if __name__ == "__main__":
     # Through the package, so that pickled RigFrame names its module, not __main__.
     from drake_swing.stations.camera_rig import _child_main as child_main
 
-    child_main(int(sys.argv[1]), int(sys.argv[2]))
+    child_main(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]))

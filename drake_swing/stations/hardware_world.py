@@ -15,7 +15,9 @@ around it unchanged. `camera_spec` picks the cameras:
   of their own (drake_swing.stations.camera_rig.SimulatedCameraRig), on another core, and
   deliver their frames as live cameras would; the real robot comes from UrDriver. The simulated
   robot holds its home pose (it does not follow the real one, so the simulated trolley never
-  feels the real tool).
+  feels the real tool). The rig runs at normal scheduling, below the run's real-time threads;
+  ``sim:PRIORITY`` gives it SCHED_FIFO PRIORITY (1-69, below the control loop's 70) for a
+  dry run at the paper's resolution on a machine with no core to spare (README "Live run").
 * ``replay:DIR``: the frames of a FrameRecorder directory at their recorded times.
 * ``opencv:SPEC[,SPEC]``: one OpenCV capture per scenario camera, in order (device index,
   video file or GStreamer pipeline; separate with ';' when a pipeline contains commas).
@@ -44,18 +46,26 @@ from drake_swing.hardware.ur_driver import UrDriver, UrDriverConfig
 from drake_swing.math.pinhole import PinholeCamera
 from drake_swing.math.trolley import TrolleyGeometry, load_geometry
 from drake_swing.scenario import Scenario
-from drake_swing.stations.camera_rig import SimulatedCameraRig
+from drake_swing.stations.camera_rig import RIG_MAX_PRIORITY, SimulatedCameraRig
 from drake_swing.stations.cameras import camera_model, estimator_cameras
 from drake_swing.stations.ur5 import command_limits
 
-CAMERA_SPEC_FORMS = "sim, replay:DIR or opencv:SPEC[,SPEC]"
+CAMERA_SPEC_FORMS = "sim, sim:PRIORITY, replay:DIR or opencv:SPEC[,SPEC]"
 
 
 def parse_camera_spec(text: str) -> tuple[str, str]:
-    """("sim", ""), ("replay", DIR) or ("opencv", SPECS); CameraSpecError otherwise."""
+    """("sim", "" or PRIORITY), ("replay", DIR) or ("opencv", SPECS); CameraSpecError
+    otherwise (a sim PRIORITY must be 1 .. RIG_MAX_PRIORITY)."""
     kind, _, argument = text.partition(":")
     if text == "sim":
         return "sim", ""
+    if kind == "sim":
+        if not (argument.isdigit() and 1 <= int(argument) <= RIG_MAX_PRIORITY):
+            raise CameraSpecError(
+                f"camera spec {text!r}: the camera rig's SCHED_FIFO priority must be an integer "
+                f"1-{RIG_MAX_PRIORITY}, below the control loop's "
+                f"{RIG_MAX_PRIORITY + 1}; or give sim for normal scheduling")
+        return kind, argument
     if kind in ("replay", "opencv") and argument.strip():
         return kind, argument
     raise CameraSpecError(f"camera spec {text!r}: expected {CAMERA_SPEC_FORMS}")
@@ -120,7 +130,7 @@ def build_hardware_world(scenario: Scenario, robot_ip: str, camera_spec: str,
     config = driver_config or make_driver_config(scenario)
     driver = builder.AddNamedSystem("ur_driver", UrDriver(robot_ip, config, q_home))
     if kind == "sim":
-        source: LeafSystem = SimulatedCameraRig(scenario, tick)
+        source: LeafSystem = SimulatedCameraRig(scenario, tick, int(argument or 0))
     elif kind == "replay":
         source = ReplayCameraSource(Path(argument), names, tick, sizes)
     else:

@@ -77,8 +77,13 @@ class LoadingStation:
 
 
 def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[PinholeCamera],
-                          geometry: TrolleyGeometry) -> LoadingStation:
-    """Wires Figure 3 around `world` (module docstring). `cameras` is the calibration."""
+                          geometry: TrolleyGeometry, background_estimator: bool = False
+                          ) -> LoadingStation:
+    """Wires Figure 3 around `world` (module docstring). `cameras` is the calibration.
+
+    `background_estimator` runs each filter step in a worker thread, for a live run's control
+    cycle (drake_swing.systems.estimator, "In the background"); a simulation keeps it off, so
+    that its estimates take no simulated time and the run is reproducible."""
     builder = DiagramBuilder()
     builder.AddNamedSystem("world", world)
     period = scenario.robot.servo.period_s
@@ -89,7 +94,7 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     setup = EstimatorSetup.create(scenario.estimator, geometry.segments_B, scenario.trolley.p_WP,
                                   cameras, scenario.random_seed, trolley)
     estimator = builder.AddNamedSystem("estimator", ParticleFilterEstimator(
-        setup, scenario.simulation.time_step_s))
+        setup, scenario.simulation.time_step_s, background=background_estimator))
     builder.Connect(world.GetOutputPort("camera_frame"), estimator.get_input_port(0))
 
     predictor = builder.AddNamedSystem("predictor", Predictor(

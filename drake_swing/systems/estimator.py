@@ -33,12 +33,27 @@ the ascent of eq. 7 refines theta until `cutoff_s`. `acquisition_s: 0` is the pa
 
 Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
 holds no random-number state and a run is reproducible.
+
+In the background (`background=True`, the live run: drake_swing.apps.run). A filter step takes
+6-15 ms at 1024 x 768; in the poll it delays the 125 Hz control cycle that takes the frame (one
+late cycle per frame in the live dry run, README "Live run"). In the background the poll hands
+the step to a worker thread and goes on; a later poll puts its result into the Context. The
+step is the same pure function of the Context's state and the frame (`estimator_step`), so the
+estimates are those of the polled filter, each published later by its compute time, as a real
+estimator's are (t_hat still says which frame it is). At most one step runs: a frame that
+arrives meanwhile waits, and only the newest waiting frame is taken (the others count as
+skipped, as for a slow poll). A result is used only by the Context whose state it started
+from. The numba kernels release the GIL, so the control thread runs while one works; the worker
+runs just below the control thread's real-time priority (`_below`).
 """
 
 import functools
+import os
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
+import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
@@ -420,9 +435,11 @@ class ParticleFilterEstimator(LeafSystem):
     each camera's repeated images, each camera's disagreement with x_hat in e-folds].
     """
 
-    def __init__(self, setup: EstimatorSetup, poll_period_s: float) -> None:
+    def __init__(self, setup: EstimatorSetup, poll_period_s: float, background: bool = False
+                 ) -> None:
         super().__init__()
         self._setup = setup
+        self._background = _BackgroundStep() if background else None
         self._cameras = len(setup.observation.cameras)
         # Compile (or load from numba's cache) every kernel now, not on the first live frame.
         setup.observation.warm_up()
@@ -460,10 +477,90 @@ class ParticleFilterEstimator(LeafSystem):
     def estimator_state(self, context: Context) -> EstimatorState:
         return context.get_abstract_state(self._state).get_value()
 
+    def step(self, state: EstimatorState, frame: CameraFrame) -> EstimatorState:
+        """One filter step from `state` on `frame`, in the calling thread (what a poll does)."""
+        return estimator_step(self._setup, state, frame)
+
+    def close(self) -> None:
+        """Ends the background step's worker thread (waits for a step under way)."""
+        if self._background is not None:
+            self._background.close()
+
     def _poll(self, context: Context, state: State) -> None:
         frame = self.get_input_port(0).Eval(context)
         current = self.estimator_state(context)
+        if self._background is not None:
+            finished = self._background.result(context, current)
+            if finished is not None:
+                current = finished
+                state.get_mutable_abstract_state(self._state).set_value(finished)
         if frame is None or frame.seq == current.last_seq:
             return
-        state.get_mutable_abstract_state(self._state).set_value(
-            estimator_step(self._setup, current, frame))
+        if self._background is None:
+            state.get_mutable_abstract_state(self._state).set_value(
+                estimator_step(self._setup, current, frame))
+        else:
+            self._background.start(context, self._setup, current, frame)
+
+
+BACKGROUND_PRIORITY_BELOW = 5  # the worker's real-time priority under its poll thread's
+
+
+def _below(policy: int, priority: int) -> None:
+    """The worker thread runs just below the control thread that polls it (module docstring):
+    SCHED_FIFO `BACKGROUND_PRIORITY_BELOW` under it when that is real-time, so the 125 Hz cycle
+    and the driver come first and nothing at normal priority (the dry run's camera rig) delays
+    a filter step; normal scheduling otherwise."""
+    try:
+        if policy in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(
+                max(priority - BACKGROUND_PRIORITY_BELOW, 1)))
+        else:
+            os.sched_setscheduler(0, policy, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass  # not Linux, or not permitted: the worker keeps what it inherited
+
+
+class _BackgroundStep:
+    """At most one `estimator_step` in a worker thread (module docstring): a resource held on
+    the system, like a camera's grab thread; what it computes enters the Context at a poll."""
+
+    def __init__(self) -> None:
+        self._executor: ThreadPoolExecutor | None = None
+        # (the Context and its state the step started from, the step): a result is only that
+        # Context's (the states of fresh Contexts are one shared value, so not the state alone)
+        self._job: tuple[Context, EstimatorState, Future] | None = None
+
+    def start(self, context: Context, setup: EstimatorSetup, current: EstimatorState,
+              frame: CameraFrame) -> None:
+        if self._job is not None:
+            return  # busy: the newest frame is taken when this step is done
+        if self._executor is None:
+            policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else 0
+            priority = os.sched_getparam(0).sched_priority if policy else 0
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="estimator",
+                                                initializer=_below,
+                                                initargs=(policy, priority))
+        threads = numba.get_num_threads()  # per thread in numba: the poll's, for the worker
+
+        def step() -> EstimatorState:
+            numba.set_num_threads(threads)
+            return estimator_step(setup, current, frame)
+
+        self._job = (context, current, self._executor.submit(step))
+
+    def result(self, context: Context, current: EstimatorState) -> EstimatorState | None:
+        """The finished step started from `context` at `current`, else None (not done, none,
+        or another Context's, which is dropped); a step's exception is raised here."""
+        if self._job is None or not self._job[2].done():
+            return None
+        started_in, start, future = self._job
+        self._job = None
+        finished = future.result()
+        return finished if started_in is context and start is current else None
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+        self._job = None
