@@ -101,6 +101,9 @@ def test_frames_come_in_order_stamped_no_later_than_delivered(rig_run) -> None:
         assert after.t_acquired > before.t_acquired
         assert after.t_delivered > before.t_delivered
     assert all(0.0 <= f.t_acquired <= f.t_delivered for f in frames)
+    # The latency (25 +- 4 ms) survives the clock mapping; a lag only adds to it.
+    delays = [f.t_delivered - f.t_acquired for f in frames]
+    assert np.median(delays) >= 0.015
     captured, delivered, _ = rig_run["stats"]
     assert delivered == len(frames)
     assert captured >= frames[-1].seq + 1
@@ -108,6 +111,7 @@ def test_frames_come_in_order_stamped_no_later_than_delivered(rig_run) -> None:
 
 def test_close_reports_the_childs_statistics_and_leaves_no_process(rig_run) -> None:
     report = rig_run["report"]
+    assert report is not None, "the rig did not answer stop within STOP_TIMEOUT_S"
     assert report["frames_sent"] >= len(rig_run["frames"])
     assert report["sim_time_s"] > 0.0 and report["cpu_s"] > 0.0
     assert report["send_lag_max_ms"] >= report["send_lag_mean_ms"]

@@ -37,8 +37,8 @@ RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included
 # servoJ that may reach the controller after a fault (README "Failing safe"): the cycle
 # under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms).
 # For a signal the count starts at the test's mark, which precedes the signal's arrival by up
-# to a cycle on a loaded machine: one more.
-SERVOJ_BOUND = {"frozen_clock": 14, "SIGINT": 2, "SIGTERM": 2}
+# to a cycle on a loaded machine: one more (SIGKILL too: 2 under `make test` in session 10).
+SERVOJ_BOUND = {"frozen_clock": 14, "SIGINT": 2, "SIGTERM": 2, "SIGKILL": 2}
 SERVOJ_BOUND_DEFAULT = 1
 
 

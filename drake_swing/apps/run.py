@@ -255,8 +255,9 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
                                   record_dir=record_dir)
         if output is not None:
             hw.driver.client_log = Path(output) / "ur_rtde.log"
+        # Live cameras only: a replay stays deterministic, a dry run's rig needs the core.
         station = build_loading_station(scenario, hw.diagram, hw.cameras, hw.geometry,
-                                        background_estimator=hw.camera_rig is None)
+                                        background_estimator=hw.live_cameras)
         simulator = Simulator(station.diagram)
         context = simulator.get_mutable_context()
         station.set_initial_conditions(context, scenario)

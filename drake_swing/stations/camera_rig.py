@@ -71,9 +71,9 @@ from drake_swing.systems.context_value import ContextValue
 READY_TIMEOUT_S = 120.0  # building the world and its first render (VTK: a few seconds)
 STOP_TIMEOUT_S = 2.0
 RIG_MAX_PRIORITY = 69  # below the control loop's SCHED_FIFO 70 (apps.run.CONTROL_RT_PRIORITY)
-RING_SLOTS = 16
-STOP_POLL_STEPS = 10  # the child looks for the parent's stop every 10 plant steps (its poll
-# costs as much as a step)  # frames in shared memory: 0.45 s at 35 Hz
+RING_SLOTS = 16  # frames in shared memory: 0.45 s at 35 Hz
+# The child looks for the parent's stop every 10 plant steps (its poll costs as much as a step).
+STOP_POLL_STEPS = 10
 _SEQ = struct.Struct("<q")  # a slot's header: the seq of the frame in it, -1 while written
 
 
@@ -159,9 +159,9 @@ def _child_main(fd: int, ring_fd: int, rt_priority: int) -> None:
         if conn.recv()[0] != "go":
             os._exit(0)
         conn.send(("bye", world.run(conn, ring)))
-    except (EOFError, OSError):
+    except (EOFError, BrokenPipeError, ConnectionError):
         pass  # the parent is gone: nothing to tell
-    except Exception as e:  # reported to the parent, which stops the robot
+    except Exception as e:  # reported to the parent, which stops the robot (an OSError too)
         try:
             conn.send(("error", f"{type(e).__name__}: {e}"))
         except OSError:
@@ -270,6 +270,7 @@ class SimulatedCameraRig(LeafSystem):
         self._conn: Connection | None = None
         self._ring: _Ring | None = None
         self._failure: str | None = None
+        self._went: float | None = None  # CLOCK_MONOTONIC when the child was told to go
         self.scheduling = ""  # how the child runs, once started
         self.report: dict | None = None
         self._state = self.DeclareAbstractState(AbstractValue.Make(_RigState()))
@@ -381,12 +382,18 @@ class SimulatedCameraRig(LeafSystem):
         return self.report
 
     def _go(self) -> float:
-        """Starts the child's clock; returns a CLOCK_MONOTONIC instant no later than its t = 0."""
+        """Starts the child's clock (once: a second Context's first poll shares it); returns
+        a CLOCK_MONOTONIC instant no later than its t = 0."""
         self.start()
         assert self._conn is not None
-        now = time.monotonic()
-        self._conn.send(("go", None))
-        return now
+        if self._went is None:
+            self._went = time.monotonic()
+            try:
+                self._conn.send(("go", None))
+            except OSError as e:
+                raise CameraRigError(f"the simulated camera rig stopped before it started "
+                                     f"({type(e).__name__}, {self._exit()})") from e
+        return self._went
 
     def _poll(self, context: Context, state: State) -> None:
         s: _RigState = context.get_abstract_state(self._state).get_value()

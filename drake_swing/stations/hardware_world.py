@@ -98,6 +98,11 @@ class HardwareWorld:
         source = self.camera_source
         return source if isinstance(source, SimulatedCameraRig) else None
 
+    @property
+    def live_cameras(self) -> bool:
+        """Real cameras (camera spec ``opencv:``), neither simulated nor replayed."""
+        return isinstance(self.camera_source, OpenCvCameraSource)
+
     def start_cameras(self) -> None:
         """Starts the simulated camera rig and waits until it is ready (others start at their
         first poll)."""

@@ -34,8 +34,9 @@ the ascent of eq. 7 refines theta until `cutoff_s`. `acquisition_s: 0` is the pa
 Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
 holds no random-number state and a run is reproducible.
 
-In the background (`background=True`, the live run: drake_swing.apps.run). A filter step takes
-6-15 ms at 1024 x 768; in the poll it delays the 125 Hz control cycle that takes the frame (one
+In the background (`background=True`, a live run with real cameras: drake_swing.apps.run). A
+filter step takes 6-20 ms at 1024 x 768; in the poll it delays the 125 Hz control cycle that
+takes the frame (one
 late cycle per frame in the live dry run, README "Live run"). In the background the poll hands
 the step to a worker thread and goes on; a later poll puts its result into the Context. The
 step is the same pure function of the Context's state and the frame (`estimator_step`), so the
