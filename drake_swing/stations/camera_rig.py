@@ -293,6 +293,12 @@ class SimulatedCameraRig(LeafSystem):
         try:
             self._ring = _Ring(ring_fd, _shapes(self._scenario), create=True)
             self._process = self._spawn(child_sock.fileno(), ring_fd, self._rt_priority)
+        except BaseException:
+            parent_sock.close()
+            if self._ring is not None:
+                self._ring.close()
+                self._ring = None
+            raise
         finally:
             child_sock.close()
             os.close(ring_fd)  # each process keeps its mapping
