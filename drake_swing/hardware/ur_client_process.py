@@ -17,7 +17,8 @@ ends the child. It asks for SCHED_FIFO at `rt_priority` for itself and ur_rtde's
 the OS permits (`set_realtime_priority`, logged fallback). Its stderr (ur_rtde's diagnostics)
 goes to `UrClient.log_path` when given.
 
-The child is ``python -m drake_swing.hardware.ur_client_process FD`` started with subprocess.
+The child is ``python -m drake_swing.hardware.ur_client_process FD``
+(drake_swing.hardware.child_process.start_module).
 (multiprocessing's 'spawn' would re-import the parent's ``__main__``, which fails for scripts
 without a main guard; 'fork' would copy the parent's Drake and ur_rtde threads and locks.)
 Requests and replies are pickled tuples over a socketpair wrapped in
@@ -49,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from drake_swing.hardware import rtde_protocol as rtde
+from drake_swing.hardware.child_process import how_it_ended, start_module
 
 LOG = logging.getLogger(__name__)
 
@@ -394,17 +396,11 @@ class UrClient:
         if self._process is not None:
             return
         parent_sock, child_sock = socket.socketpair()
-        package_root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(
-            [package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         log = open(self.log_path, "ab") if self.log_path is not None else None
         try:
-            self._process = subprocess.Popen(
-                [sys.executable, "-m", "drake_swing.hardware.ur_client_process",
-                 str(child_sock.fileno())],
-                pass_fds=(child_sock.fileno(),), stdin=subprocess.DEVNULL, env=env,
-                stderr=log, start_new_session=True)  # no terminal signal reaches it
+            self._process = start_module("drake_swing.hardware.ur_client_process",
+                                         [str(child_sock.fileno())], (child_sock.fileno(),),
+                                         stderr=log)
         finally:
             child_sock.close()
             if log is not None:
@@ -441,13 +437,8 @@ class UrClient:
 
     def _died(self, op: str) -> UrClientDiedError:
         assert self._process is not None
-        try:
-            code = self._process.wait(timeout=0.2)
-        except subprocess.TimeoutExpired:
-            code = None
-        how = ("still running" if code is None else
-               f"killed by signal {-code}" if code < 0 else f"exit code {code}")
-        return UrClientDiedError(f"the ur_rtde client process died during {op} ({how})")
+        return UrClientDiedError(f"the ur_rtde client process died during {op} "
+                                 f"({how_it_ended(self._process, 0.2)})")
 
     def connect(self, frequency: float, watchdog_hz: float, timeout_s: float,
                 rt_priority: int = 0) -> RobotState:

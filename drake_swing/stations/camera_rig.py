@@ -48,6 +48,7 @@ was copied (the loop more than RING_SLOTS frames behind) is a lost frame, counte
 
 import mmap
 import os
+import select
 import signal
 import socket
 import struct
@@ -56,13 +57,13 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
-from pathlib import Path
 
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
+from drake_swing.hardware.child_process import how_it_ended, start_module
 from drake_swing.hardware.ur_client_process import set_realtime_priority
 from drake_swing.scenario import Scenario
 from drake_swing.systems.camera_source import CameraFrame
@@ -269,6 +270,7 @@ class SimulatedCameraRig(LeafSystem):
         self._process: subprocess.Popen | None = None
         self._conn: Connection | None = None
         self._ring: _Ring | None = None
+        self._poller = None  # a select.poll on the connection, once started
         self._failure: str | None = None
         self._went: float | None = None  # CLOCK_MONOTONIC when the child was told to go
         self.scheduling = ""  # how the child runs, once started
@@ -292,7 +294,9 @@ class SimulatedCameraRig(LeafSystem):
         parent_sock, child_sock = socket.socketpair()
         try:
             self._ring = _Ring(ring_fd, _shapes(self._scenario), create=True)
-            self._process = self._spawn(child_sock.fileno(), ring_fd, self._rt_priority)
+            fds = (child_sock.fileno(), ring_fd)
+            self._process = start_module("drake_swing.stations.camera_rig",
+                                         [*map(str, fds), str(self._rt_priority)], fds)
         except BaseException:
             parent_sock.close()
             if self._ring is not None:
@@ -303,6 +307,8 @@ class SimulatedCameraRig(LeafSystem):
             child_sock.close()
             os.close(ring_fd)  # each process keeps its mapping
         self._conn = Connection(parent_sock.detach())
+        self._poller = select.poll()
+        self._poller.register(self._conn.fileno(), select.POLLIN)
         try:
             self._conn.send(self._scenario)
             if not self._conn.poll(timeout_s):
@@ -321,32 +327,20 @@ class SimulatedCameraRig(LeafSystem):
             raise CameraRigError(f"the simulated camera rig failed to start: {value}")
         self.scheduling = value
 
-    @staticmethod
-    def _spawn(fd: int, ring_fd: int, rt_priority: int) -> subprocess.Popen:
-        package_root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(
-            [package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
-        return subprocess.Popen(
-            [sys.executable, "-m", "drake_swing.stations.camera_rig", str(fd), str(ring_fd),
-             str(rt_priority)],
-            pass_fds=(fd, ring_fd), stdin=subprocess.DEVNULL, env=env,
-            start_new_session=True)  # no terminal signal reaches it
-
     def _exit(self) -> str:
-        if self._process is None:
-            return "not started"
-        try:
-            code = self._process.wait(timeout=1.0)
-        except subprocess.TimeoutExpired:
-            return "still running"
-        return f"killed by signal {-code}" if code < 0 else f"exit code {code}"
+        return "not started" if self._process is None else how_it_ended(self._process, 1.0)
+
+    def _readable(self, conn: Connection, timeout_s: float) -> bool:
+        # A poll at every tick: select.poll registered once costs 1.5 us, Connection.poll 8.
+        if timeout_s > 0.0 or self._poller is None:
+            return conn.poll(timeout_s)
+        return bool(self._poller.poll(0))
 
     def _receive(self, timeout_s: float = 0.0) -> list[RigFrame]:
         """The frames the child announced since the last call; notes a bye or a failure."""
         frames: list[RigFrame] = []
         conn = self._conn
-        while conn is not None and self._failure is None and conn.poll(timeout_s):
+        while conn is not None and self._failure is None and self._readable(conn, timeout_s):
             try:
                 kind, value = conn.recv()
             except (EOFError, OSError) as e:
@@ -375,7 +369,7 @@ class SimulatedCameraRig(LeafSystem):
                     self._receive(timeout_s=max(deadline - time.monotonic(), 0.0))
             except OSError:
                 pass
-        self._process = self._conn = self._ring = None
+        self._process = self._conn = self._ring = self._poller = None
         try:
             process.wait(timeout=STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:

@@ -36,8 +36,7 @@ holds no random-number state and a run is reproducible.
 
 In the background (`background=True`, a live run with real cameras: drake_swing.apps.run). A
 filter step takes 6-20 ms at 1024 x 768; in the poll it delays the 125 Hz control cycle that
-takes the frame (one
-late cycle per frame in the live dry run, README "Live run"). In the background the poll hands
+takes the frame (one late cycle per frame, README "Live run"). In the background the poll hands
 the step to a worker thread and goes on; a later poll puts its result into the Context. The
 step is the same pure function of the Context's state and the frame (`estimator_step`), so the
 estimates are those of the polled filter, each published later by its compute time, as a real
@@ -507,19 +506,16 @@ class ParticleFilterEstimator(LeafSystem):
 BACKGROUND_PRIORITY_BELOW = 5  # the worker's real-time priority under its poll thread's
 
 
-def _below(policy: int, priority: int) -> None:
-    """The worker thread runs just below the control thread that polls it (module docstring):
-    SCHED_FIFO `BACKGROUND_PRIORITY_BELOW` under it when that is real-time, so the 125 Hz cycle
-    and the driver come first and nothing at normal priority (the dry run's camera rig) delays
-    a filter step; normal scheduling otherwise."""
-    try:
-        if policy in (os.SCHED_FIFO, os.SCHED_RR):
+def _below(priority: int) -> None:
+    """The worker thread runs at SCHED_FIFO `BACKGROUND_PRIORITY_BELOW` under the real-time
+    control thread that polls it (module docstring), so that the 125 Hz cycle and the driver
+    come first; under a thread at normal scheduling it stays at what it inherited."""
+    if priority > 0:
+        try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(
                 max(priority - BACKGROUND_PRIORITY_BELOW, 1)))
-        else:
-            os.sched_setscheduler(0, policy, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass  # not Linux, or not permitted: the worker keeps what it inherited
+        except OSError:
+            pass  # not permitted: the worker keeps what it inherited
 
 
 class _BackgroundStep:
@@ -537,11 +533,10 @@ class _BackgroundStep:
         if self._job is not None:
             return  # busy: the newest frame is taken when this step is done
         if self._executor is None:
-            policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else 0
-            priority = os.sched_getparam(0).sched_priority if policy else 0
+            # (SCHED_FIFO and SCHED_RR threads have a priority >= 1, the others 0.)
             self._executor = ThreadPoolExecutor(1, thread_name_prefix="estimator",
                                                 initializer=_below,
-                                                initargs=(policy, priority))
+                                                initargs=(os.sched_getparam(0).sched_priority,))
         threads = numba.get_num_threads()  # per thread in numba: the poll's, for the worker
 
         def step() -> EstimatorState:
