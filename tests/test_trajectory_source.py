@@ -200,7 +200,8 @@ def test_no_go_while_the_turned_trolley_puts_home_behind_its_plane():
 
 def test_an_abort_in_step_4_retraces_the_way_in_then_goes_home():
     # Healthy until 5.5 s: tracking from 1 s, approach 4 s, insertion 5-7 s (s = 0.25 at 5.5).
-    dut, context, simulator, setup = _safe_dut(lambda t: t < 5.5)
+    dut, context, simulator, setup = _safe_dut(lambda t: t < 5.5, retreat_speed_factor=2.0,
+                                               exit_speed_factor=4.0)
     simulator.AdvanceTo(5.49)
     assert dut.in_step4(context, 5.49)
     simulator.AdvanceTo(5.52)
@@ -208,8 +209,9 @@ def test_an_abort_in_step_4_retraces_the_way_in_then_goes_home():
     assert s.mode == 3.0 and 5.5 <= s.t_abort <= 5.508
     assert not dut.in_step4(context, 5.52) and dut.in_step4(context, 5.49)
     s_abort = setup.program.s(s.tau_abort)
-    t_out = s_abort * setup.program.t_move / setup.retreat_speed_factor
-    t_back = setup.program.t_approach / setup.retreat_speed_factor
+    # Out of the hook at the exit's speed, back along the approach at the retreat's.
+    t_out = s_abort * setup.program.t_move / 4.0
+    t_back = setup.program.t_approach / 2.0
     # Back along the insertion to T1, along the approach to X_BE_start, then home in W.
     X_BE, home = dut.reference_X_BE(context, s.t_abort + 0.5 * t_out)
     from drake_swing.control.trajectory import interpolate

@@ -240,12 +240,13 @@ def _longest_run(scenario: Scenario, station: LoadingStation) -> float:
     t_end = p.program.t_end
     if not safety.enabled:
         return p.start_s + t_end + PROGRAM_TAIL_S
-    # A retreat takes at most the program's own time (retreat_speed_factor >= 1 is not
-    # required, so scale it), the wait for the way home and the blend home, or the way home
+    # A retreat takes at most the program's own time (speed factors >= 1 are not required,
+    # so scale it), the wait for the way home and the blend home, or the way home
     # round the trolley (within the UR5's reach, 0.85 m, of a base 0.65 m from the pivot: a
     # path of at most pi 1.5 m + 3 m); then the wait at home, then the program again.
     round_home_s = (np.pi * 1.5 + 3.0) / safety.home_speed_m_s
-    retreat = (t_end / min(1.0, safety.retreat_speed_factor) + safety.home_wait_s
+    slowest = min(1.0, safety.retreat_speed_factor, safety.exit_speed_factor)
+    retreat = (t_end / slowest + safety.home_wait_s
                + max(p.blend_s, round_home_s))
     per_retry = retreat + safety.go_timeout_s + safety.retry_healthy_s + t_end
     return (p.start_s + safety.go_timeout_s + t_end + PROGRAM_TAIL_S

@@ -114,9 +114,11 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
                            safety.retreat_speed_factor, safety.max_retries,
                            safety.retry_healthy_s, safety.approach_front_m,
                            safety.home_wait_s,
-                           TrolleyReach.of(geometry.bar_points_B(),
-                                           np.radians(safety.reach_tilt_deg)),
-                           safety.reach_margin_m, safety.home_speed_m_s)
+                           exit_speed_factor=safety.exit_speed_factor,
+                           reach=TrolleyReach.of(geometry.bar_points_B(),
+                                                 np.radians(safety.reach_tilt_deg)),
+                           reach_margin_m=safety.reach_margin_m,
+                           home_speed_m_s=safety.home_speed_m_s)
     trajectory = builder.AddNamedSystem("trajectory_source", TrajectorySource(
         program, period, c.predictor_lookahead_s, trolley))
     builder.Connect(predictor.GetOutputPort("x_predicted"), trajectory.GetInputPort("x_predicted"))

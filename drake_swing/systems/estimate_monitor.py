@@ -97,6 +97,12 @@ class SafetyConfig:
     # blind drifts (both cameras blacked out in the insertion, envelope trial 0 of seed 0: the
     # retreat's least clearance -0.02 mm, a touch, at 1, 2.2 mm at 3, 4.4 mm at 5).
     retreat_speed_factor: float = 5.0
+    # The retreat's way out of the hook (T2 to the stand-off T1) this much faster than the
+    # insertion: the hook leaves the bore in 0.19 s at 12 (the Cartesian filter's 2.5 m/s^2
+    # covers the 40 mm from rest in 0.18 s), before a prediction stretched by late frames
+    # moves the bore onto the hook (the latency spike's fault trial 0 of seed 0: least
+    # clearance 1.52 mm at 3, 1.65 at 5, 2.94 at 8, 3.64 at 12; README "Safety").
+    exit_speed_factor: float = 12.0
     # Back in front of the trolley, the retreat goes home only once the way there cannot cross
     # the trolley (approach_front_m's check), waiting this long at most, then goes anyway.
     home_wait_s: float = 10.0
@@ -118,6 +124,7 @@ class SafetyConfig:
         for name in ("max_estimate_age_s", "max_angle_std_deg", "max_camera_gap_s",
                      "max_disagreement", "disagreement_time_s",
                      "score_level_time_s", "go_timeout_s", "retreat_speed_factor",
+                     "exit_speed_factor",
                      "retry_healthy_s", "approach_front_m", "home_wait_s",
                      "max_tracking_error_mm", "tracking_range_m", "reach_tilt_deg",
                      "reach_margin_m", "home_speed_m_s"):

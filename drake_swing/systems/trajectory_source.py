@@ -28,8 +28,10 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
   until then the robot holds its home pose, and after `go_timeout_s` the run is aborted there;
 - abort and retreat: when the health fails while tracking (approach, insertion, hold, unload),
   the program turns back on the update that sees it: the reference runs back along the path
-  it came, in the trolley frame, `retreat_speed_factor` times faster (out of the hook along the
-  hook's axis to the stand-off T1, then the approach back to X_BE_start) until it can go home
+  it came, in the trolley frame, faster (out of the hook along the hook's axis to the
+  stand-off T1 `exit_speed_factor` times, then the approach back to X_BE_start
+  `retreat_speed_factor` times: the hook is where a drifting estimate can put the bore onto
+  it, and the approach is in free space in front of the trolley) until it can go home
   round the trolley (below); else it holds X_BE_start (in front of the trolley, following it)
   until the way home is open, and then blends back to X_WE_home in W. The path is the
   program's own, so it clears the bars as the way in did; a retreat is not cancelled;
@@ -141,6 +143,7 @@ class ProgramSetup:
     reach: TrolleyReach | None = None
     reach_margin_m: float = np.inf
     home_speed_m_s: float = 0.2
+    exit_speed_factor: float = 1.0  # the same for the retreat's way out of the hook
 
 
 # Program modes (the `status` output).
@@ -414,7 +417,8 @@ class TrajectorySource(LeafSystem):
         p, f = self._setup.program, self._setup.retreat_speed_factor
         s_abort = p.s(tau_abort) if p.in_step4(tau_abort) else 0.0
         u_abort = min(1.0, max(0.0, tau_abort / p.t_approach))
-        return (s_abort, s_abort * p.t_move / f, u_abort, u_abort * p.t_approach / f,
+        t_out = s_abort * p.t_move / self._setup.exit_speed_factor
+        return (s_abort, t_out, u_abort, u_abort * p.t_approach / f,
                 max(self._setup.blend_s, 1e-3))
 
     def _retreat_hold_after(self, tau_abort: float) -> float:
