@@ -98,11 +98,12 @@ class SafetyConfig:
     # retreat's least clearance -0.02 mm, a touch, at 1, 2.2 mm at 3, 4.4 mm at 5).
     retreat_speed_factor: float = 5.0
     # The retreat's way out of the hook (T2 to the stand-off T1) this much faster than the
-    # insertion: the hook leaves the bore in 0.19 s at 12 (the Cartesian filter's 2.5 m/s^2
-    # covers the 40 mm from rest in 0.18 s), before a prediction stretched by late frames
-    # moves the bore onto the hook (the latency spike's fault trial 0 of seed 0: least
-    # clearance 1.52 mm at 3, 1.65 at 5, 2.94 at 8, 3.64 at 12; README "Safety").
-    exit_speed_factor: float = 12.0
+    # insertion. Faster is not safer everywhere (README "Safety", fault sweeps at 12): a
+    # prediction stretched by late frames drifts less before the hook is out (the latency
+    # spike's fault trial 0 of seed 0: least clearance 1.65 mm at 5, 3.64 mm at 12), but a
+    # robot that already lags its reference falls further behind (blackout trial 2: 3.07 mm
+    # at 5, 0.28 mm at 12; 30 %-drops trial 2: 3.42 and 0.91 mm).
+    exit_speed_factor: float = 5.0
     # Back in front of the trolley, the retreat goes home only once the way there cannot cross
     # the trolley (approach_front_m's check), waiting this long at most, then goes anyway.
     home_wait_s: float = 10.0

@@ -30,8 +30,8 @@ Safety (`safety.enabled`, drake_swing.systems.estimate_monitor for the health in
   the program turns back on the update that sees it: the reference runs back along the path
   it came, in the trolley frame, faster (out of the hook along the hook's axis to the
   stand-off T1 `exit_speed_factor` times, then the approach back to X_BE_start
-  `retreat_speed_factor` times: the hook is where a drifting estimate can put the bore onto
-  it, and the approach is in free space in front of the trolley) until it can go home
+  `retreat_speed_factor` times: on the hook and in front of it speed buys different things,
+  README "Safety") until it can go home
   round the trolley (below); else it holds X_BE_start (in front of the trolley, following it)
   until the way home is open, and then blends back to X_WE_home in W. The path is the
   program's own, so it clears the bars as the way in did; a retreat is not cancelled;
