@@ -500,7 +500,10 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
     cutoff = scenario.estimator.cutoff_s
     t_frame, theta = log["t_frame"], log["theta_hat"]
     before = t_frame <= cutoff
-    theta_hat = theta[before][-1] if before.any() else theta[0]
+    # The theta the filter froze at the cut-off: the first frame's after it (the estimator's
+    # mean of the last iterates, "The cut-off"), else the last iterate.
+    theta_hat = (theta[~before][0] if (~before).any() else
+                 theta[before][-1] if before.any() else theta[0])
     tolerance = np.array(SETTLE_TOLERANCE) * np.array([1.0, 1.0, truth[2]])
     settle = [settle_time(t_frame[before], theta[before, i], truth[i], tolerance[i])
               if before.any() else None for i in range(3)]

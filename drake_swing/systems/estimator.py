@@ -31,6 +31,15 @@ score vectors restart at zero from that theta, the rate noise drops to `rate_noi
 the ascent of eq. 7 refines theta until `cutoff_s`. `acquisition_s: 0` is the paper's start
 (theta from `theta_initial`).
 
+The cut-off (eq. 7's theta frozen at `cutoff_s`; the mean of the last iterates not in the
+paper). With the preconditioned ascent's forgetting window of ~3 s the theta1, theta2 iterates
+do not settle on a value: they scatter about it by 0.03-0.15 deg (std over the last 2.5 s before
+the cut-off in the envelope's trials with the robot at home, `benchmarks/estimator_alone.py`),
+and the paper's last iterate is one draw of that scatter. theta1, theta2 are therefore frozen
+at the mean of their iterates over the last `theta_average_s` (2.5 s: a swing period or more,
+so the swing's own period averages out); theta3 and theta4, still converging, keep their last
+iterate. The mean applies from the first frame after the cut-off; 0 s is the paper's.
+
 Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
 holds no random-number state and a run is reproducible.
 
@@ -133,6 +142,9 @@ class EstimatorConfig:
     load_fraction_max: float = 0.8
     load_fraction_gain: float = 4.0e-3
     cutoff_s: float = 10.0  # theta is frozen for frames acquired after this time (eq. 7)
+    # theta1, theta2 frozen at the cut-off as the mean of their iterates over this long before
+    # it (module docstring, "The cut-off"); 0: the last iterate (the paper).
+    theta_average_s: float = 2.5
     observation: ObservationConfig = field(default_factory=ObservationConfig)  # eq. 29
     camera_file: str = ""  # calibration from `drake-swing calibrate` ("": the ideal cameras)
     # Errors applied to the estimator's camera models (the ideal ones or camera_file's), e.g.
@@ -285,6 +297,11 @@ class EstimatorState(ContextValue):
     # acquisition is still running.
     rest: rest_tilt.RestWindow | None = None
     acquiring: bool = False
+    # The cut-off (module docstring): the sum and number of the theta1, theta2 iterates within
+    # theta_average_s before it, and whether their mean has replaced the last iterate.
+    theta_sum: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    theta_count: int = 0
+    theta_frozen: bool = False
 
 
 
@@ -328,12 +345,17 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
             raise ValueError(f"estimator: frame {frame.seq} acquired at {frame.t_acquired} s is "
                              f"not after the previous one ({state.t_frame} s)")
         learning = not acquiring and frame.t_acquired <= setup.config.cutoff_s
+        if not learning and not acquiring and not state.theta_frozen:
+            state = _freeze_theta(setup, state)
         cfg = smc.FilterConfig(resample_threshold=setup.config.resample_threshold,
                                score=setup.config.score)
         filt, info = smc.filter_step(state.filter, images, setup.model(dt, acquiring),
                                      setup.rng(frame.seq + 1), cfg,
                                      setup.ascent if learning else None)
         info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
+        if learning and frame.t_acquired > setup.config.cutoff_s - setup.config.theta_average_s:
+            state = replace(state, theta_sum=state.theta_sum + filt.theta[:2],
+                            theta_count=state.theta_count + 1)
     rest = state.rest
     if acquiring:
         filt, rest, acquiring = _acquire(setup, filt, rest, frame.t_acquired, info_mean)
@@ -346,6 +368,18 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
                    compute_ms=1e3 * (time.perf_counter() - start), camera_score=score,
                    camera_repeats=repeats, camera_disagreement=disagreement,
                    camera_images=tuple(frame.images))
+
+
+def _freeze_theta(setup: EstimatorSetup, state: EstimatorState) -> EstimatorState:
+    """At the first frame after the cut-off: theta1, theta2 become the mean of their iterates
+    within theta_average_s before it (none: the last iterate stays), kept on the trolley."""
+    if state.theta_count == 0:
+        return replace(state, theta_frozen=True)
+    theta = np.array(state.filter.theta, dtype=float)
+    theta[:2] = state.theta_sum / state.theta_count
+    if setup.rigid:
+        theta = setup._keep_load_on_trolley(theta)
+    return replace(state, filter=replace(state.filter, theta=theta), theta_frozen=True)
 
 
 def _acquire(setup: EstimatorSetup, filt: smc.FilterState, rest: rest_tilt.RestWindow | None,
