@@ -17,7 +17,8 @@ Prints one row per trial: theta1, theta2 errors (deg) at the cut-off and at the 
 last iterate (what the filter freezes), the mean of the iterates over the last `--window-s` and
 their std (an iterate that scatters about a mean within 0.1 deg is noise an average would
 remove; a mean off by more is a bias), and the angle RMSE (deg, x / y / yaw) after the cut-off
-with theta frozen. Costs about a core-minute a
+with theta frozen, and theta3's relative error (%) at the cut-off and at the end (theta3 and
+theta4 keep converging after the cut-off's window). Costs about a core-minute a
 trial at 1024 x 768 (the raster renderer, as the sweeps).
 """
 
@@ -75,12 +76,19 @@ def _errors(space_file: str, seed: int, k: int, duration_s: float, window_s: flo
         return np.array([theta[np.flatnonzero(t <= until)[-1]], theta[window].mean(0),
                          theta[window].std(0)])
 
+    def theta3_error(run, until: float) -> float:
+        """theta3's relative error at `until` (its last iterate, which the filter keeps)."""
+        last = run.states[np.flatnonzero(run.t <= until)[-1]].filter.theta[2]
+        return float(last / truth[2] - 1.0)
+
     sweep = runs["sweep"]
     after = sweep.t > cutoff
     phi_error = (np.array([state.x_hat[:3] for state in sweep.states])
                  - sweep.truth_at_frames()[:, :3])
     rmse = np.degrees(np.sqrt(np.mean(phi_error[after] ** 2, axis=0)))
-    return (k, theta_errors(sweep, cutoff), theta_errors(runs["learning"], duration_s), rmse)
+    learning = runs["learning"]
+    return (k, theta_errors(sweep, cutoff), theta_errors(learning, duration_s), rmse,
+            (theta3_error(sweep, cutoff), theta3_error(learning, duration_s)))
 
 
 def main() -> None:
@@ -98,18 +106,20 @@ def main() -> None:
     print(f"theta1, theta2 errors (deg): the last iterate / the mean of the iterates over the "
           f"last {args.window_s:g} s / their std; at the cut-off as the sweep runs, and at "
           f"{args.duration_s:g} s with learning on; then the angle RMSE (deg) after the cut-off "
-          f"with the robot at home, x / y / yaw")
+          f"with the robot at home, x / y / yaw; theta3's error (%) at the cut-off and at "
+          f"{args.duration_s:g} s with learning on")
     print("trial | theta1 at cut-off     | theta2 at cut-off     | theta1 learning on    | "
-          "theta2 learning on    | RMSE x / y / yaw")
+          "theta2 learning on    | RMSE x / y / yaw  | theta3 %")
     with ProcessPoolExecutor(args.jobs) as pool:
         futures = [pool.submit(_errors, args.space, args.seed, k, args.duration_s,
                                args.window_s) for k in trials]
         for future in futures:
-            k, at_cutoff, at_end, rmse = future.result()
+            k, at_cutoff, at_end, rmse, theta3 = future.result()
             cells = [f"{e[0, i]:+.3f} {e[1, i]:+.3f} {e[2, i]:.3f}"
                      for e in (at_cutoff, at_end) for i in (0, 1)]
             print(f"{k:5d} | " + " | ".join(cells)
-                  + f" | {rmse[0]:.3f} {rmse[1]:.3f} {rmse[2]:.3f}", flush=True)
+                  + f" | {rmse[0]:.3f} {rmse[1]:.3f} {rmse[2]:.3f}"
+                  + f" | {100 * theta3[0]:+5.1f} {100 * theta3[1]:+5.1f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,11 +1,13 @@
 """Where the estimator's eq. 29 likelihood peaks on a noiseless rendered image, per renderer.
 
-Run: `.venv/bin/python benchmarks/likelihood_peaks.py [--renderers vtk raster] [--robot-home]`.
+Run: `.venv/bin/python benchmarks/likelihood_peaks.py [--renderers vtk raster] [--robot-home]
+[--half-range-deg 0.15]`.
 Renders both cameras with the trolley at a few poses (robot far away unless --robot-home, no
 image noise), then scores poses moved along each of phi_x, phi_y, phi_z around the truth with the
 estimator's observation model (blur, contrast, tempered log-likelihood) and prints how far the
 peak of each axis' profile (a parabola through the samples around the best one) lies from the
-true angle, in degrees. A renderer the model agrees with would give 0; the spread between
+true angle, in degrees (a peak at the edge of the +-half range is reported as "edge": widen
+it). A renderer the model agrees with would give 0; the spread between
 renderers says how much the image's sub-pixel appearance moves the estimate.
 """
 
@@ -19,10 +21,11 @@ from drake_swing.scenario import RENDERERS, load_scenario
 from drake_swing.stations.simulated_world import build_world
 
 POSES_DEG = ((0.249, 4.0, 0.0), (0.249, -2.0, 0.0), (1.0, 0.0, 0.5))
-HALF_RANGE_DEG, SAMPLES = 0.15, 61
+SAMPLES = 61
 
 
-def peaks(renderer: str, phi_deg: tuple[float, float, float], robot_home: bool) -> np.ndarray:
+def peaks(renderer: str, phi_deg: tuple[float, float, float], robot_home: bool,
+          half_range_deg: float = 0.15) -> np.ndarray:
     """Peak offsets (deg) of the likelihood along each axis for the image of pose phi_deg."""
     robot = "" if robot_home else "robot: {p_WR: [4.0, 4.0, 0.5]}\n"
     scenario = load_scenario(scenario_text=f"""
@@ -42,13 +45,16 @@ trolley: {{initial_angles_deg: {list(phi_deg)}}}
                              [world.cameras[c.name] for c in scenario.cameras],
                              scenario.estimator.observation)
     images = model.prepare(greys)
-    d = np.linspace(-HALF_RANGE_DEG, HALF_RANGE_DEG, SAMPLES)
+    d = np.linspace(-half_range_deg, half_range_deg, SAMPLES)
     out = []
     for axis in range(3):
         phi = np.tile(np.radians(phi_deg), (SAMPLES, 1))
         phi[:, axis] += np.radians(d)
         ll = model.log_likelihood(phi, images)
         best = int(np.argmax(ll))
+        if best in (0, SAMPLES - 1):
+            out.append(np.nan)  # at the edge: the peak lies beyond the range
+            continue
         near = slice(max(best - 6, 0), best + 7)
         a, b, _ = np.polyfit(d[near], ll[near], 2)
         out.append(-b / (2 * a))
@@ -58,6 +64,8 @@ trolley: {{initial_angles_deg: {list(phi_deg)}}}
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--renderers", nargs="+", choices=RENDERERS, default=list(RENDERERS))
+    parser.add_argument("--half-range-deg", type=float, default=0.15,
+                        help="the profiles' half range about the truth (default 0.15 deg)")
     parser.add_argument("--robot-home", action="store_true",
                         help="leave the robot at home (it occludes part of the trolley)")
     args = parser.parse_args()
@@ -65,8 +73,9 @@ def main() -> None:
           f"{'at home' if args.robot_home else 'far away'}")
     for phi in POSES_DEG:
         for renderer in args.renderers:
-            offsets = peaks(renderer, phi, args.robot_home)
-            print(f"pose {phi} {renderer:>6}: " + " ".join(f"{x:+.4f}" for x in offsets))
+            offsets = peaks(renderer, phi, args.robot_home, args.half_range_deg)
+            print(f"pose {phi} {renderer:>6}: " + " ".join(
+                "edge" if np.isnan(x) else f"{x:+.4f}" for x in offsets))
 
 
 if __name__ == "__main__":
