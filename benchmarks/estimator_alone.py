@@ -1,24 +1,26 @@
 """The estimator alone on a sweep's trials: what limits theta at the cut-off, and the angles.
 
 Run: `.venv/bin/python benchmarks/estimator_alone.py [--space F] [--trials 30 | --trial K ...]
-[--seed 0] [--duration-s 20] [--window-s 2.5] [--jobs 2]`. Each trial's world (its trolley,
-load, release, cameras and noise, sampled as the sweep samples them) is simulated with the
-robot holding home and the estimator as the only consumer of the frames
-(drake_swing.testing.estimator_run), twice:
+[--seed 0] [--duration-s 20] [--window-s 2.5] [--jobs N]` (N: default the cores). Each
+trial's world (its trolley, load, release, cameras and noise, sampled as the sweep samples
+them) is simulated with the robot holding home and the estimator as the only consumer of the
+frames (drake_swing.testing.estimator_run), twice:
 
-- as the sweep runs it (`estimator.cutoff_s` as sampled, 10 s): theta at the cut-off, which is the
-  sweep's `theta_hat` (the same seed and images: the robot holds home until the go), and the
-  angle RMSE after it with the robot still at home, against the sweep's with the arm moving in
-  front of the cameras;
+- as the sweep runs it (`estimator.cutoff_s` as sampled, 10 s): the iterates before the
+  cut-off, which are the sweep's (the same seed and images: the robot holds home until the
+  go; the sweep's `theta_hat` is their mean over the last `estimator.theta_average_s`, the
+  mean column below when `--window-s` is the same, or the last iterate when it is 0), and the
+  angle RMSE after the cut-off with the robot still at home, against the sweep's with the arm
+  moving in front of the cameras;
 - learning on (`cutoff_s` = the duration): theta at the end, so that a theta still converging
   at the cut-off (error falling with more data) is told from one held off by a bias.
 
-Prints one row per trial: theta1, theta2 errors (deg) at the cut-off and at the end, each as the
-last iterate (what the filter freezes), the mean of the iterates over the last `--window-s` and
-their std (an iterate that scatters about a mean within 0.1 deg is noise an average would
-remove; a mean off by more is a bias), and the angle RMSE (deg, x / y / yaw) after the cut-off
-with theta frozen, and theta3's relative error (%) at the cut-off and at the end (theta3 and
-theta4 keep converging after the cut-off's window). Costs about a core-minute a
+Prints one row per trial: theta1, theta2 errors (deg) at the cut-off and at the end, each as
+the last iterate (what the paper's filter freezes), the mean of the learning iterates (after
+the acquisition) over the last `--window-s` and their std (iterates that scatter about a mean
+within 0.1 deg are noise an average removes; a mean off by more is a bias); the angle RMSE
+(deg, x / y / yaw) after the cut-off with theta frozen; theta3's relative error (%) at the
+cut-off and at the end (theta3 and theta4 keep converging after it). About a core-minute a
 trial at 1024 x 768 (the raster renderer, as the sweeps).
 """
 
@@ -72,7 +74,9 @@ def _errors(space_file: str, seed: int, k: int, duration_s: float, window_s: flo
         t = run.t
         theta = np.degrees(np.array([state.filter.theta[:2] for state in run.states])
                            - truth[:2])
-        window = (t > until - window_s) & (t <= until)
+        # The learning iterates: a frame ending the acquisition sets theta, it does not learn.
+        learned = np.r_[False, [not state.acquiring for state in run.states[:-1]]]
+        window = (t > until - window_s) & (t <= until) & learned
         return np.array([theta[np.flatnonzero(t <= until)[-1]], theta[window].mean(0),
                          theta[window].std(0)])
 
@@ -102,6 +106,8 @@ def main() -> None:
                         "iterates' mean and std (default 2.5 s: a swing period or more)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count())
     args = parser.parse_args()
+    if not args.window_s > 0:
+        parser.error(f"--window-s {args.window_s}: must be > 0 s")
     trials = args.trial if args.trial is not None else list(range(args.trials))
     print(f"theta1, theta2 errors (deg): the last iterate / the mean of the iterates over the "
           f"last {args.window_s:g} s / their std; at the cut-off as the sweep runs, and at "

@@ -69,6 +69,8 @@ def main() -> None:
     parser.add_argument("--robot-home", action="store_true",
                         help="leave the robot at home (it occludes part of the trolley)")
     args = parser.parse_args()
+    if not args.half_range_deg > 0:
+        parser.error(f"--half-range-deg {args.half_range_deg}: must be > 0 deg")
     print(f"likelihood peak - true angle (deg), phi_x phi_y phi_z; robot "
           f"{'at home' if args.robot_home else 'far away'}")
     for phi in POSES_DEG:

@@ -420,9 +420,8 @@ def _validate_estimator(e: EstimatorConfig) -> None:
            "every value must be > 0")
     _check(0 <= e.init_rounds <= 20, k + "init_rounds", e.init_rounds, "must be in [0, 20]")
     _check(e.cutoff_s >= 0, k + "cutoff_s", e.cutoff_s, "must be >= 0 s")
-    _check(_finite(e.theta_average_s) and 0 <= e.theta_average_s <= e.cutoff_s,
-           k + "theta_average_s", e.theta_average_s,
-           "must be in [0, estimator.cutoff_s] s (0: the last iterate, the paper)")
+    _check(_finite(e.theta_average_s) and e.theta_average_s >= 0, k + "theta_average_s",
+           e.theta_average_s, "must be >= 0 s (0: the last iterate, the paper)")
     _check_block(e.observation.validate, k + "observation")
     _check(e.camera_file == "" or Path(e.camera_file).is_file(), k + "camera_file",
            e.camera_file, "must be \"\" (ideal cameras) or the file `drake-swing calibrate` wrote")

@@ -175,13 +175,16 @@ def test_an_image_that_repeats_the_previous_one_is_not_fused():
     assert not np.array_equal(moved.filter.log_weights, without.filter.log_weights)
 
 
-@pytest.mark.parametrize("average_s", (0.0, 0.3))
-def test_theta1_theta2_are_frozen_at_the_mean_of_their_last_iterates(average_s):
-    """At the first frame after the cut-off theta1, theta2 become the mean of their iterates
-    over the last theta_average_s (0: the last iterate stays, the paper's); theta3 keeps its
-    last iterate, and nothing moves after (module docstring, The cut-off)."""
+@pytest.mark.parametrize("model, average_s", [("point_mass", 0.0), ("point_mass", 0.3),
+                                              ("rigid_body", 0.3), ("point_mass", 0.7)])
+def test_theta1_theta2_are_frozen_at_the_mean_of_their_last_iterates(model, average_s):
+    """At the first frame after the cut-off theta1, theta2 become the mean of their learning
+    iterates over the last theta_average_s (0: the last iterate stays, the paper's; 0.7 s
+    reaches back into the acquisition, whose frames do not count); theta3 keeps its last
+    iterate (theta4 too, unless the load must be kept on the trolley), and nothing moves after
+    (module docstring, The cut-off)."""
     scenario = load_scenario(scenario_text=(
-        "estimator: {num_particles: 200, init_rounds: 0, model: point_mass, "
+        f"estimator: {{num_particles: 200, init_rounds: 0, model: {model}, "
         f"acquisition_s: 0.2, cutoff_s: 0.8, theta_average_s: {average_s}}}"))
     setup = _setup(scenario, build_world(scenario))
     cam, names = scenario.cameras[0], ("camera_left", "camera_right")
@@ -190,18 +193,24 @@ def test_theta1_theta2_are_frozen_at_the_mean_of_their_last_iterates(average_s):
     for k in range(40):
         t = k / 35.0
         image = rng.integers(0, 255, (cam.height, cam.width), dtype=np.uint8)
+        learning = state.filter is not None and not state.acquiring and t <= 0.8
         state = estimator_step(setup, state, CameraFrame(k, t, t + 0.01, names, (image, None)))
         if t <= 0.8:
             last = state.filter.theta.copy()
-            if t > 0.8 - average_s and not state.acquiring:
+            if learning and t > 0.8 - average_s:
                 iterates.append(last[:2])
         elif frozen is None:
             frozen = state.filter.theta.copy()
     assert np.ptp(np.array(iterates), axis=0).min() > 0 if average_s else not iterates
-    expected = np.mean(iterates, axis=0) if average_s else last[:2]
-    assert average_s == 0 or np.all(np.abs(expected - last[:2]) > 1e-9)  # the mean is not it
-    np.testing.assert_allclose(frozen[:2], expected, rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(frozen[2], last[2])
+    assert average_s < 0.6 or len(iterates) < average_s * 35  # the acquisition left out
+    expected = last.copy()
+    if average_s:
+        expected[:2] = np.mean(iterates, axis=0)
+        assert np.all(np.abs(expected[:2] - last[:2]) > 1e-9)  # the mean is not the last
+        if model == "rigid_body":
+            expected = setup._keep_load_on_trolley(expected)
+    np.testing.assert_allclose(frozen[:2], expected[:2], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(frozen[2:], expected[2:])
     np.testing.assert_array_equal(state.filter.theta, frozen)
 
 

@@ -70,8 +70,7 @@ def test_load_null_removes_a_load():
     ("estimator: {gain_decay: 2.0}", r"estimator\.gain_decay"),
     ("estimator: {score: fast}", r"estimator\.score"),
     ("estimator: {theta_initial: [0.0, 0.0, 2.0]}", r"estimator\.theta_initial"),
-    ("estimator: {theta_average_s: 12.0}", r"estimator\.theta_average_s = 12\.0: must be in "
-                                           r"\[0, estimator\.cutoff_s\]"),
+    ("estimator: {theta_average_s: -1.0}", r"estimator\.theta_average_s = -1\.0: must be >= 0"),
     ("safety: {exit_speed_factor: 0}", r"safety\.exit_speed_factor"),
     ("control: {cartesian_filter: {max_jerk: [400.0]}}", r"control\.cartesian_filter\.max_jerk"),
     ("program: {hook: \"\"}", r"program\.hook"),

@@ -38,7 +38,11 @@ the cut-off in the envelope's trials with the robot at home, `benchmarks/estimat
 and the paper's last iterate is one draw of that scatter. theta1, theta2 are therefore frozen
 at the mean of their iterates over the last `theta_average_s` (2.5 s: a swing period or more,
 so the swing's own period averages out); theta3 and theta4, still converging, keep their last
-iterate. The mean applies from the first frame after the cut-off; 0 s is the paper's.
+iterate. The mean is over the learning frames (after the acquisition) acquired within
+`theta_average_s` before the cut-off, one iterate per processed frame: a learning period shorter
+than the window gives the mean of all its iterates. It applies from the first frame after the
+cut-off, so a program that starts at the cut-off runs its first frame interval (more with the
+background step) on the last iterate. 0 s is the paper's.
 
 Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
 holds no random-number state and a run is reproducible.
