@@ -33,8 +33,8 @@ the ascent of eq. 7 refines theta until `cutoff_s`. `acquisition_s: 0` is the pa
 
 The cut-off (eq. 7's theta frozen at `cutoff_s`; the mean of the last iterates not in the
 paper). With the preconditioned ascent's forgetting window of ~3 s the theta1, theta2 iterates
-do not settle on a value: they scatter about it by 0.03-0.15 deg (std over the last 2.5 s before
-the cut-off in the envelope's trials with the robot at home, `benchmarks/estimator_alone.py`),
+do not settle on a value: they scatter about it by 0.02-0.19 deg (std over the last 2.5 s before
+the cut-off in the 30 envelope trials with the robot at home, `benchmarks/estimator_alone.py`),
 and the paper's last iterate is one draw of that scatter. theta1, theta2 are therefore frozen
 at the mean of their iterates over the last `theta_average_s` (2.5 s: a swing period or more,
 so the swing's own period averages out); theta3 and theta4, still converging, keep their last
