@@ -36,20 +36,6 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 
-def _station_setup(scenario):
-    """The estimator's setup as the loading station builds it (the sampled calibration
-    errors, the empty trolley's mass properties)."""
-    from drake_swing.stations.cameras import estimator_cameras
-    from drake_swing.stations.simulated_world import build_world
-    from drake_swing.systems.estimator import EstimatorSetup
-
-    world = build_world(scenario)
-    return EstimatorSetup.create(scenario.estimator, world.geometry.segments_B,
-                                 scenario.trolley.p_WP,
-                                 estimator_cameras(scenario, world.cameras),
-                                 scenario.random_seed, world.geometry.mass_properties())
-
-
 def _errors(space_file: str, seed: int, k: int, duration_s: float, window_s: float) -> tuple:
     from drake_swing.apps.simulate import theta_true
     from drake_swing.scenario import load_scenario
@@ -65,7 +51,7 @@ def _errors(space_file: str, seed: int, k: int, duration_s: float, window_s: flo
     runs = {}
     for name, cutoff_s in (("sweep", cutoff), ("learning", duration_s)):
         s = replace(scenario, estimator=replace(scenario.estimator, cutoff_s=cutoff_s))
-        runs[name] = run_estimator(s, duration_s, _station_setup(s))
+        runs[name] = run_estimator(s, duration_s, as_station=True)
         truth = theta_true(runs[name].world, s)
 
     def theta_errors(run, until: float) -> np.ndarray:

@@ -502,8 +502,7 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
     before = t_frame <= cutoff
     # The theta the filter froze at the cut-off (the estimator's mean of the last iterates,
     # "The cut-off"), as it holds it at the end; without a frame after it, the last iterate.
-    theta_hat = (theta[-1] if (~before).any() else
-                 theta[before][-1] if before.any() else theta[0])
+    theta_hat = theta[-1]
     tolerance = np.array(SETTLE_TOLERANCE) * np.array([1.0, 1.0, truth[2]])
     settle = [settle_time(t_frame[before], theta[before, i], truth[i], tolerance[i])
               if before.any() else None for i in range(3)]

@@ -76,6 +76,14 @@ class LoadingStation:
             self.limiter.GetMyMutableContextFromRoot(root_context), q_home)
 
 
+def estimator_setup(scenario: Scenario, cameras: list[PinholeCamera],
+                    geometry: TrolleyGeometry) -> EstimatorSetup:
+    """The estimator's setup in the station: `cameras` is the calibration, and the empty
+    trolley's mass properties are those the rigid-body model adds the learned load to."""
+    return EstimatorSetup.create(scenario.estimator, geometry.segments_B, scenario.trolley.p_WP,
+                                 cameras, scenario.random_seed, geometry.mass_properties())
+
+
 def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[PinholeCamera],
                           geometry: TrolleyGeometry, background_estimator: bool = False
                           ) -> LoadingStation:
@@ -89,12 +97,10 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     period = scenario.robot.servo.period_s
     c = scenario.control
 
-    # The empty trolley's mass properties (the rigid-body model adds the learned load to them).
-    trolley = geometry.mass_properties()
-    setup = EstimatorSetup.create(scenario.estimator, geometry.segments_B, scenario.trolley.p_WP,
-                                  cameras, scenario.random_seed, trolley)
+    trolley = geometry.mass_properties()  # the empty trolley's, for the models below
     estimator = builder.AddNamedSystem("estimator", ParticleFilterEstimator(
-        setup, scenario.simulation.time_step_s, background=background_estimator))
+        estimator_setup(scenario, cameras, geometry), scenario.simulation.time_step_s,
+        background=background_estimator))
     builder.Connect(world.GetOutputPort("camera_frame"), estimator.get_input_port(0))
 
     predictor = builder.AddNamedSystem("predictor", Predictor(

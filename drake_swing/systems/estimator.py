@@ -302,10 +302,9 @@ class EstimatorState(ContextValue):
     rest: rest_tilt.RestWindow | None = None
     acquiring: bool = False
     # The cut-off (module docstring): the sum and number of the theta1, theta2 iterates within
-    # theta_average_s before it, and whether their mean has replaced the last iterate.
+    # theta_average_s before it, until their mean replaces the last iterate (then 0 again).
     theta_sum: np.ndarray = field(default_factory=lambda: np.zeros(2))
     theta_count: int = 0
-    theta_frozen: bool = False
 
 
 
@@ -349,7 +348,7 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
             raise ValueError(f"estimator: frame {frame.seq} acquired at {frame.t_acquired} s is "
                              f"not after the previous one ({state.t_frame} s)")
         learning = not acquiring and frame.t_acquired <= setup.config.cutoff_s
-        if not learning and not acquiring and not state.theta_frozen:
+        if not learning and not acquiring and state.theta_count:
             state = _freeze_theta(setup, state)
         cfg = smc.FilterConfig(resample_threshold=setup.config.resample_threshold,
                                score=setup.config.score)
@@ -376,14 +375,13 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
 
 def _freeze_theta(setup: EstimatorSetup, state: EstimatorState) -> EstimatorState:
     """At the first frame after the cut-off: theta1, theta2 become the mean of their iterates
-    within theta_average_s before it (none: the last iterate stays), kept on the trolley."""
-    if state.theta_count == 0:
-        return replace(state, theta_frozen=True)
+    within theta_average_s before it, kept on the trolley; the sum is spent."""
     theta = np.array(state.filter.theta, dtype=float)
     theta[:2] = state.theta_sum / state.theta_count
     if setup.rigid:
         theta = setup._keep_load_on_trolley(theta)
-    return replace(state, filter=replace(state.filter, theta=theta), theta_frozen=True)
+    return replace(state, filter=replace(state.filter, theta=theta), theta_sum=np.zeros(2),
+                   theta_count=0)
 
 
 def _acquire(setup: EstimatorSetup, filt: smc.FilterState, rest: rest_tilt.RestWindow | None,

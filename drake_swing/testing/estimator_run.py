@@ -8,6 +8,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from drake_swing.scenario import Scenario
+from drake_swing.stations.cameras import estimator_cameras
+from drake_swing.stations.loading_station import estimator_setup
 from drake_swing.stations.simulated_world import World, build_world
 from drake_swing.systems.estimator import EstimatorSetup, EstimatorState, ParticleFilterEstimator
 
@@ -30,10 +32,16 @@ class EstimatorRun:
 
 
 def run_estimator(scenario: Scenario, duration_s: float,
-                  setup: EstimatorSetup | None = None) -> EstimatorRun:
+                  setup: EstimatorSetup | None = None, as_station: bool = False
+                  ) -> EstimatorRun:
     """Simulates the world for `duration_s` with the estimator (`setup`, default: the
-    scenario's) as the only consumer of the camera frames."""
+    scenario's on the ideal cameras; `as_station`: as the loading station builds it, with the
+    scenario's calibration errors and the trolley's mass properties) as the only consumer of
+    the camera frames."""
     world = build_world(scenario)
+    if as_station:
+        setup = estimator_setup(scenario, estimator_cameras(scenario, world.cameras),
+                                world.geometry)
     builder = DiagramBuilder()
     builder.AddNamedSystem("world", world.diagram)
     hold = builder.AddSystem(ConstantVectorSource(np.radians(scenario.robot.home_q_deg)))
