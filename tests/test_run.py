@@ -9,6 +9,7 @@ particles so that it stays near real time on a small machine.
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import time
@@ -123,11 +124,16 @@ def test_estimates_that_stop_coming_stop_the_run(sim_run, emu, tmp_path) -> None
     summary = json.loads((tmp_path / "run_summary.json").read_text())
     print(f"\n{failure.value}")
     assert summary["stopped"] and summary["stop_kind"] == "watchdog"
-    # Stopped once the last recorded frame's estimate is 0.25 s old (or at 1 s, when armed).
+    # Stopped once the newest estimate is 0.25 s old, at 1 s (armed) at the earliest and at
+    # the latest 0.35 s after the recording's last frame is. How early depends on whether
+    # the filter kept up with the replay (on a busy core it falls behind, and its estimate is
+    # stale sooner): the stop names an estimate of a recorded frame, really that old.
     last = max(f["t_acquired"] for f in json.loads(
         (recording / "manifest.json").read_text())["frames"])
-    due = max(last + 0.25, 1.0)
-    assert due - 0.01 < summary["sim_time_s"] < due + 0.35
+    assert 1.0 - 0.01 < summary["sim_time_s"] < max(last + 0.25, 1.0) + 0.35
+    named = re.search(r"t_hat = ([0-9.]+) s\) is ([0-9.]+) s old", str(failure.value))
+    assert named is not None, failure.value
+    assert float(named.group(1)) <= last + 1e-3 and float(named.group(2)) > 0.25
     assert emu.call("command_counts")[Command.SERVO_STOP] >= stops + 1
     assert not emu.call("program_running")
 
