@@ -185,8 +185,37 @@ def test_the_clearance_check_watches_the_tube_around_the_hook():
     assert rows[-1, 1] == 0.0 and rows[-1, 2] == 7
 
 
+def test_an_estimate_is_stale_sooner_with_the_tube_at_the_hook():
+    """The same stale stream (no new frame after 1 s) fails the at-hook age limit with the
+    mouth on the hook, within one update of the age passing it, and at home stays healthy
+    until a general limit (the camera gap, 0.25 s, comes before the 0.3 s age)."""
+    from drake_swing.systems.trajectory_source import hook_poses
+
+    scenario = load_scenario()
+    plant = make_control_plant(scenario)
+    _, T2 = hook_poses(load_geometry().hook(scenario.program.hook),
+                       scenario.program.standoff_m, 0.02)
+    c = SafetyConfig()
+    limit = c.max_estimate_age_at_hook_s
+    assert limit < min(c.max_estimate_age_s, c.max_camera_gap_s)
+    stale = lambda t: {"stale_since": 1.0} if t >= 1.0 else {}  # noqa: E731
+    rows = {where: _run(stale, duration=1.6, q=q) for where, q in
+            (("hook", _q_with_mouth_at(plant, scenario, T2, 0.0)), ("home", None))}
+    for where, r in rows.items():
+        assert np.all(r[(r[:, 0] > 0.3) & (r[:, 0] < 1.0), 1] == 1.0), where
+    first = rows["hook"][rows["hook"][:, 1] == 0.0][0]
+    assert first[2] == 1 and "estimate age" in describe(first[1:])
+    assert limit < first[3] <= limit + T + 1e-9, first[3]
+    home = rows["home"]
+    assert np.all(home[home[:, 3] <= min(c.max_estimate_age_s, c.max_camera_gap_s) - T, 1]
+                  == 1.0)
+    assert np.any(home[:, 1] == 0.0)  # and then it fails there too
+
+
 def test_bad_configuration_names_the_field():
     with pytest.raises(ValueError, match="min_score_ratio"):
         SafetyConfig(min_score_ratio=1.5).validate()
     with pytest.raises(ValueError, match="max_repeated_frames"):
         SafetyConfig(max_repeated_frames=0).validate()
+    with pytest.raises(ValueError, match="max_estimate_age_at_hook_s"):
+        SafetyConfig(max_estimate_age_at_hook_s=0.0).validate()

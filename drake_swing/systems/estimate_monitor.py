@@ -63,6 +63,12 @@ class SafetyConfig:
     # Gaps: 30 % independent drops leave 5 frames in a row missing several times a minute and
     # 8 (a gap past 0.25 s) about once in 10 minutes of one camera (README "Safety").
     max_estimate_age_s: float = 0.3  # the camera latency plus the longest gap
+    # ... and while the tube is at the hook (where the clearance is checked), where the
+    # prediction's drift over a stale estimate is what comes nearest a bar: a latency spike of
+    # 0.2 s with the tube on the hook (README "Safety"). The camera latency (34 ms in the
+    # envelope) plus four frame intervals: 30 % independent drops in both cameras leave four
+    # frames in a row missing once in ~15000.
+    max_estimate_age_at_hook_s: float = 0.15
     max_angle_std_deg: float = 0.5  # converged on 1024 x 768 images: 0.05-0.15 deg
     min_ess_fraction: float = 0.005
     max_camera_gap_s: float = 0.25  # ~8 frames at 35 Hz
@@ -122,7 +128,8 @@ class SafetyConfig:
 
     def validate(self) -> None:
         """Raises ValueError starting with the name of the first bad field."""
-        for name in ("max_estimate_age_s", "max_angle_std_deg", "max_camera_gap_s",
+        for name in ("max_estimate_age_s", "max_estimate_age_at_hook_s", "max_angle_std_deg",
+                     "max_camera_gap_s",
                      "max_disagreement", "disagreement_time_s",
                      "score_level_time_s", "go_timeout_s", "retreat_speed_factor",
                      "exit_speed_factor",
@@ -273,7 +280,9 @@ class EstimateMonitor(LeafSystem):
         # that a biased one averages.
         worst = float(np.nanmax(disagreement)) if np.any(np.isfinite(disagreement)) else np.nan
         values = [age, std_deg, ess, lowest, clearance, worst, tracking]
+        at_hook = bool(np.isfinite(clearance))
         checks = [(age <= c.max_estimate_age_s, _STALE),
+                  (not (at_hook and age > c.max_estimate_age_at_hook_s), _STALE),
                   (std_deg <= c.max_angle_std_deg, _SPREAD),
                   (not ess < c.min_ess_fraction, _ESS),
                   (gap <= c.max_camera_gap_s, _GAP),
