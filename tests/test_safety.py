@@ -101,11 +101,17 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         assert m.home_wait_s is not None and m.home_wait_s < 0.008 + 1e-9
         assert m.retries == 1  # the cameras come back: the program starts again
     elif name == "latency_spike_200ms":
-        # Frames 0.2 s late leave a gap of 0.2 s plus a frame: past max_camera_gap_s.
-        assert "no image" in m_abort_reason
-        gap = SafetyConfig().max_camera_gap_s
-        late = m_abort_time_s - (SPIKE_S + gap)
-        assert -1.0 / 35.0 <= late <= 1.0 / 35.0 + 0.016
+        # Frames 0.2 s late leave the estimate 0.2 s plus a frame old: with the tube at the
+        # hook that fails max_estimate_age_at_hook_s (0.15 s) before the camera gap (0.25 s)
+        # would, within one update of the age passing it (the last frame in time was
+        # acquired a camera latency, 25 ms, and up to a frame before the spike).
+        assert "stale" in m_abort_reason
+        c = SafetyConfig()
+        # The sample at the abort holds the health the program's update then read.
+        k = np.flatnonzero(log["t"] >= m_abort_time_s - 1e-9)[0]
+        assert c.max_estimate_age_at_hook_s < health[k, 2] <= c.max_estimate_age_at_hook_s \
+            + 0.008 + 1e-9, health[k, 2]
+        assert SPIKE_S < m_abort_time_s <= SPIKE_S + c.max_estimate_age_at_hook_s + 0.016
         assert m.retries == 1
     elif name == "drops_30_percent":
         assert m.outcome == "loaded", m_abort_reason  # 8 missing in a row is rare

@@ -106,7 +106,7 @@ FAULTS = sorted(Path(scenario_file("sweeps/faults")).glob("*.yaml"))
 def test_a_fault_sweep_is_the_envelope_with_its_fault_added():
     base = load_scenario()
     envelope = load_space(ENVELOPE)
-    assert len(FAULTS) == 5
+    assert len(FAULTS) == 6
     for path in FAULTS:
         space = load_space(path)
         for k in range(20):
