@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_swing.control.trajectory import LoadingProgram, beta, lerp_pose
+from drake_swing.control.trajectory import LoadingProgram
 from drake_swing.math.euler import rotation_xyz
 from drake_swing.math.trolley import TrolleyReach, load_geometry
 from drake_swing.systems.predictor import integrate
@@ -207,40 +207,29 @@ def test_an_abort_in_step_4_retraces_the_way_in_then_goes_home():
     simulator.AdvanceTo(5.52)
     s = dut.program_state(context)
     assert s.mode == 3.0 and 5.5 <= s.t_abort <= 5.508
-    # The desired pose is the reference LOOKAHEAD ahead: the reference turns back at
-    # t_abort + LOOKAHEAD, the first time the abort can change, and is the program's before.
-    t_switch = s.t_abort + LOOKAHEAD
-    assert dut.in_step4(context, t_switch - 1e-6) and not dut.in_step4(context, t_switch)
-    tau = s.tau_abort + LOOKAHEAD
-    s_switch = setup.program.s(tau)
-    b_switch = float(beta(s_switch, setup.steepness))
+    assert not dut.in_step4(context, 5.52) and dut.in_step4(context, 5.49)
+    s_abort = setup.program.s(s.tau_abort)
     # Out of the hook at the exit's speed, back along the approach at the retreat's.
-    t_out = s_switch * setup.program.t_move / 4.0
+    t_out = s_abort * setup.program.t_move / 4.0
     t_back = setup.program.t_approach / 2.0
-    # Continuous at the switch, and from rest: the insertion's pose there, and a reference
-    # that moves less in its first millisecond than the insertion did in its last.
-    before = setup.program.X_BE(tau - 1e-6, s.X_BE_start, setup.T1, setup.T2, setup.steepness)
-    at, _ = dut.reference_X_BE(context, t_switch)
-    after, _ = dut.reference_X_BE(context, t_switch + 1e-3)
-    step_in = np.linalg.norm(at.translation() - before.translation()) / 1e-6
-    np.testing.assert_allclose(at.translation(), before.translation(), atol=1e-6)
-    assert np.linalg.norm(after.translation() - at.translation()) / 1e-3 < step_in
-    # Back along the insertion's line to T1, along the approach to X_BE_start, then home in W.
-    X_BE, home = dut.reference_X_BE(context, t_switch + 0.5 * t_out)
-    expected = lerp_pose(setup.T1, setup.T2, 0.5 * b_switch)  # half way at half the time
+    # Back along the insertion to T1, along the approach to X_BE_start, then home in W.
+    X_BE, home = dut.reference_X_BE(context, s.t_abort + 0.5 * t_out)
+    from drake_swing.control.trajectory import interpolate
+
+    expected = interpolate(setup.T1, setup.T2, 0.5 * s_abort, setup.steepness)
     np.testing.assert_allclose(X_BE.GetAsMatrix4(), expected.GetAsMatrix4(), atol=1e-12)
     assert home == 0.0
-    X_BE, _ = dut.reference_X_BE(context, t_switch + t_out + 1e-9)
+    X_BE, _ = dut.reference_X_BE(context, s.t_abort + t_out + 1e-9)
     np.testing.assert_allclose(X_BE.translation(), setup.T1.translation(), atol=1e-6)
-    X_BE, home = dut.reference_X_BE(context, t_switch + t_out + t_back + 1e-9)
+    X_BE, home = dut.reference_X_BE(context, s.t_abort + t_out + t_back + 1e-9)
     np.testing.assert_allclose(X_BE.GetAsMatrix4(), s.X_BE_start.GetAsMatrix4(), atol=1e-6)
     assert home < 0.01
     # Deeper than the tip of the hook the retreat moves only along the hook's axis.
     axis = setup.T1.rotation().matrix()[:, 2]
     for r in np.linspace(0.0, t_out, 7):
-        p = dut.reference_X_BE(context, t_switch + r)[0].translation() - setup.T1.translation()
+        p = dut.reference_X_BE(context, s.t_abort + r)[0].translation() - setup.T1.translation()
         assert np.linalg.norm(p - (p @ axis) * axis) < 1e-9
-    simulator.AdvanceTo(t_switch + t_out + t_back + setup.blend_s + 0.1)
+    simulator.AdvanceTo(s.t_abort + t_out + t_back + setup.blend_s + 0.1)
     assert dut.program_state(context).mode == 4.0
     X = dut.GetOutputPort("X_WE_desired").Eval(context)
     np.testing.assert_allclose(X.GetAsMatrix4(), X_WE_HOME.GetAsMatrix4(), atol=1e-12)
@@ -249,7 +238,7 @@ def test_an_abort_in_step_4_retraces_the_way_in_then_goes_home():
 def _home_at(dut, setup, s):
     """When the retreat of `s` reaches home with the way home open (to within one update:
     the blend home starts at the first update that finds the retreat back at X_BE_start)."""
-    return s.t_abort + LOOKAHEAD + dut._retreat_hold_after(s.tau_abort) + setup.blend_s
+    return s.t_abort + dut._retreat_hold_after(s.tau_abort) + setup.blend_s
 
 
 def test_the_retreat_waits_in_front_of_a_turned_trolley_until_the_way_home_is_open():
@@ -262,7 +251,7 @@ def test_the_retreat_waits_in_front_of_a_turned_trolley_until_the_way_home_is_op
         simulator.AdvanceTo(5.52)
         s = dut.program_state(context)
         assert s.mode == 3.0
-        back = s.t_abort + LOOKAHEAD + dut._retreat_hold_after(s.tau_abort)  # at X_BE_start
+        back = s.t_abort + dut._retreat_hold_after(s.tau_abort)  # at X_BE_start again
         port = dut.GetInputPort("x_predicted")
         turned = np.radians([0.0, 0.0, 90.0, 0.0, 0.0, 0.0])
         port.FixValue(context, turned)
@@ -315,7 +304,7 @@ def test_the_retreat_goes_home_round_the_trolley_once_clear_of_its_reach():
     simulator.AdvanceTo(5.52)
     s = dut.program_state(context)
     assert s.mode == 3.0 and s.X_WE_round is None
-    hold_at = s.t_abort + LOOKAHEAD + dut._retreat_hold_after(s.tau_abort)
+    hold_at = s.t_abort + dut._retreat_hold_after(s.tau_abort)
     simulator.AdvanceTo(hold_at)
     s = dut.program_state(context)
     # Left the trolley's frame in the way back along the approach, before X_BE_start.

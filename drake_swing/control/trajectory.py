@@ -54,12 +54,7 @@ def interpolate(T1: RigidTransform, T2: RigidTransform, s: float, k: float = 10.
     """E_d^B(T1, T2, s) of eq. 33 with beta of eq. 34; s outside [0, 1] is an error."""
     if not 0.0 <= s <= 1.0:
         raise ValueError(f"interpolate: s = {s} must be in [0, 1]")
-    return lerp_pose(T1, T2, float(beta(s, k)))
-
-
-def lerp_pose(T1: RigidTransform, T2: RigidTransform, b: float) -> RigidTransform:
-    """The pose the fraction b of the way from T1 to T2: straight in position, along the
-    geodesic in rotation (eq. 33 at beta = b)."""
+    b = float(beta(s, k))
     return RigidTransform(geodesic(T1.rotation(), T2.rotation(), b),
                           (T2.translation() - T1.translation()) * b + T1.translation())
 

@@ -74,7 +74,7 @@ from drake_swing.control.trajectory import (
     around_axis,
     around_axis_length,
     beta,
-    lerp_pose,
+    interpolate,
 )
 from drake_swing.estimation.dynamics import PORT_SIZE
 from drake_swing.math.euler import rotation_xyz
@@ -302,7 +302,7 @@ class TrajectorySource(LeafSystem):
     def _leave_for_home(self, context: Context, s: ProgramState, t: float) -> ProgramState:
         """Back at X_BE_start: the blend home starts once the way home is open (module
         docstring), at the reference's time t + lookahead so that the reference is continuous."""
-        t_hold = self._t_switch(s) + self._retreat_hold_after(s.tau_abort)
+        t_hold = s.t_abort + self._retreat_hold_after(s.tau_abort)
         t_ref = t + self._lookahead
         round_home = self._round_home_from(context, s, t_ref)
         if round_home is not None:
@@ -360,7 +360,7 @@ class TrajectorySource(LeafSystem):
         if np.isnan(s.t0) or np.isnan(s.t_home):
             return s.earlier_home_waits
         # Negative when the way round the trolley was clear before X_BE_start: no wait.
-        wait = max(0.0, s.t_home - self._t_switch(s) - self._retreat_hold_after(s.tau_abort))
+        wait = max(0.0, s.t_home - s.t_abort - self._retreat_hold_after(s.tau_abort))
         return (*s.earlier_home_waits, wait)
 
     def _home_since(self, s: ProgramState) -> float:
@@ -412,50 +412,32 @@ class TrajectorySource(LeafSystem):
         return tuple(port.Eval(context)) if port.HasValue(context) else ()
 
     # The retreat (module docstring): out of the hook, back along the approach, then home.
-    def _t_switch(self, s: ProgramState) -> float:
-        """When the reference turns back after an abort at t_abort: the desired pose is the
-        reference `lookahead_s` ahead, so t_abort + lookahead is the first reference time the
-        abort can change; before it the reference is the program's, as already commanded."""
-        return s.t_abort + self._lookahead
-
     def _retreat_phases(self, tau_abort: float) -> tuple[float, float, float, float, float]:
-        """(the way into the hook at the switch, out-of-hook time, the way along the approach
-        at the switch, approach-back time, blend time): the ways as path fractions, beta of
-        eq. 34, the program's at tau_abort + lookahead."""
+        """(s at the abort, out-of-hook time, u at the abort, approach-back time, blend time)."""
         p, f = self._setup.program, self._setup.retreat_speed_factor
-        tau = tau_abort + self._lookahead
-        s_switch = p.s(tau) if p.in_step4(tau) else 0.0
-        u_switch = min(1.0, max(0.0, tau / p.t_approach))
-        k = self._setup.steepness
-        return (float(beta(s_switch, k)), s_switch * p.t_move / self._setup.exit_speed_factor,
-                float(beta(u_switch, k)), u_switch * p.t_approach / f,
+        s_abort = p.s(tau_abort) if p.in_step4(tau_abort) else 0.0
+        u_abort = min(1.0, max(0.0, tau_abort / p.t_approach))
+        t_out = s_abort * p.t_move / self._setup.exit_speed_factor
+        return (s_abort, t_out, u_abort, u_abort * p.t_approach / f,
                 max(self._setup.blend_s, 1e-3))
 
     def _retreat_hold_after(self, tau_abort: float) -> float:
-        """How long after the switch the retreat is back at X_BE_start."""
+        """How long after the abort the retreat is back at X_BE_start."""
         _, t_out, _, t_back, _ = self._retreat_phases(tau_abort)
         return t_out + t_back
 
     def _retreat_X_BE(self, s: ProgramState, t: float) -> tuple[RigidTransform, float]:
-        """The retreat's reference in B at t, and the weight of W's home pose (0 until home).
-
-        Each way back starts from rest where the program's reference is at the switch and
-        runs the logistic beta back to the end of that way (T1, X_BE_start), along the same
-        straight line in B. Run back along the program's own s instead, an abort in the
-        insertion's middle jumped from the insertion's velocity to `exit_speed_factor` times
-        it reversed, a step the Cartesian filter follows only at its acceleration limits, per
-        axis of W, off the line: envelope trial 10 of seed 0 with the filter's gain at 15 1/s
-        drove the tube 7.8 mm off the hook's axis and onto the hook (README "Safety")."""
+        """The retreat's reference in B at t, and the weight of W's home pose (0 until home)."""
         setup = self._setup
-        b_out, t_out, b_back, t_back, t_blend = self._retreat_phases(s.tau_abort)
-        k = setup.steepness
-        r = t - self._t_switch(s)
+        s_abort, t_out, u_abort, t_back, t_blend = self._retreat_phases(s.tau_abort)
+        r = t - s.t_abort
         if r < t_out:
-            return lerp_pose(setup.T1, setup.T2, b_out * (1.0 - float(beta(r / t_out, k)))), 0.0
+            return interpolate(setup.T1, setup.T2, s_abort * (1.0 - r / t_out),
+                               setup.steepness), 0.0
         r -= t_out
         if r < t_back:
-            return lerp_pose(s.X_BE_start, setup.T1,
-                             b_back * (1.0 - float(beta(r / t_back, k)))), 0.0
+            return interpolate(s.X_BE_start, setup.T1, u_abort * (1.0 - r / t_back),
+                               setup.steepness), 0.0
         if np.isnan(s.t_home) or t <= s.t_home:
             return s.X_BE_start, 0.0  # in front of the trolley, until the way home is open
         return s.X_BE_start, float(beta(min(1.0, (t - s.t_home) / t_blend), setup.steepness))
@@ -467,7 +449,7 @@ class TrajectorySource(LeafSystem):
         s, setup = self.program_state(context), self._setup
         if s.mode in (WAIT, ABORTED) and s.X_BE_start is None:
             return None, 1.0
-        if s.mode == ABORTED or (s.mode == RETREAT and t >= self._t_switch(s)):
+        if s.mode == ABORTED or (s.mode == RETREAT and t >= s.t_abort):
             if s.mode == ABORTED and t >= self._home_since(s):
                 return s.X_BE_start, 1.0
             return self._retreat_X_BE(s, t)
@@ -532,7 +514,7 @@ class TrajectorySource(LeafSystem):
     def in_step4(self, context: Context, t: float) -> bool:
         """Whether t is in step 4 of a program that is tracking (not retreating)."""
         s = self.program_state(context)
-        if s.mode != TRACK and not (s.aborted and t < self._t_switch(s)):
+        if s.mode != TRACK and not (s.aborted and t < s.t_abort):
             return False
         return not np.isnan(s.t0) and self._setup.program.in_step4(t - s.t0)
 
