@@ -103,6 +103,16 @@ def test_trials_depend_only_on_seed_and_index():
 FAULTS = sorted(Path(scenario_file("sweeps/faults")).glob("*.yaml"))
 
 
+def test_the_latency_at_hook_sweep_draws_its_spike_in_step_4():
+    """Within step 4 of the envelope's program when it goes on time: insertion, hold, unload."""
+    p = load_scenario().program
+    space = load_space(scenario_file("sweeps/faults/latency_at_hook.yaml"))
+    f = space.camera_fault
+    step4 = p.start_s + p.t_approach_s
+    assert step4 <= f.start_s.min
+    assert f.start_s.max + f.duration_s <= step4 + 2 * p.t_move_s + p.t_hold_s
+
+
 def test_a_fault_sweep_is_the_envelope_with_its_fault_added():
     base = load_scenario()
     envelope = load_space(ENVELOPE)

@@ -3,7 +3,9 @@
 Checked at the robot rate from what the filter knows (the estimator's outputs) and, for the
 clearance, from the measured robot and the model's current trolley state (the predictor's):
 
-1. age: the newest frame behind the estimate was acquired at most `max_estimate_age_s` ago;
+1. age: the newest frame behind the estimate was acquired at most `max_estimate_age_s` ago,
+   and at most `max_estimate_age_at_hook_s` while the tube is at the hook (where 5. judges the
+   clearance): there a prediction over a stale estimate drifts the tube towards a bar;
 2. spread: every angle's posterior std is at most `max_angle_std_deg`;
 3. ESS: the effective sample size is at least `min_ess_fraction` of the particles;
 4. each camera's image: it delivered an image within `max_camera_gap_s`; its last
@@ -65,9 +67,10 @@ class SafetyConfig:
     max_estimate_age_s: float = 0.3  # the camera latency plus the longest gap
     # ... and while the tube is at the hook (where the clearance is checked), where the
     # prediction's drift over a stale estimate is what comes nearest a bar: a latency spike of
-    # 0.2 s with the tube on the hook (README "Safety"). The camera latency (34 ms in the
-    # envelope) plus four frame intervals: 30 % independent drops in both cameras leave four
-    # frames in a row missing once in ~15000.
+    # 0.2 s with the tube on the hook (README "Safety"). A camera latency of 34 ms plus four
+    # frame intervals; at the envelope's slowest cameras (50 ms) three frames missing in a row
+    # in both cameras already pass it: with 30 % independent drops once in ~1400 frames, an
+    # abort (and retry) about every 40 s spent at the hook.
     max_estimate_age_at_hook_s: float = 0.15
     max_angle_std_deg: float = 0.5  # converged on 1024 x 768 images: 0.05-0.15 deg
     min_ess_fraction: float = 0.005
