@@ -283,9 +283,10 @@ class EstimateMonitor(LeafSystem):
         # that a biased one averages.
         worst = float(np.nanmax(disagreement)) if np.any(np.isfinite(disagreement)) else np.nan
         values = [age, std_deg, ess, lowest, clearance, worst, tracking]
-        at_hook = bool(np.isfinite(clearance))
-        checks = [(age <= c.max_estimate_age_s, _STALE),
-                  (not (at_hook and age > c.max_estimate_age_at_hook_s), _STALE),
+        # At the hook (where the clearance is judged) the stricter age limit too.
+        max_age = min(c.max_estimate_age_s, c.max_estimate_age_at_hook_s) \
+            if np.isfinite(clearance) else c.max_estimate_age_s
+        checks = [(age <= max_age, _STALE),
                   (std_deg <= c.max_angle_std_deg, _SPREAD),
                   (not ess < c.min_ess_fraction, _ESS),
                   (gap <= c.max_camera_gap_s, _GAP),
