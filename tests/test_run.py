@@ -133,7 +133,8 @@ def test_estimates_that_stop_coming_stop_the_run(sim_run, emu, tmp_path) -> None
     assert 1.0 - 0.01 < summary["sim_time_s"] < max(last + 0.25, 1.0) + 0.35
     named = re.search(r"t_hat = ([0-9.]+) s\) is ([0-9.]+) s old", str(failure.value))
     assert named is not None, failure.value
-    assert float(named.group(1)) <= last + 1e-3 and float(named.group(2)) > 0.25
+    # The age is printed to the millisecond: an age just past 0.25 s prints as 0.250.
+    assert float(named.group(1)) <= last + 1e-3 and float(named.group(2)) >= 0.25
     assert emu.call("command_counts")[Command.SERVO_STOP] >= stops + 1
     assert not emu.call("program_running")
 
