@@ -422,6 +422,9 @@ def _validate_estimator(e: EstimatorConfig) -> None:
     _check(e.cutoff_s >= 0, k + "cutoff_s", e.cutoff_s, "must be >= 0 s")
     _check(_finite(e.theta_average_s) and e.theta_average_s >= 0, k + "theta_average_s",
            e.theta_average_s, "must be >= 0 s (0: the last iterate, the paper)")
+    _check(_finite(e.dynamics_learning_s) and e.dynamics_learning_s >= 0,
+           k + "dynamics_learning_s", e.dynamics_learning_s,
+           "must be >= 0 s (0: theta3, theta4 frozen at the cut-off, the paper)")
     _check_block(e.observation.validate, k + "observation")
     _check(e.camera_file == "" or Path(e.camera_file).is_file(), k + "camera_file",
            e.camera_file, "must be \"\" (ideal cameras) or the file `drake-swing calibrate` wrote")

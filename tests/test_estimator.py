@@ -214,6 +214,29 @@ def test_theta1_theta2_are_frozen_at_the_mean_of_their_last_iterates(model, aver
     np.testing.assert_array_equal(state.filter.theta, frozen)
 
 
+@pytest.mark.parametrize("model", MODELS)
+def test_the_dynamics_keep_learning_after_the_cut_off_for_dynamics_learning_s(model):
+    """After the cut-off theta1, theta2 stay where it froze them while theta3 (and theta4)
+    go on with eq. 7 for dynamics_learning_s, then stop (module docstring)."""
+    scenario = load_scenario(scenario_text=(
+        f"estimator: {{num_particles: 200, init_rounds: 0, model: {model}, "
+        f"acquisition_s: 0.2, cutoff_s: 0.5, dynamics_learning_s: 0.4}}"))
+    setup = _setup(scenario, build_world(scenario))
+    cam, names = scenario.cameras[0], ("camera_left", "camera_right")
+    rng = np.random.default_rng(5)
+    state, thetas = EstimatorState(), {}
+    for k in range(45):
+        t = k / 35.0
+        image = rng.integers(0, 255, (cam.height, cam.width), dtype=np.uint8)
+        state = estimator_step(setup, state, CameraFrame(k, t, t + 0.01, names, (image, None)))
+        thetas[t] = state.filter.theta.copy()
+    after = np.array([th for t, th in thetas.items() if 0.5 < t <= 0.9])
+    late = np.array([th for t, th in thetas.items() if t > 0.9])
+    assert (np.ptp(after[:, :2], axis=0) == 0).all()  # theta1, theta2 held
+    assert (np.ptp(after[:, 2:], axis=0) > 0).all()  # theta3 (and theta4) still learning
+    np.testing.assert_array_equal(late, np.broadcast_to(after[-1], late.shape))
+
+
 def test_frames_out_of_order_and_gaps():
     scenario, setup = _synthetic()
     empty = CameraFrame(0, 0.0, 0.01, ("camera_left", "camera_right"), (None, None))

@@ -71,6 +71,8 @@ def test_load_null_removes_a_load():
     ("estimator: {score: fast}", r"estimator\.score"),
     ("estimator: {theta_initial: [0.0, 0.0, 2.0]}", r"estimator\.theta_initial"),
     ("estimator: {theta_average_s: -1.0}", r"estimator\.theta_average_s = -1\.0: must be >= 0"),
+    ("estimator: {dynamics_learning_s: -1.0}",
+     r"estimator\.dynamics_learning_s = -1\.0: must be >= 0"),
     ("safety: {exit_speed_factor: 0}", r"safety\.exit_speed_factor"),
     ("control: {cartesian_filter: {max_jerk: [400.0]}}", r"control\.cartesian_filter\.max_jerk"),
     ("program: {hook: \"\"}", r"program\.hook"),

@@ -564,3 +564,26 @@ def test_ascent_projection_is_applied_and_reported():
     theta, updated, clipped, _ = smc._ascend(np.zeros(2), np.array([1.0, -1.0]), ascent, 1)
     np.testing.assert_array_equal(theta, [1.0, 1.0])
     assert updated and clipped
+
+
+def test_ascent_on_free_components_holds_the_others_and_uses_their_information_block():
+    gain = np.diag([0.5, 2.0, 1.0])
+    F = np.array([[1e4, 3e3, 1e2], [3e3, 2e3, 5e2], [1e2, 5e2, 3e3]])
+    dS = np.array([1.0, 0.5, -0.3])
+    free = np.array([False, True, True])
+    theta = np.array([0.1, 0.2, 0.3])
+    held = smc.OnlineGradient(gain, preconditioned=True, forgetting=1.0, free=free)
+    new, updated, _, info = smc._ascend(theta, dS, held, 2, F)
+    assert updated and new[0] == theta[0]
+    # The natural gradient with theta1 held: the free block of the information, inverted.
+    A = np.linalg.inv(gain) + F + np.outer(dS, dS)
+    np.testing.assert_allclose(new[1:], theta[1:] + np.linalg.solve(A[1:, 1:], dS[1:]),
+                               rtol=1e-12)
+    assert not np.allclose(new[1:] - theta[1:], np.linalg.solve(A, dS)[1:], rtol=0.05)
+    np.testing.assert_allclose(info, F + np.outer(dS, dS))  # every component's information
+    plain = smc.OnlineGradient(gain, free=free)
+    np.testing.assert_allclose(smc._ascend(theta, dS, plain, 1)[0], [0.1, 0.2 + 2.0 * 0.5, 0.0])
+    with pytest.raises(ValueError, match="free"):
+        smc.OnlineGradient(gain, free=np.array([1, 0, 1]))
+    with pytest.raises(ValueError, match="free"):
+        smc.OnlineGradient(gain, free=np.array([True, False]))

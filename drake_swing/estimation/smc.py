@@ -283,6 +283,11 @@ class OnlineGradient:
     project: optional map of theta onto a constraint set beyond the box bounds (applied after
     them, e.g. a bound of one parameter that depends on the others); a step it changes is
     reported in `StepInfo.theta_clipped` too.
+
+    free: optional (p,) booleans, the components the step moves (None: all); the others stay.
+    The step is eq. 7 restricted to them: Gamma_ff dS_f, preconditioned (Gamma^-1 + F_k)_ff^-1
+    dS_f, the natural gradient with the fixed components held (the information block of the
+    free ones, not the free rows of the full inverse). F_k still takes every component.
     """
 
     gain: np.ndarray
@@ -293,6 +298,7 @@ class OnlineGradient:
     preconditioned: bool = False
     forgetting: float = 1.0
     project: Any = None  # Callable[[np.ndarray], np.ndarray] | None
+    free: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         gain = np.asarray(self.gain, dtype=np.float64)
@@ -309,6 +315,12 @@ class OnlineGradient:
                     raise ValueError(f"OnlineGradient.{name} must have shape ({p},) and no NaN, "
                                      f"got shape {value.shape}")
                 object.__setattr__(self, name, value)
+        if self.free is not None:
+            free = np.asarray(self.free)
+            if free.shape != (p,) or free.dtype != np.bool_:
+                raise ValueError(f"OnlineGradient.free must be ({p},) booleans, got "
+                                 f"{free.dtype} of shape {free.shape}")
+            object.__setattr__(self, "free", free)
         if self.lower is not None and self.upper is not None and np.any(self.lower > self.upper):
             raise ValueError("OnlineGradient.lower must be <= OnlineGradient.upper")
         if self.stop_after is not None and self.stop_after < 0:
@@ -622,12 +634,16 @@ def _ascend(theta: np.ndarray, score_increment: np.ndarray, ascent: OnlineGradie
     if ascent is None or (ascent.stop_after is not None and k > ascent.stop_after):
         return theta, False, False, information
     gain = ascent.gain * float(k) ** (-ascent.decay) if ascent.decay else ascent.gain
+    free = np.ones(theta.size, bool) if ascent.free is None else ascent.free
+    block = np.ix_(free, free)
+    step = np.zeros(theta.size)
     if ascent.preconditioned:
         previous = 0.0 if information is None else ascent.forgetting * information
         information = previous + np.outer(score_increment, score_increment)
-        step = np.linalg.solve(np.linalg.inv(gain) + information, score_increment)
+        step[free] = np.linalg.solve((np.linalg.inv(gain) + information)[block],
+                                     score_increment[free])
     else:
-        step = gain @ score_increment
+        step[free] = gain[block] @ score_increment[free]
     proposed = theta + step
     new_theta = proposed
     if ascent.lower is not None:

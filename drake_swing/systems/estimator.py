@@ -12,7 +12,8 @@ camera
   the camera froze (a 2 s freeze of one camera during insertion drove the tube 12 mm off and
   into the hook before); it still counts as a repeat for the health of the estimate;
 - theta follows the online gradient ascent of eq. 7 on the particle score (eq. 9-10,
-  drake_swing.estimation.smc) until `cutoff_s`; frames acquired later leave it frozen;
+  drake_swing.estimation.smc) until `cutoff_s`; frames acquired later leave it frozen (theta3,
+  theta4 after `dynamics_learning_s` more: "The dynamics after the cut-off");
 - the output is the posterior mean x_hat_k (eq. 31), theta_k, the acquisition time t_k of the
   frame used, the effective sample size and the posterior spread.
 
@@ -43,6 +44,16 @@ iterate. The mean is over the learning frames (after the acquisition) acquired w
 than the window gives the mean of all its iterates. It applies from the first frame after the
 cut-off, so a program that starts at the cut-off runs its first frame interval (more with the
 background step) on the last iterate. 0 s is the paper's.
+
+The dynamics after the cut-off (not in the paper). theta3 and theta4 set the swing's
+frequencies, which the prediction over a late frame lives on; they are identified over swing
+periods, not frames, and at a 10 s cut-off are still converging (the learned swing frequency up
+to 7 % off in the envelope's trials, README "What a retreat from the hook is made of"). With
+`dynamics_learning_s` > 0 they keep the eq. 7 ascent for that long after the cut-off, theta1,
+theta2 held where the cut-off froze them (the ascent restricted to theta3, theta4:
+smc.OnlineGradient.free, the natural gradient with theta1, theta2 fixed). theta1, theta2 stay
+at their mean: their iterates scatter (above), and that scatter would come back into the
+tracking. 0 s is the paper's.
 
 Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
 holds no random-number state and a run is reproducible.
@@ -149,6 +160,10 @@ class EstimatorConfig:
     # theta1, theta2 frozen at the cut-off as the mean of their iterates over this long before
     # it (module docstring, "The cut-off"); 0: the last iterate (the paper).
     theta_average_s: float = 2.5
+    # theta3 (and theta4) keep learning this long after the cut-off, theta1, theta2 frozen
+    # (module docstring, "The dynamics after the cut-off"): 60 s spans the envelope's longest
+    # run (the go at 10 s, a retried program ends by 67 s); 0: all frozen, the paper.
+    dynamics_learning_s: float = 60.0
     observation: ObservationConfig = field(default_factory=ObservationConfig)  # eq. 29
     camera_file: str = ""  # calibration from `drake-swing calibrate` ("": the ideal cameras)
     # Errors applied to the estimator's camera models (the ideal ones or camera_file's), e.g.
@@ -255,6 +270,12 @@ class EstimatorSetup:
                                   forgetting=self.config.information_forgetting,
                                   project=self._keep_load_on_trolley if self.rigid else None)
 
+    @functools.cached_property
+    def dynamics_ascent(self) -> smc.OnlineGradient:
+        """eq. 7 on theta3 (and theta4) alone, theta1, theta2 held: after the cut-off."""
+        free = np.arange(self.gain.size) >= 2
+        return replace(self.ascent, free=free)
+
     def acquired_theta(self, theta: np.ndarray, window: rest_tilt.RestWindow) -> np.ndarray:
         """theta with theta1, theta2 from the window's rest tilt (rest_tilt A1), within the
         ascent's bounds and (rigid_body) with the load on the trolley."""
@@ -354,7 +375,7 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
                                score=setup.config.score)
         filt, info = smc.filter_step(state.filter, images, setup.model(dt, acquiring),
                                      setup.rng(frame.seq + 1), cfg,
-                                     setup.ascent if learning else None)
+                                     _ascent(setup, acquiring, frame.t_acquired))
         info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
         if learning and frame.t_acquired > setup.config.cutoff_s - setup.config.theta_average_s:
             state = replace(state, theta_sum=state.theta_sum + filt.theta[:2],
@@ -371,6 +392,15 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
                    compute_ms=1e3 * (time.perf_counter() - start), camera_score=score,
                    camera_repeats=repeats, camera_disagreement=disagreement,
                    camera_images=tuple(frame.images))
+
+
+def _ascent(setup: EstimatorSetup, acquiring: bool, t_s: float) -> smc.OnlineGradient | None:
+    """eq. 7 for a frame acquired at t_s: all of theta until the cut-off, then theta3 (and
+    theta4) for dynamics_learning_s, then none; none in the acquisition."""
+    c = setup.config
+    if acquiring or t_s > c.cutoff_s + c.dynamics_learning_s:
+        return None
+    return setup.ascent if t_s <= c.cutoff_s else setup.dynamics_ascent
 
 
 def _freeze_theta(setup: EstimatorSetup, state: EstimatorState) -> EstimatorState:
