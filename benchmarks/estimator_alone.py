@@ -19,7 +19,8 @@ Prints one row per trial: theta1, theta2 errors (deg) at the cut-off and at the 
 the last iterate (what the paper's filter freezes), the mean of the learning iterates (after
 the acquisition) over the last `--window-s` and their std (iterates that scatter about a mean
 within 0.1 deg are noise an average removes; a mean off by more is a bias); the angle RMSE
-(deg, x / y / yaw) after the cut-off with theta frozen; theta3's relative error (%) at the
+(deg, x / y / yaw) after the cut-off (theta1, theta2 frozen, theta3, theta4 learning on for
+`estimator.dynamics_learning_s`); theta3's relative error (%) at the
 cut-off and at the end (theta3 and theta4 keep converging after it). About a core-minute a
 trial at 1024 x 768 (the raster renderer, as the sweeps).
 """

@@ -103,10 +103,12 @@ def test_outputs_exist_and_agree(tiny_run):
         assert log["program_mode"][0] == 1.0 and 2.0 in log["program_mode"]
         np.testing.assert_allclose(np.degrees(log["q"][0]), [28.6, -80.1, -85.5, -14.4, 101.2,
                                                              0.0], atol=0.05)
-        # theta as the filter froze it after the cut-off (cutoff_s of TINY), unchanged since.
-        frozen = log["theta_hat"][log["t_frame"] > 2.0]
-        np.testing.assert_allclose(m["theta_hat"], frozen[0], atol=1e-6)
-        np.testing.assert_array_equal(frozen, np.tile(frozen[0], (len(frozen), 1)))
+        # theta at the end; after the cut-off (cutoff_s of TINY) theta1, theta2 stay as the
+        # filter froze them and theta3 goes on learning (estimator.dynamics_learning_s).
+        after = log["theta_hat"][log["t_frame"] > 2.0]
+        np.testing.assert_allclose(m["theta_hat"], after[-1], atol=1e-6)
+        np.testing.assert_array_equal(after[:, :2], np.tile(after[0, :2], (len(after), 1)))
+        assert np.ptp(after[:, 2]) > 0
         assert m["realtime_factor"] > 0
     # The exit code says whether both experiments loaded the part.
     assert code == (0 if all(m["loading_ok"] for m in document["experiments"].values()) else 1)

@@ -61,7 +61,7 @@ OUTCOMES = ("loaded", "aborted", "contact", "missed")
 @dataclass
 class Metrics:
     theta_true: list[float]  # theta1 rad, theta2 rad, theta3 m
-    theta_hat: list[float]  # frozen at the cut-off
+    theta_hat: list[float]  # at the end (theta3, theta4 learn after the cut-off)
     theta_settle_s: list[float | None]  # last entry into tolerance before the cut-off
     angle_rmse_deg: list[float]  # estimate vs truth at the camera rate, after the cut-off
     prediction_rmse_deg: list[float]  # predictor vs truth at 125 Hz, after the cut-off
@@ -500,8 +500,9 @@ def _score(world: World, scenario: Scenario, station: LoadingStation, log: dict)
     cutoff = scenario.estimator.cutoff_s
     t_frame, theta = log["t_frame"], log["theta_hat"]
     before = t_frame <= cutoff
-    # The theta the filter froze at the cut-off (the estimator's mean of the last iterates,
-    # "The cut-off"), as it holds it at the end; without a frame after it, the last iterate.
+    # theta at the end of the run: theta1, theta2 as the cut-off froze them (the mean of their
+    # last iterates), theta3, theta4 as dynamics_learning_s left them (the estimator's module
+    # docstring); without a frame after the cut-off, the last iterate.
     theta_hat = theta[-1]
     tolerance = np.array(SETTLE_TOLERANCE) * np.array([1.0, 1.0, truth[2]])
     settle = [settle_time(t_frame[before], theta[before, i], truth[i], tolerance[i])

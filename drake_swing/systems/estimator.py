@@ -38,8 +38,8 @@ do not settle on a value: they scatter about it by 0.02-0.19 deg (std over the l
 the cut-off in the 30 envelope trials with the robot at home, `benchmarks/estimator_alone.py`),
 and the paper's last iterate is one draw of that scatter. theta1, theta2 are therefore frozen
 at the mean of their iterates over the last `theta_average_s` (2.5 s: a swing period or more,
-so the swing's own period averages out); theta3 and theta4, still converging, keep their last
-iterate. The mean is over the learning frames (after the acquisition) acquired within
+so the swing's own period averages out); theta3 and theta4, still converging, go on from their
+last iterate (below). The mean is over the learning frames (after the acquisition) acquired within
 `theta_average_s` before the cut-off, one iterate per processed frame: a learning period shorter
 than the window gives the mean of all its iterates. It applies from the first frame after the
 cut-off, so a program that starts at the cut-off runs its first frame interval (more with the
