@@ -112,6 +112,9 @@ def test_the_reaction_is_the_abort_the_fault_calls_for(faulty_run):
         assert c.max_estimate_age_at_hook_s < health[k, 2] <= c.max_estimate_age_at_hook_s \
             + 0.008 + 1e-9, health[k, 2]
         assert SPIKE_S < m_abort_time_s <= SPIKE_S + c.max_estimate_age_at_hook_s + 0.016
+        # Out of the hook on a prediction over frames 0.2 s late: the learned dynamics keep
+        # it within the goal (2.85 mm with theta3 frozen at the cut-off, README "Safety").
+        assert m.retreat_clearance_mm is not None and m.retreat_clearance_mm >= 3.0
         assert m.retries == 1
     elif name == "drops_30_percent":
         assert m.outcome == "loaded", m_abort_reason  # 8 missing in a row is rare
