@@ -8,8 +8,9 @@ frames (drake_swing.testing.estimator_run), twice:
 
 - as the sweep runs it (`estimator.cutoff_s` as sampled, 10 s): the iterates before the
   cut-off, which are the sweep's (the same seed and images: the robot holds home until the
-  go; the sweep's `theta_hat` is their mean over the last `estimator.theta_average_s`, the
-  mean column below when `--window-s` is the same, or the last iterate when it is 0), and the
+  go; the sweep's `theta_hat` theta1, theta2 are their mean over the last
+  `estimator.theta_average_s`, the mean column below when `--window-s` is the same, or the
+  last iterate when it is 0; its theta3, theta4 learn on after the cut-off), and the
   angle RMSE after the cut-off with the robot still at home, against the sweep's with the arm
   moving in front of the cameras;
 - learning on (`cutoff_s` = the duration): theta at the end, so that a theta still converging
@@ -68,7 +69,7 @@ def _errors(space_file: str, seed: int, k: int, duration_s: float, window_s: flo
                          theta[window].std(0)])
 
     def theta3_error(run, until: float) -> float:
-        """theta3's relative error at `until` (its last iterate, which the filter keeps)."""
+        """theta3's relative error at `until` (its iterate then)."""
         last = run.states[np.flatnonzero(run.t <= until)[-1]].filter.theta[2]
         return float(last / truth[2] - 1.0)
 

@@ -20,6 +20,7 @@ from drake_swing.systems.estimator import (
     EstimatorSetup,
     EstimatorState,
     ParticleFilterEstimator,
+    _freeze_theta,
     estimator_step,
 )
 from drake_swing.testing.estimator_run import run_estimator
@@ -181,11 +182,12 @@ def test_theta1_theta2_are_frozen_at_the_mean_of_their_last_iterates(model, aver
     """At the first frame after the cut-off theta1, theta2 become the mean of their learning
     iterates over the last theta_average_s (0: the last iterate stays, the paper's; 0.7 s
     reaches back into the acquisition, whose frames do not count); theta3 keeps its last
-    iterate (theta4 too, unless the load must be kept on the trolley), and nothing moves after
-    (module docstring, The cut-off)."""
+    iterate (theta4 too, unless the load must be kept on the trolley), and with
+    dynamics_learning_s 0 nothing moves after (module docstring, The cut-off)."""
     scenario = load_scenario(scenario_text=(
         f"estimator: {{num_particles: 200, init_rounds: 0, model: {model}, "
-        f"acquisition_s: 0.2, cutoff_s: 0.8, theta_average_s: {average_s}}}"))
+        f"acquisition_s: 0.2, cutoff_s: 0.8, theta_average_s: {average_s}, "
+        f"dynamics_learning_s: 0.0}}"))
     setup = _setup(scenario, build_world(scenario))
     cam, names = scenario.cameras[0], ("camera_left", "camera_right")
     rng = np.random.default_rng(5)
@@ -235,6 +237,24 @@ def test_the_dynamics_keep_learning_after_the_cut_off_for_dynamics_learning_s(mo
     assert (np.ptp(after[:, :2], axis=0) == 0).all()  # theta1, theta2 held
     assert (np.ptp(after[:, 2:], axis=0) > 0).all()  # theta3 (and theta4) still learning
     np.testing.assert_array_equal(late, np.broadcast_to(after[-1], late.shape))
+
+
+def test_a_mean_of_iterates_on_a_bound_is_frozen_on_it():
+    """Six iterates at theta_max average to one rounding step past it; the frozen theta is on
+    the bound, so the ascent after the cut-off accepts it."""
+    scenario, setup = _synthetic()
+    upper = setup.theta_bounds[1]
+    state = estimator_step(setup, EstimatorState(), CameraFrame(
+        0, 0.0, 0.01, ("camera_left", "camera_right"), (None, None)))
+    total = np.zeros(2)
+    for _ in range(6):
+        total = total + upper[:2]
+    assert (total / 6 > upper[:2]).any()
+    theta = np.r_[upper[:2], state.filter.theta[2:]]
+    state = dataclasses.replace(state, filter=dataclasses.replace(state.filter, theta=theta),
+                                theta_sum=total, theta_count=6)
+    frozen = _freeze_theta(setup, state).filter.theta
+    np.testing.assert_array_equal(frozen[:2], upper[:2])
 
 
 def test_frames_out_of_order_and_gaps():

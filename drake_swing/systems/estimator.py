@@ -32,7 +32,7 @@ score vectors restart at zero from that theta, the rate noise drops to `rate_noi
 the ascent of eq. 7 refines theta until `cutoff_s`. `acquisition_s: 0` is the paper's start
 (theta from `theta_initial`).
 
-The cut-off (eq. 7's theta frozen at `cutoff_s`; the mean of the last iterates not in the
+The cut-off (eq. 7's theta1, theta2 frozen at `cutoff_s`; the mean of the last iterates not in the
 paper). With the preconditioned ascent's forgetting window of ~3 s the theta1, theta2 iterates
 do not settle on a value: they scatter about it by 0.02-0.19 deg (std over the last 2.5 s before
 the cut-off in the 30 envelope trials with the robot at home, `benchmarks/estimator_alone.py`),
@@ -49,11 +49,11 @@ The dynamics after the cut-off (not in the paper). theta3 and theta4 set the swi
 frequencies, which the prediction over a late frame lives on; they are identified over swing
 periods, not frames, and at a 10 s cut-off are still converging (the learned swing frequency up
 to 7 % off in the envelope's trials, README "What a retreat from the hook is made of"). With
-`dynamics_learning_s` > 0 they keep the eq. 7 ascent for that long after the cut-off, theta1,
-theta2 held where the cut-off froze them (the ascent restricted to theta3, theta4:
-smc.OnlineGradient.free, the natural gradient with theta1, theta2 fixed). theta1, theta2 stay
-at their mean: their iterates scatter (above), and that scatter would come back into the
-tracking. 0 s is the paper's.
+`dynamics_learning_s` > 0 they keep the eq. 7 ascent for that long after the cut-off with
+theta1, theta2 held (smc.OnlineGradient.free: the natural gradient with them fixed). theta1,
+theta2 stay at the mean the cut-off froze them at (at the acquisition's tilt if the
+acquisition outlasts the cut-off): their iterates scatter (above), and that scatter would come
+back into the tracking. 0 s is the paper's.
 
 Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
 holds no random-number state and a run is reproducible.
@@ -156,7 +156,9 @@ class EstimatorConfig:
     load_fraction_min: float = 0.01
     load_fraction_max: float = 0.8
     load_fraction_gain: float = 4.0e-3
-    cutoff_s: float = 10.0  # theta is frozen for frames acquired after this time (eq. 7)
+    # theta1, theta2 are frozen for frames acquired after this time (eq. 7), theta3, theta4
+    # after dynamics_learning_s more
+    cutoff_s: float = 10.0
     # theta1, theta2 frozen at the cut-off as the mean of their iterates over this long before
     # it (module docstring, "The cut-off"); 0: the last iterate (the paper).
     theta_average_s: float = 2.5
@@ -375,7 +377,7 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
                                score=setup.config.score)
         filt, info = smc.filter_step(state.filter, images, setup.model(dt, acquiring),
                                      setup.rng(frame.seq + 1), cfg,
-                                     _ascent(setup, acquiring, frame.t_acquired))
+                                     _ascent(setup, acquiring, learning, frame.t_acquired))
         info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
         if learning and frame.t_acquired > setup.config.cutoff_s - setup.config.theta_average_s:
             state = replace(state, theta_sum=state.theta_sum + filt.theta[:2],
@@ -394,20 +396,25 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
                    camera_images=tuple(frame.images))
 
 
-def _ascent(setup: EstimatorSetup, acquiring: bool, t_s: float) -> smc.OnlineGradient | None:
-    """eq. 7 for a frame acquired at t_s: all of theta until the cut-off, then theta3 (and
-    theta4) for dynamics_learning_s, then none; none in the acquisition."""
-    c = setup.config
-    if acquiring or t_s > c.cutoff_s + c.dynamics_learning_s:
+def _ascent(setup: EstimatorSetup, acquiring: bool, learning: bool, t_s: float
+            ) -> smc.OnlineGradient | None:
+    """eq. 7 for a frame acquired at t_s: all of theta while `learning` (until the cut-off),
+    then theta3 (and theta4) for dynamics_learning_s, then none; none in the acquisition."""
+    if learning:
+        return setup.ascent
+    if acquiring or t_s > setup.config.cutoff_s + setup.config.dynamics_learning_s:
         return None
-    return setup.ascent if t_s <= c.cutoff_s else setup.dynamics_ascent
+    return setup.dynamics_ascent
 
 
 def _freeze_theta(setup: EstimatorSetup, state: EstimatorState) -> EstimatorState:
     """At the first frame after the cut-off: theta1, theta2 become the mean of their iterates
     within theta_average_s before it, kept on the trolley; the sum is spent."""
     theta = np.array(state.filter.theta, dtype=float)
-    theta[:2] = state.theta_sum / state.theta_count
+    # The mean of iterates on a bound can round past it, which the ascent after the cut-off
+    # (dynamics_learning_s) would refuse.
+    lower, upper = setup.theta_bounds
+    theta[:2] = np.clip(state.theta_sum / state.theta_count, lower[:2], upper[:2])
     if setup.rigid:
         theta = setup._keep_load_on_trolley(theta)
     return replace(state, filter=replace(state.filter, theta=theta), theta_sum=np.zeros(2),
