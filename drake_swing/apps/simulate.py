@@ -3,7 +3,8 @@
 Each experiment runs the Figure 6 program in the closed loop of drake_swing.stations.loading_station
 around the simulated world: step 1 estimates theta until `estimator.cutoff_s` (theta3, theta4
 on for `estimator.dynamics_learning_s`), step 2 starts tracking at `program.start_s`, step 3
-approaches T1, step 4 loads the cylinder onto the hook and unloads it (eq. 36). The run is logged at the robot rate and scored against ground truth.
+approaches T1, step 4 loads the cylinder onto the hook and unloads it (eq. 36). The run is
+logged at the robot rate and scored against ground truth.
 
 Ground truth for a rigid trolley (drake_swing.math.trolley): theta1, theta2 are minus its
 equilibrium joint angles (at rest phi = -theta, eq. 11); for the point mass theta3 is its
