@@ -1,11 +1,12 @@
 """Realtime factor of one closed-loop experiment on one core, and where its wall time goes.
 
 Run: `.venv/bin/python benchmarks/bench_closed_loop.py [--experiment moving] [--renderer raster]
-[--duration S] [--meshcat]`. Builds the main job's loading station (drake_swing.apps.simulate:
-same diagram, same robot-rate recorder as a Simulator monitor), pins the process to one CPU with
-one numba thread, and simulates the experiment's whole program (or `--duration` s). Prints the
-realtime factor (simulated seconds over the process's CPU seconds, i.e. on a core of its own;
-and by the wall clock, which on a shared machine is lower) and the CPU time of each part:
+[--duration S] [--meshcat] [--scenario_text YAML]`. Builds the main job's loading station
+(drake_swing.apps.simulate: same diagram, same robot-rate recorder as a Simulator monitor), pins
+the process to one CPU with one numba thread, and simulates the experiment's whole program (or
+`--duration` s). Prints the realtime factor (simulated seconds over the process's CPU seconds,
+i.e. on a core of its own; and by the wall clock, which on a shared machine is lower) and the
+CPU time of each part:
 
     rendering         colour images of both cameras (inside the camera source's acquisition)
     conversion/noise  RGBA -> grey and the sensor noise (camera_source.to_grey, add_noise)
@@ -121,7 +122,11 @@ def main() -> None:
                         "the first allowed)")
     parser.add_argument("--no-breakdown", action="store_true", help="no timing wrappers: "
                         "the realtime factor alone, without their own cost")
+    parser.add_argument("--scenario_text", default=None, help="YAML overlaid last, e.g. "
+                        "\"{simulation: {time_step_s: 0.002}}\" (one block changed, measured)")
     args = parser.parse_args()
+    if args.renderer and args.scenario_text:
+        parser.error("--renderer with --scenario_text: give simulation.renderer in the text")
     cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {cpu})
 
@@ -135,7 +140,7 @@ def main() -> None:
     from drake_swing.stations.loading_station import simulated_station
 
     text = f"{{simulation: {{renderer: {args.renderer}}}}}" if args.renderer else None
-    scenario = load_scenario(EXPERIMENTS[args.experiment], text)
+    scenario = load_scenario(EXPERIMENTS[args.experiment], text or args.scenario_text)
     meshcat = Meshcat(MeshcatParams(host="localhost")) if args.meshcat else None
     build_start = time.perf_counter()
     world, station, simulator = simulated_station(scenario, meshcat)

@@ -35,13 +35,15 @@ NAMES = ["camera_left", "camera_right"]
 SIZES = [(128, 96), (128, 96)]
 RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included; each case ends
 # servoJ that may reach the controller after a fault (README "Failing safe"): the cycle
-# under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms).
+# under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms: 13
+# at 125 Hz), the one under way, and one more for the test's mark preceding the freeze by up
+# to a cycle on a loaded machine (15 under `make test` in session 13, stopped 104 ms after it).
 # For a signal the count starts at the test's mark, which precedes the signal's arrival by up
 # to a cycle on a loaded machine: one more (SIGKILL too: 2 under `make test` in session 10).
 # A safety stop reaches the driver in the next state package, which on a loaded machine can
 # come after the driver's next cycle has sent its servoJ: one more too (2 under `make test`
 # in session 11, protective and emergency stop once each; 1 alone and with a core kept busy).
-SERVOJ_BOUND = {"frozen_clock": 14, "SIGINT": 2, "SIGTERM": 2, "SIGKILL": 2,
+SERVOJ_BOUND = {"frozen_clock": 15, "SIGINT": 2, "SIGTERM": 2, "SIGKILL": 2,
                 "protective_stop": 2, "emergency_stop": 2}
 SERVOJ_BOUND_DEFAULT = 1
 
