@@ -163,8 +163,9 @@ class EstimatorConfig:
     # it (module docstring, "The cut-off"); 0: the last iterate (the paper).
     theta_average_s: float = 2.5
     # theta3 (and theta4) keep learning this long after the cut-off, theta1, theta2 frozen
-    # (module docstring, "The dynamics after the cut-off"): 60 s spans the envelope's longest
-    # run (the go at 10 s, a retried program ends by 67 s); 0: all frozen, the paper.
+    # (module docstring, "The dynamics after the cut-off"): to 70 s with the go at 10 s; the
+    # sweeps' runs last up to 70.7 s (envelope) and 74.7 s (faults), so a late retry's last
+    # seconds of unload run on the theta of 70 s; 0: all frozen, the paper.
     dynamics_learning_s: float = 60.0
     observation: ObservationConfig = field(default_factory=ObservationConfig)  # eq. 29
     camera_file: str = ""  # calibration from `drake-swing calibrate` ("": the ideal cameras)
