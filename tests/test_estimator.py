@@ -224,14 +224,10 @@ def test_the_dynamics_keep_learning_after_the_cut_off_for_dynamics_learning_s(mo
         f"estimator: {{num_particles: 200, init_rounds: 0, model: {model}, "
         f"acquisition_s: 0.2, cutoff_s: 0.5, dynamics_learning_s: 0.4}}"))
     setup = _setup(scenario, build_world(scenario))
-    cam, names = scenario.cameras[0], ("camera_left", "camera_right")
-    rng = np.random.default_rng(5)
     state, thetas = EstimatorState(), {}
-    for k in range(45):
-        t = k / 35.0
-        image = rng.integers(0, 255, (cam.height, cam.width), dtype=np.uint8)
-        state = estimator_step(setup, state, CameraFrame(k, t, t + 0.01, names, (image, None)))
-        thetas[t] = state.filter.theta.copy()
+    for frame in _frames(scenario, 45):
+        state = estimator_step(setup, state, frame)
+        thetas[frame.t_acquired] = state.filter.theta.copy()
     after = np.array([th for t, th in thetas.items() if 0.5 < t <= 0.9])
     late = np.array([th for t, th in thetas.items() if t > 0.9])
     assert (np.ptp(after[:, :2], axis=0) == 0).all()  # theta1, theta2 held

@@ -48,7 +48,7 @@ background step) on the last iterate. 0 s is the paper's.
 The dynamics after the cut-off (not in the paper). theta3 and theta4 set the swing's
 frequencies, which the prediction over a late frame lives on; they are identified over swing
 periods, not frames, and at a 10 s cut-off are still converging (the learned swing frequency up
-to 7 % off in the envelope's trials, README "What a retreat from the hook is made of"). With
+to 10 % off in the envelope's trials, benchmarks/swing_frequency.py). With
 `dynamics_learning_s` > 0 they keep the eq. 7 ascent for that long after the cut-off with
 theta1, theta2 held (smc.OnlineGradient.free: the natural gradient with them fixed). theta1,
 theta2 stay at the mean the cut-off froze them at (at the acquisition's tilt if the
@@ -279,14 +279,14 @@ class EstimatorSetup:
         free = np.arange(self.gain.size) >= 2
         return replace(self.ascent, free=free)
 
-    def acquired_theta(self, theta: np.ndarray, window: rest_tilt.RestWindow) -> np.ndarray:
-        """theta with theta1, theta2 from the window's rest tilt (rest_tilt A1), within the
-        ascent's bounds and (rigid_body) with the load on the trolley."""
+    def with_angles(self, theta: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """theta with theta1, theta2 set to `angles`, within the ascent's bounds (a value the
+        ascent accepts) and (rigid_body) with the load on the trolley."""
         lower, upper = self.theta_bounds
-        tilted = np.array(theta, dtype=float)
-        tilted[:2] = window.tilt()
-        tilted = np.clip(tilted, lower, upper)
-        return self._keep_load_on_trolley(tilted) if self.rigid else tilted
+        placed = np.array(theta, dtype=float)
+        placed[:2] = angles
+        placed = np.clip(placed, lower, upper)
+        return self._keep_load_on_trolley(placed) if self.rigid else placed
 
     def _keep_load_on_trolley(self, theta: np.ndarray) -> np.ndarray:
         """theta4 raised to where the load (rigid_pendulum R2) hangs within `load_box`."""
@@ -411,13 +411,9 @@ def _ascent(setup: EstimatorSetup, acquiring: bool, learning: bool, t_s: float
 def _freeze_theta(setup: EstimatorSetup, state: EstimatorState) -> EstimatorState:
     """At the first frame after the cut-off: theta1, theta2 become the mean of their iterates
     within theta_average_s before it, kept on the trolley; the sum is spent."""
-    theta = np.array(state.filter.theta, dtype=float)
-    # The mean of iterates on a bound can round past it, which the ascent after the cut-off
-    # (dynamics_learning_s) would refuse.
-    lower, upper = setup.theta_bounds
-    theta[:2] = np.clip(state.theta_sum / state.theta_count, lower[:2], upper[:2])
-    if setup.rigid:
-        theta = setup._keep_load_on_trolley(theta)
+    # Within the bounds: the mean of iterates on a bound can round past it, which the ascent
+    # after the cut-off (dynamics_learning_s) would refuse.
+    theta = setup.with_angles(state.filter.theta, state.theta_sum / state.theta_count)
     return replace(state, filter=replace(state.filter, theta=theta), theta_sum=np.zeros(2),
                    theta_count=0)
 
@@ -432,7 +428,7 @@ def _acquire(setup: EstimatorSetup, filt: smc.FilterState, rest: rest_tilt.RestW
             else rest.add(t_s, x_hat, yaw))
     if rest.span_s < setup.config.acquisition_s:
         return filt, rest, True
-    theta = setup.acquired_theta(filt.theta, rest)
+    theta = setup.with_angles(filt.theta, rest.tilt())  # rest_tilt A1
     return replace(filt, theta=theta, alpha=np.zeros_like(filt.alpha), information=None), \
         rest, False
 
