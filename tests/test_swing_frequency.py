@@ -1,26 +1,19 @@
 """benchmarks/swing_frequency.py: the linearised swing frequencies against a simulated swing."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 
 from drake_swing.estimation.dynamics import TrolleyDynamics, default_trolley
+from drake_swing.testing.support import load_script
 
 _PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "swing_frequency.py"
-
-
-def _benchmark():
-    spec = importlib.util.spec_from_file_location("swing_frequency", _PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_the_frequencies_are_those_of_a_small_swing_of_the_model():
     """A load off to the side tilts the rest pose; a small swing about x from there, integrated
     by RK4, crosses its rest angle at one of the two linearised frequencies."""
-    bench = _benchmark()
+    bench = load_script(_PATH)
     dynamics = TrolleyDynamics("rigid_body", default_trolley())
     theta = np.array([0.0, -0.2, 0.6, 0.3])
     rest = bench._rest(dynamics, theta)

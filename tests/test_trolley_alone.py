@@ -1,24 +1,17 @@
 """benchmarks/trolley_alone.py: the replay of a trolley alone and its approach check."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 
 from drake_swing.scenario import load_scenario
+from drake_swing.testing.support import load_script
 
 _PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "trolley_alone.py"
 
 
-def _benchmark():
-    spec = importlib.util.spec_from_file_location("trolley_alone", _PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_a_trolley_facing_the_robot_is_open_and_one_spun_round_is_not():
-    replay = _benchmark().replay
+    replay = load_script(_PATH).replay
     facing = load_scenario(None, "{trolley: {initial_angles_deg: [0, 0, 0]}}")
     times, yaw, open_ = replay(facing, 1.0)
     assert np.allclose(times[[0, -1]], [0.0, 1.0]) and open_.all()

@@ -1,10 +1,12 @@
 """Helpers shared by the tests: small cameras, the emulator's address, a hard timeout."""
 
 import faulthandler
+import importlib.util
 import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import yaml
@@ -70,3 +72,11 @@ def is_running(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def load_script(path: Path) -> ModuleType:
+    """A script outside the package (e.g. one of benchmarks/), imported from its file."""
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
