@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from drake_swing.apps.cli import main
 from drake_swing.apps.simulate import _ContactLog, _Contacts, settle_time
@@ -31,18 +32,32 @@ def test_settle_time():
 
 
 def test_contact_query_names_the_robot_and_trolley_geometries():
+    """From the plant's contact results after a step: those of the configuration it stepped
+    from, the same pairs and depths as a geometry query there."""
     scenario = load_scenario(scenario_text=small_cameras(128, 96))
     world = build_world(scenario)
     context = world.diagram.CreateDefaultContext()
     world.set_initial_conditions(context, scenario)
+    world.diagram.GetInputPort("q_desired").FixValue(context, np.radians(
+        scenario.robot.home_q_deg))
     plant_context = world.plant.GetMyMutableContextFromRoot(context)
     query = world.diagram.GetOutputPort("query_object")
+    contact_results = world.plant.get_contact_results_output_port()
     contacts = _Contacts(world)
+    simulator = Simulator(world.diagram, context)
+
+    def deepest_after_a_step():
+        simulator.AdvanceTo(context.get_time() + scenario.simulation.time_step_s)
+        return contacts.deepest_penetration(contact_results.Eval(plant_context),
+                                            lambda: query.Eval(context).inspector())
+
     world.plant.SetPositions(plant_context, world.trolley, np.zeros(3))
-    assert contacts.deepest_penetration(query.Eval(context)) is None  # robot at home
+    assert deepest_after_a_step() is None  # robot at home
     # Tilted 30 deg about x, the trolley's bottom bar swings into the robot's shoulder.
     world.plant.SetPositions(plant_context, world.trolley, np.radians([-30.0, 0.0, 0.0]))
-    depth, robot, trolley = contacts.deepest_penetration(query.Eval(context))
+    pairs = query.Eval(context).ComputePointPairPenetration()
+    depth, robot, trolley = deepest_after_a_step()
+    assert depth == max(p.depth for p in pairs)
     assert (robot, trolley) == ("ur5::shoulder_link/Cylinder_1",
                                 "trolley::trolley/bottom_collision")
     assert 0.02 < depth < 0.05

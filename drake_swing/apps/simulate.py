@@ -26,11 +26,13 @@ import shutil
 import signal
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Meshcat, MeshcatParams
+from pydrake.geometry import Meshcat, MeshcatParams, SceneGraphInspector
+from pydrake.multibody.plant import ContactResults
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, EventStatus
 from tqdm import tqdm
@@ -148,19 +150,24 @@ class _Contacts:
                 best = min(best, pair.distance)
         return best
 
-    def deepest_penetration(self, query) -> tuple[float, str, str] | None:
-        """The deepest robot-trolley penetration now, (depth m, robot geometry, trolley
-        geometry) by frame and geometry name; None if there is none. A geometry query: it
-        leaves the plant's contact solver and its caches alone."""
+    def deepest_penetration(self, contact_results: ContactResults,
+                            inspector: Callable[[], SceneGraphInspector]
+                            ) -> tuple[float, str, str] | None:
+        """The deepest robot-trolley penetration in the plant's contact results, (depth m,
+        robot geometry, trolley geometry) by frame and geometry name; None if there is none.
+        The plant's output ports are sampled: its results are the point pairs of the
+        configuration its last step started from, kept in its state, so the check costs no
+        geometry query of its own (issue 14). `inspector()` names the geometries."""
         deepest = None
-        for pair in query.ComputePointPairPenetration():
+        for i in range(contact_results.num_point_pair_contacts()):
+            pair = contact_results.point_pair_contact_info(i).point_pair()
             a, b = (pair.id_A, pair.id_B) if pair.id_A in self.robot else (pair.id_B, pair.id_A)
             if a in self.robot and b in self.trolley and (deepest is None
                                                           or pair.depth > deepest[0]):
                 deepest = (pair.depth, a, b)
         if deepest is None:
             return None
-        inspector = query.inspector()
+        inspector = inspector()
 
         def name(g) -> str:  # e.g. ur5::upper_arm_link/Cylinder_1
             frame, geometry = inspector.GetName(inspector.GetFrameId(g)), inspector.GetName(g)
@@ -301,6 +308,8 @@ class LoadingRecorder:
         w, s = station.world, station
         self._ports = {name: w.GetOutputPort(name) for name in
                        ("trolley_state", "X_WB", "query_object")}
+        self._contact_results = world.plant.get_contact_results_output_port()
+        self._plant_step = world.plant.time_step()
         self._x_now = s.predictor.GetOutputPort("x_now")
         self._health = s.monitor.GetOutputPort("health")
         self._stopped = [(system, system.GetOutputPort("stopped"))
@@ -324,10 +333,12 @@ class LoadingRecorder:
         t = root_context.get_time()
         # Contact at every plant step, not only at the samples: an impact lasts a few steps
         # (envelope trial 22 of seed 0: the trolley's yaw rate went from -5 to +48 deg/s
-        # between two samples that both saw no contact).
+        # between two samples that both saw no contact). The plant's (sampled) contact results
+        # after the step to t are those of the configuration it stepped from, at t - dt.
         wc = self._station.world.GetMyContextFromRoot(root_context)
-        self._contact_log.add(t, self._contacts.deepest_penetration(
-            self._ports["query_object"].Eval(wc)))
+        self._contact_log.add(t - self._plant_step, self._contacts.deepest_penetration(
+            self._contact_results.Eval(self._world.plant.GetMyContextFromRoot(root_context)),
+            lambda: self._ports["query_object"].Eval(wc).inspector()))
         if t < self._due:
             return EventStatus.DidNothing()
         self._next += self._period
