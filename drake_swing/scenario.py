@@ -42,7 +42,10 @@ IK_METHODS = ("damped", "drake")  # control.differential_ik.method
 
 @dataclass
 class SimulationConfig:
-    time_step_s: float = 0.001  # MultibodyPlant discrete step; also the camera trigger resolution
+    # MultibodyPlant's discrete step; also the camera trigger and poll resolution. 2 ms halves
+    # the plant's and the polls' cost against 1 ms (issue 14; README "Real time"), with the
+    # paper's experiments and the sweeps measured at both.
+    time_step_s: float = 0.002
     duration_s: float = 10.0  # of `drake-swing world`
     realtime_rate: float = 0.0  # 0 = as fast as possible
     # The cameras' render engine (drake_swing.stations.scene_renderer): vtk is Drake's
