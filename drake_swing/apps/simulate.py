@@ -388,8 +388,8 @@ class LoadingRecorder:
         if self._in_go_window(t):
             X_BE_home = X_BW @ program.X_WE_home
             self._open_samples += station.trajectory.approach_open(X_BE_home)
-        self._robot_rows.append(np.r_[state.mode, self._world.plant.GetPositions(
-            plant_context, self._world.robot)])
+        self._robot_rows.append(np.append(state.mode, self._world.plant.GetPositions(
+            plant_context, self._world.robot)))
         row = np.empty(18 + len(health))
         row[0] = t
         row[1:4], row[4:7], row[7:10] = truth[:3], x_pred[:3], est.x_hat[:3]
@@ -399,8 +399,8 @@ class LoadingRecorder:
         if est.last_seq != self._last_seq and est.filter is not None:
             self._last_seq = est.last_seq
             # theta last: its size is the model's (3 point mass, 4 rigid body).
-            self._frames.append(np.r_[est.t_frame, est.x_hat[:3], est.compute_ms,
-                                      est.filter.theta])
+            self._frames.append(np.concatenate(([est.t_frame], est.x_hat[:3], [est.compute_ms],
+                                                est.filter.theta)))
 
     def _in_go_window(self, t: float) -> bool:
         p = self._station.program

@@ -139,7 +139,7 @@ class CartesianFilter(LeafSystem):
 
     @staticmethod
     def _coordinates(X: RigidTransform, R_ref: RotationMatrix) -> np.ndarray:
-        return np.r_[so3_log(R_ref.inverse() @ X.rotation()), X.translation()]
+        return np.concatenate((so3_log(R_ref.inverse() @ X.rotation()), X.translation()))
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         s = context.get_discrete_state(self._state).value().copy()
@@ -154,8 +154,8 @@ class CartesianFilter(LeafSystem):
         V, A = self.get_input_port(1).Eval(context), self.get_input_port(2).Eval(context)
         s[_BIAS] = self._feed_forward_bias(s, X_desired, V)
         V_ff = V - s[_BIAS]
-        cd_ff = np.r_[R_refT @ V_ff[:3], V_ff[3:]]
-        cdd_ff = np.r_[R_refT @ A[:3], A[3:]]
+        cd_ff = np.concatenate((R_refT @ V_ff[:3], V_ff[3:]))
+        cdd_ff = np.concatenate((R_refT @ A[:3], A[3:]))
         inp = ruckig.InputParameter(6)
         inp.control_interface = ruckig.ControlInterface.Velocity
         inp.current_position, inp.current_velocity = s[_C].tolist(), s[_CD].tolist()
@@ -183,8 +183,8 @@ class CartesianFilter(LeafSystem):
         R = X_desired.rotation()
         if s[_HAVE_PREV] > 0.5:
             R_prev = RotationMatrix(s[_PREV_R].reshape(3, 3))
-            moved = np.r_[so3_log(R @ R_prev.inverse()),
-                          X_desired.translation() - s[_PREV_P]] / self._period
+            moved = np.concatenate((so3_log(R @ R_prev.inverse()),
+                                    X_desired.translation() - s[_PREV_P])) / self._period
             d = 0.5 * (V + s[_PREV_V]) - moved
             bias += self._period / (FEED_FORWARD_BIAS_TAU_S + self._period) * (d - bias)
         s[_PREV_R], s[_PREV_P] = R.matrix().ravel(), X_desired.translation()

@@ -111,8 +111,8 @@ class DampedDifferentialIk(LeafSystem):
         (given the last period's `v_previous`) the acceleration limit."""
         self._plant.SetPositions(self._plant_context, q)
         X = self._tool.CalcPoseInWorld(self._plant_context)
-        V = np.r_[so3_log(X_WE_desired.rotation() @ X.rotation().inverse()),
-                  X_WE_desired.translation() - X.translation()] / self._period
+        V = np.concatenate((so3_log(X_WE_desired.rotation() @ X.rotation().inverse()),
+                            X_WE_desired.translation() - X.translation())) / self._period
         J = self._plant.CalcJacobianSpatialVelocity(
             self._plant_context, JacobianWrtVariable.kV, self._tool, np.zeros(3),
             self._plant.world_frame(), self._plant.world_frame())
@@ -161,7 +161,7 @@ def _without_roll(X_WE: RigidTransform, X_WE_desired: RigidTransform, J: np.ndar
     P = np.zeros((5, 6))
     P[:2, :3] = R[:, :2].T
     P[2:, 3:] = np.eye(3)
-    return P @ J, np.r_[R[:, :2].T @ w / period_s, V[3:]]
+    return P @ J, np.concatenate((R[:, :2].T @ w / period_s, V[3:]))
 
 
 def smallest_singular_value(plant: MultibodyPlant, tool_frame: str, q: np.ndarray) -> float:

@@ -263,7 +263,8 @@ class EstimateMonitor(LeafSystem):
                                    level[seen] + a * (score[seen] - level[seen]))
         if new_frame:
             t_seen = t_hat
-        discrete_state.set_value(0, np.r_[level, last_image, t_seen, health, mean_disagreement])
+        discrete_state.set_value(0, np.concatenate((level, last_image, [t_seen], health,
+                                                     mean_disagreement)))
 
     def _check(self, context: Context, t: float, t_hat: float, ratio: np.ndarray,
                repeats: np.ndarray, disagreement: np.ndarray, last_image: np.ndarray
@@ -296,7 +297,7 @@ class EstimateMonitor(LeafSystem):
                   (not clearance < c.min_clearance_mm, _CLEARANCE),
                   (not (near and tracking > c.max_tracking_error_mm), _TRACKING)]
         failed = next((code for ok, code in checks if not ok), _OK)
-        return np.r_[float(failed == _OK), failed, values]
+        return np.concatenate(((float(failed == _OK), failed), values))
 
     def _measured_p_WE(self, context: Context) -> np.ndarray:
         """The tube's mouth in W from the measured joints."""

@@ -533,7 +533,7 @@ class ParticleFilterEstimator(LeafSystem):
         if not s.camera_score:
             nan = np.full(self._cameras, np.nan)
             return np.r_[nan, np.zeros(self._cameras), nan]
-        return np.r_[s.camera_score, s.camera_repeats, s.camera_disagreement]
+        return np.concatenate((s.camera_score, s.camera_repeats, s.camera_disagreement))
 
     def _theta(self, s: EstimatorState) -> np.ndarray:
         theta = self._setup.theta_initial if s.filter is None else s.filter.theta

@@ -37,7 +37,14 @@ joint brakes at a_max to rest and holds there -- and `stopped` gives the time (N
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    DiscreteValues,
+    LeafSystem,
+    ValueProducer,
+)
 
 from drake_swing.systems.command_limits import CommandLimits
 
@@ -130,9 +137,15 @@ class JointLimiter(LeafSystem):
         self._state = self.DeclareDiscreteState(self._initial(q0))
         self._n = n
         self.DeclarePeriodicDiscreteUpdateEvent(self._T, 0.0, self._update)
+        # The period's step, once per Context for the output and the update that stores it
+        # (the servo samples the output at the update's time: one computation, issue 14).
+        self._step_cache = self.DeclareCacheEntry("step", ValueProducer(
+            allocate=lambda: AbstractValue.Make(np.zeros(3 * n + 3)),
+            calc=lambda c, v: v.set_value(self._step(c))),
+            prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket(),
+                                   self.time_ticket()})
         self.DeclareVectorOutputPort("q_desired", n, self._calc_q,
-                                     prerequisites_of_calc={self.xd_ticket(),
-                                                            self.all_input_ports_ticket()})
+                                     prerequisites_of_calc={self._step_cache.ticket()})
         self.DeclareVectorOutputPort("limited", 1, self._calc_limited,
                                      prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort(
@@ -165,13 +178,13 @@ class JointLimiter(LeafSystem):
         if not np.isnan(t_stop):  # brake to rest at a_max and hold
             v = np.clip(0.0, v_prev - self._a_max * self._T, v_prev + self._a_max * self._T)
             q = q_prev + v * self._T
-        return np.r_[q, v, q_ik, count, run, t_stop]
+        return np.concatenate((q, v, q_ik, (count, run, t_stop)))
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        discrete_state.set_value(self._state, self._step(context))
+        discrete_state.set_value(self._state, self._step_cache.Eval(context))
 
     def _calc_q(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._step(context)[:self._n])
+        output.SetFromVector(self._step_cache.Eval(context)[:self._n])
 
     def _calc_limited(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector([context.get_discrete_state(self._state).value()[3 * self._n]])

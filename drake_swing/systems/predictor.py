@@ -132,12 +132,12 @@ class Predictor(LeafSystem):
         t_hat = float(self.get_input_port(2).Eval(context)[0])
         info = context.get_discrete_state(self._info).value()
         if np.isnan(t_hat) or (not np.isnan(info[PORT_SIZE]) and t_hat <= info[PORT_SIZE]):
-            state.get_mutable_discrete_state(self._held).set_value(np.r_[self._now(context), t])
+            state.get_mutable_discrete_state(self._held).set_value(np.append(self._now(context), t))
             return
         theta = np.array(self.get_input_port(1).Eval(context))
         x_now = integrate(self.get_input_port(0).Eval(context), theta, t - t_hat, self._trolley)
-        state.get_mutable_discrete_state(self._held).set_value(np.r_[x_now, t])
-        state.get_mutable_discrete_state(self._info).set_value(np.r_[theta, t_hat])
+        state.get_mutable_discrete_state(self._held).set_value(np.append(x_now, t))
+        state.get_mutable_discrete_state(self._info).set_value(np.append(theta, t_hat))
 
     def _now(self, context: Context) -> np.ndarray:
         """x_hat(t): the held state integrated from its time t_s (eq. 32); cached, read-only."""

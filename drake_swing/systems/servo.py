@@ -137,9 +137,9 @@ class UrServo(LeafSystem):
         q_prev = checks[2:2 + n] if checks[1] else None
         v_prev = checks[2 + n:2 + 2 * n]
         if check_command(q_cmd, q_prev, v_prev, q_ref, self._limits) is not None:
-            return np.r_[t, checks[1:2 + 2 * n], q_cmd]
+            return np.concatenate(([t], checks[1:2 + 2 * n], q_cmd))
         base = q_cmd if q_prev is None else q_prev
-        return np.r_[np.nan, 1.0, q_cmd, (q_cmd - base) / self._period, np.zeros(n)]
+        return np.concatenate(((np.nan, 1.0), q_cmd, (q_cmd - base) / self._period, np.zeros(n)))
 
     def _reference(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
         """The ramp from q_ref[k-1] to q_ref[k] at t (module docstring); the plant reads it

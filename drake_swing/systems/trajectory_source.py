@@ -502,14 +502,15 @@ class TrajectorySource(LeafSystem):
     def _calc_velocity(self, context: Context, output: BasicVector) -> None:
         before, _, after, _ = self._poses(context)
         omega = so3_log(after.rotation() @ before.rotation().inverse()) / (2 * _H)
-        output.SetFromVector(np.r_[omega, (after.translation() - before.translation()) / (2 * _H)])
+        output.SetFromVector(np.concatenate(
+            (omega, (after.translation() - before.translation()) / (2 * _H))))
 
     def _calc_acceleration(self, context: Context, output: BasicVector) -> None:
         before, now, after, _ = self._poses(context)
         w_after = so3_log(after.rotation() @ now.rotation().inverse())
         w_before = so3_log(now.rotation() @ before.rotation().inverse())
         a = (after.translation() - 2 * now.translation() + before.translation()) / _H**2
-        output.SetFromVector(np.r_[(w_after - w_before) / _H**2, a])
+        output.SetFromVector(np.concatenate(((w_after - w_before) / _H**2, a)))
 
     def in_step4(self, context: Context, t: float) -> bool:
         """Whether t is in step 4 of a program that is tracking (not retreating)."""
