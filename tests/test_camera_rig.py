@@ -16,7 +16,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from drake_swing.scenario import load_scenario
+from drake_swing.scenario import SimulationConfig, load_scenario
 from drake_swing.stations.camera_rig import (
     RING_SLOTS,
     CameraRigError,
@@ -28,6 +28,7 @@ from drake_swing.stations.simulated_world import build_world
 from drake_swing.testing.support import hard_timeout, small_cameras
 
 SCENARIO = small_cameras(128, 96) + "simulation: {renderer: raster}\n"
+TICK = SimulationConfig().time_step_s  # the rig's poll period (the scenario's default)
 
 
 def _rig() -> tuple[SimulatedCameraRig, Simulator]:
@@ -123,9 +124,9 @@ def test_frames_that_arrive_together_deliver_the_newest_and_count_the_rest_dropp
     try:
         with hard_timeout(90.0):
             dut.start()
-            simulator.AdvanceTo(0.0005)  # the first poll: go
+            simulator.AdvanceTo(0.5 * TICK)  # the first poll: go
             time.sleep(1.0)  # ~35 frames at real time
-            simulator.AdvanceTo(0.0015)  # one more poll
+            simulator.AdvanceTo(1.5 * TICK)  # one more poll
         frame = dut.GetOutputPort("frame").Eval(simulator.get_context())
         _, delivered, dropped = dut.GetOutputPort("stats").Eval(simulator.get_context())
     finally:
@@ -142,7 +143,7 @@ def test_a_rig_that_dies_fails_the_next_poll_naming_it() -> None:
     try:
         with hard_timeout(90.0):
             dut.start()
-            simulator.AdvanceTo(0.0005)
+            simulator.AdvanceTo(0.5 * TICK)
             os.kill(dut.pid, signal.SIGKILL)
             with pytest.raises(CameraRigError, match="simulated camera rig stopped"):
                 while simulator.get_context().get_time() < 30.0:

@@ -19,7 +19,7 @@ from drake_swing.hardware.cameras import (
     ReplayCameraSource,
     split_capture_specs,
 )
-from drake_swing.scenario import load_scenario
+from drake_swing.scenario import SimulationConfig, load_scenario
 from drake_swing.stations.hardware_world import build_hardware_world, parse_camera_spec
 from drake_swing.stations.simulated_world import build_world
 from drake_swing.systems.camera_source import CameraFrame
@@ -28,7 +28,7 @@ from drake_swing.testing.support import small_cameras
 SMALL = small_cameras(128, 96) + "camera_timing: {drop_probability: 0.1}\n"
 NAMES = ["camera_left", "camera_right"]
 SIZES = [(128, 96), (128, 96)]
-TICK = 0.001
+TICK = SimulationConfig().time_step_s  # the world's camera trigger resolution
 
 
 def collect(simulator: Simulator, port, context_of, until: float) -> list[tuple]:

@@ -20,6 +20,7 @@ from drake_swing.math.trolley import (
     to_sdf,
 )
 from drake_swing.resources import add_package, resolve
+from drake_swing.scenario import SimulationConfig
 
 
 def _trolley_plant(time_step: float = 0.0):
@@ -92,8 +93,9 @@ def test_free_swing_period_matches_equivalent_pendulum(axis):
     mp = geometry.mass_properties()
     L_eq = mp.equivalent_length()[axis]
     expected = 2 * np.pi * np.sqrt(L_eq / G)
-    # The simulated world's discrete plant (1 ms), small amplitude so theory applies.
-    diagram, plant, _, model = _trolley_plant(time_step=0.001)
+    # The simulated world's discrete plant (its default step), small amplitude so theory
+    # applies.
+    diagram, plant, _, model = _trolley_plant(time_step=SimulationConfig().time_step_s)
     simulator = Simulator(diagram)
     plant_context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
     q0 = np.zeros(3)
