@@ -42,8 +42,8 @@ IK_METHODS = ("damped", "drake")  # control.differential_ik.method
 
 @dataclass
 class SimulationConfig:
-    # MultibodyPlant's discrete step; also the camera trigger and poll resolution. 2 ms halves
-    # the plant's and the polls' cost against 1 ms (issue 14; README "Rendering"), with the
+    # MultibodyPlant's discrete step; also the camera trigger and poll resolution. 2 ms about
+    # halves the plant's and the polls' cost against 1 ms (issue 14; README "Rendering"), with the
     # paper's experiments and the sweeps measured at both.
     time_step_s: float = 0.002
     duration_s: float = 10.0  # of `drake-swing world`
