@@ -123,7 +123,7 @@ def main() -> None:
     parser.add_argument("--no-breakdown", action="store_true", help="no timing wrappers: "
                         "the realtime factor alone, without their own cost")
     parser.add_argument("--scenario_text", default=None, help="YAML overlaid last, e.g. "
-                        "\"{simulation: {time_step_s: 0.002}}\" (one block changed, measured)")
+                        "\"{simulation: {time_step_s: 0.001}}\" (one block changed, measured)")
     args = parser.parse_args()
     if args.renderer and args.scenario_text:
         parser.error("--renderer with --scenario_text: give simulation.renderer in the text")

@@ -57,7 +57,8 @@ def test_contact_query_names_the_robot_and_trolley_geometries():
     world.plant.SetPositions(plant_context, world.trolley, np.radians([-30.0, 0.0, 0.0]))
     pairs = query.Eval(context).ComputePointPairPenetration()
     depth, robot, trolley = deepest_after_a_step()
-    assert depth == max(p.depth for p in pairs)
+    assert depth == max(p.depth for p in pairs if {p.id_A, p.id_B} & contacts.robot
+                        and {p.id_A, p.id_B} & contacts.trolley)
     assert (robot, trolley) == ("ur5::shoulder_link/Cylinder_1",
                                 "trolley::trolley/bottom_collision")
     assert 0.02 < depth < 0.05

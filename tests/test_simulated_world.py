@@ -129,7 +129,7 @@ def test_robot_tracks_the_servo_reference():
         q_ref = world.servo.GetOutputPort("q_reference").Eval(servo_context)
         errors.append(np.max(np.abs(q - q_ref)))
         excursion = np.maximum(excursion, q - q_home)
-    # The bound includes one plant step (1 ms) of sampling lag at the peak rate 15.7 deg/s.
+    # The bound includes one plant step (2 ms) of sampling lag at the peak rate 15.7 deg/s.
     assert max(errors) < np.radians(0.05), f"tracking error {np.degrees(max(errors)):.4f} deg"
     assert np.all(excursion > np.radians(9.9)), "the joints did not follow the 10 deg motion"
 

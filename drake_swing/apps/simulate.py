@@ -188,7 +188,7 @@ class _ContactLog:
         self._current: dict | None = None  # the event of the steps in contact now
 
     def add(self, t: float, deepest: tuple[float, str, str] | None) -> None:
-        """The deepest penetration after the plant step to t (None: no contact)."""
+        """The deepest penetration in the configuration at t (None: no contact)."""
         if deepest is None:
             self._current = None
             return

@@ -11,7 +11,7 @@
              camera_stats (3)          frames captured, delivered, images dropped
              trolley_state (6)         ground truth [phi, phi_dot] of the trolley joints
              X_WB                      ground truth trolley pose (RigidTransform)
-             query_object              for clearance and contact checks
+             query_object              for clearance checks (contact: the plant's contact results)
 
 Inside: a discrete MultibodyPlant (point contact, SAP) with the UR5 (gravity compensated, stiff
 joint PD drives fed by the `UrServo` model of servoJ), the trolley hanging from its pivot through
