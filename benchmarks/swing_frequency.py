@@ -19,6 +19,18 @@ from drake_swing.estimation.dynamics import TrolleyDynamics, default_trolley
 H = 1e-6
 
 
+def _jacobian(dynamics: TrolleyDynamics, theta: np.ndarray, x: np.ndarray,
+              columns: range) -> np.ndarray:
+    """dF/dx at x by central differences, for x's entries `columns` (6 x len(columns))."""
+    J = np.zeros((6, len(columns)))
+    for j, i in enumerate(columns):
+        dx = np.zeros(6)
+        dx[i] = H
+        J[:, j] = (dynamics.derivatives((x + dx)[None], theta)[0]
+                   - dynamics.derivatives((x - dx)[None], theta)[0]) / (2 * H)
+    return J
+
+
 def _rest(dynamics: TrolleyDynamics, theta: np.ndarray) -> np.ndarray:
     """The state at rest: phi_x, phi_y with zero angular accelerations (Newton)."""
     x = np.r_[-theta[0], -theta[1], 0.0, 0.0, 0.0, 0.0]
@@ -26,25 +38,13 @@ def _rest(dynamics: TrolleyDynamics, theta: np.ndarray) -> np.ndarray:
         acc = dynamics.derivatives(x[None], theta)[0][3:5]
         if np.max(np.abs(acc)) < 1e-12:
             break
-        J = np.zeros((2, 2))
-        for i in range(2):
-            dx = np.zeros(6)
-            dx[i] = H
-            J[:, i] = (dynamics.derivatives((x + dx)[None], theta)[0][3:5]
-                       - dynamics.derivatives((x - dx)[None], theta)[0][3:5]) / (2 * H)
-        x[:2] -= np.linalg.solve(J, acc)
+        x[:2] -= np.linalg.solve(_jacobian(dynamics, theta, x, range(2))[3:5], acc)
     return x
 
 
 def swing_frequencies(dynamics: TrolleyDynamics, theta: np.ndarray) -> np.ndarray:
     """The two swing frequencies (rad/s, ascending) of F linearised at the rest pose."""
-    x0 = _rest(dynamics, theta)
-    J = np.zeros((6, 6))
-    for i in range(6):
-        dx = np.zeros(6)
-        dx[i] = H
-        J[:, i] = (dynamics.derivatives((x0 + dx)[None], theta)[0]
-                   - dynamics.derivatives((x0 - dx)[None], theta)[0]) / (2 * H)
+    J = _jacobian(dynamics, theta, _rest(dynamics, theta), range(6))
     omega = np.sort(np.abs(np.linalg.eigvals(J).imag))
     return omega[-4::2]  # each swing mode is a +-i omega pair; the yaw is free (omega ~ 0)
 

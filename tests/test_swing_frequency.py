@@ -12,7 +12,7 @@ _PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "swing_frequency
 
 def test_the_frequencies_are_those_of_a_small_swing_of_the_model():
     """A load off to the side tilts the rest pose; a small swing about x from there, integrated
-    by RK4, crosses its rest angle at one of the two linearised frequencies."""
+    by the model's RK4, crosses its rest angle at one of the two linearised frequencies."""
     bench = load_script(_PATH)
     dynamics = TrolleyDynamics("rigid_body", default_trolley())
     theta = np.array([0.0, -0.2, 0.6, 0.3])
@@ -21,18 +21,11 @@ def test_the_frequencies_are_those_of_a_small_swing_of_the_model():
     omega = bench.swing_frequencies(dynamics, theta)
     assert omega.shape == (2,) and (omega > 1.0).all()
 
-    def f(x):
-        return dynamics.derivatives(x[None], theta)[0]
-
     x, dt, crossings, t = rest.copy(), 1e-3, [], 0.0
     x[0] += np.radians(0.3)
     previous = x[0] - rest[0]
     for _ in range(8000):
-        k1 = f(x)
-        k2 = f(x + 0.5 * dt * k1)
-        k3 = f(x + 0.5 * dt * k2)
-        k4 = f(x + dt * k3)
-        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = dynamics.step(x[None], theta, dt, 1)[0]  # the model's own RK4
         t += dt
         now = x[0] - rest[0]
         if previous * now < 0:
