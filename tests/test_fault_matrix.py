@@ -38,8 +38,10 @@ RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included
 # under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms: 13
 # at 125 Hz), the one under way, and one more for the test's mark preceding the freeze by up
 # to a cycle on a loaded machine (15 under `make test` in session 13, stopped 104 ms after it).
-# For a signal the count starts at the test's mark, which precedes the signal's arrival by up
-# to a cycle on a loaded machine: one more (SIGKILL too: 2 under `make test` in session 10).
+# For a signal the count starts when the test sends it (the emulator's receipt times against
+# the test's clock read just before the kill; counted from the mark's reply it was once 4 under
+# `make test`, session 14): the cycle under way, and one more for a handler that runs after
+# the compiled code the main thread is in (SIGKILL: the client's cycle under way at the close).
 # A safety stop reaches the driver in the next state package, which on a loaded machine can
 # come after the driver's next cycle has sent its servoJ: one more too (2 under `make test`
 # in session 11, protective and emergency stop once each; 1 alone and with a core kept busy).
@@ -96,7 +98,7 @@ class Outcome:
 
 
 def _run_with_fault(emulators: Emulators, tmp_path: Path,
-                    fault: Callable[[UrEmulatorProcess, subprocess.Popen], None],
+                    fault: Callable[[UrEmulatorProcess, subprocess.Popen], float | None],
                     when: Command = Command.SERVOJ, count: int = 60, *extra: str) -> Outcome:
     emu = emulators.get()
     output = tmp_path / "run"
@@ -116,7 +118,7 @@ def _run_with_fault(emulators: Emulators, tmp_path: Path,
             assert time.monotonic() < deadline, "the run never started servoing"
             time.sleep(0.05)
         children = child_pids(proc.pid)
-        fault(emu, proc)
+        sent_at = fault(emu, proc)  # a signal's monotonic send time; None: the mark's
         stdout, stderr = proc.communicate(timeout=30.0)
     finally:
         if proc.poll() is None:
@@ -129,7 +131,7 @@ def _run_with_fault(emulators: Emulators, tmp_path: Path,
         deadline = time.monotonic() + 1.0
         while (running := emu.call("program_running")) and time.monotonic() < deadline:
             time.sleep(0.02)
-    return Outcome(proc.returncode, stderr, stdout, emu.since_fault() if alive else None,
+    return Outcome(proc.returncode, stderr, stdout, emu.since_fault(sent_at) if alive else None,
                    running, children, output)
 
 
@@ -199,10 +201,12 @@ def test_emulator_killed(emulators, tmp_path) -> None:
     _common(outcome, "emulator_killed")
 
 
-def _signal_group(signum: int) -> Callable[[UrEmulatorProcess, subprocess.Popen], None]:
-    def send(emu: UrEmulatorProcess, proc: subprocess.Popen) -> None:
+def _signal_group(signum: int) -> Callable[[UrEmulatorProcess, subprocess.Popen], float]:
+    def send(emu: UrEmulatorProcess, proc: subprocess.Popen) -> float:
         emu.call("mark_fault")
+        sent_at = time.monotonic()
         os.killpg(proc.pid, signum)  # the whole group, as Ctrl-C in a terminal does
+        return sent_at
     return send
 
 
@@ -243,9 +247,13 @@ def test_sigint_while_moving_home_brakes_the_move(emulators, tmp_path) -> None:
 def test_killed_run_leaves_a_replayable_recording_and_the_client_stops_the_arm(
         emulators, tmp_path) -> None:
     # SIGKILL: no handler runs in the run; its client sees the pipe close and stops the arm.
-    def kill(emu: UrEmulatorProcess, proc: subprocess.Popen) -> None:
+    sent: list[float] = []
+
+    def kill(emu: UrEmulatorProcess, proc: subprocess.Popen) -> float:
         emu.call("mark_fault")
+        sent.append(time.monotonic())
         os.kill(proc.pid, signal.SIGKILL)
+        return sent[0]
 
     outcome = _run_with_fault(emulators, tmp_path, kill)
     assert outcome.code == -signal.SIGKILL
@@ -253,7 +261,7 @@ def test_killed_run_leaves_a_replayable_recording_and_the_client_stops_the_arm(
     while any(is_running(pid) for pid in outcome.children) and time.monotonic() < deadline:
         time.sleep(0.05)
     emu = emulators.get()
-    since = emu.since_fault()
+    since = emu.since_fault(sent[0])
     assert since["commands"].get("SERVO_STOP", 0) == 1
     assert since["commands"].get("STOP_SCRIPT", 0) == 1
     assert not emu.call("program_running")

@@ -206,9 +206,15 @@ def test_control_interface_servoj_follows_servo_model_then_stops(
     )
     assert client.expect("connected")["running"]
     assert emulator.programs_received == ["rtde_control"]
+    emulator.mark_fault()  # while it servoes: since_fault counts the servoJ after it
 
     servo = client.expect("servo")
     assert servo["ok"]
+    since = emulator.since_fault()
+    assert 0 < since["servoj_sent"] == since["servoj_since_mark"] <= 125
+    # Counted from a time instead: all of them from before the mark, none from after the loop.
+    assert emulator.since_fault(after=0.0)["servoj_sent"] == since["servoj_sent"]
+    assert emulator.since_fault(after=time.monotonic())["servoj_sent"] == 0
     assert emulator.command_counts[Command.SERVOJ] >= 100
     target = np.array(servo["target"])
     stamps = np.array([entry[0] for entry in servo["log"]])

@@ -436,6 +436,7 @@ class UrEmulator:
         self.dashboard_log: list[str] = []  # dashboard commands received
         self.servoj_received = 0  # RTDE input packages that carried a servoJ command
         self._fault_servoj = 0
+        self._servoj_times: list[float] | None = None  # receipt times since a mark_fault
         self._fault_counts: dict[int, int] = {}  # command_counts when the last fault began
         self._fault_programs = 0
         self._fault_time = time.monotonic()
@@ -597,22 +598,32 @@ class UrEmulator:
         self._fault_servoj = self.servoj_received
         self._fault_programs = len(self.programs_received)
         self._fault_time = time.monotonic()
+        self._servoj_times = []
 
     def mark_fault(self) -> None:
         """Marks now as a fault (e.g. before a signal to the client) for `since_fault`."""
         with self._lock:
             self._mark_fault()
 
-    def since_fault(self) -> dict[str, object]:
+    def since_fault(self, after: float | None = None) -> dict[str, object]:
         """What the client did after the last fault injected (or `mark_fault`): command
         counts since then by Command name (a realtime command such as servoJ counts once per
         cycle it is in force), the servoJ packages the client sent, the programs (scripts)
-        uploaded, and the seconds elapsed."""
+        uploaded, and the seconds elapsed.
+
+        `after`, a `time.monotonic()` reading later than the mark (the clock is the machine's,
+        the same in every process), counts the servoJ packages received from then on instead:
+        e.g. from the moment a test sent a signal, which on a loaded machine can come cycles
+        after the mark's reply reached it. The count since the mark is `servoj_since_mark`.
+        """
         with self._lock:
             counts = {Command(cmd).name: n - self._fault_counts.get(cmd, 0)
                       for cmd, n in self.command_counts.items()
                       if n != self._fault_counts.get(cmd, 0)}
-            return {"commands": counts, "servoj_sent": self.servoj_received - self._fault_servoj,
+            since_mark = self.servoj_received - self._fault_servoj
+            times = self._servoj_times or []
+            sent = since_mark if after is None else sum(1 for t in times if t >= after)
+            return {"commands": counts, "servoj_sent": sent, "servoj_since_mark": since_mark,
                     "programs": self.programs_received[self._fault_programs:],
                     "seconds": time.monotonic() - self._fault_time}
 
@@ -862,6 +873,8 @@ class UrEmulator:
             command = f"input_int_register_{program.int_offset if program else 0}"
             if command in recipe.names and self._in_regs[command] == Command.SERVOJ:
                 self.servoj_received += 1  # a servoJ the client sent (not a repeated cycle)
+                if self._servoj_times is not None:
+                    self._servoj_times.append(now)
 
     # ------------------------------------------------------------------ dashboard server
 

@@ -146,8 +146,8 @@ class UrEmulatorProcess:
     def clear_emergency_stop(self) -> None:
         self.call("clear_emergency_stop")
 
-    def since_fault(self) -> dict[str, Any]:
-        return self.call("since_fault")
+    def since_fault(self, after: float | None = None) -> dict[str, Any]:
+        return self.call("since_fault", after)
 
     def __enter__(self) -> "UrEmulatorProcess":
         return self.start()
