@@ -17,6 +17,7 @@ from drake_swing.stations.scene_renderer import (
     AA_GROWTH_PX,
     SAMPLE_GROWTH_PX,
     SHIFT,
+    _inset_each,
     box_polytope,
     clip_near,
     cylinder_polytope,
@@ -93,6 +94,25 @@ def test_inset_moves_every_edge_in_by_d():
                                                              [3.5, 3.5], [3.5, 3.5]])
     _, ok = inset_polygons(square, 2.5)  # narrower than 2 d: turned inside out
     assert not ok[0]
+
+
+def test_insets_of_polygons_of_any_sizes_in_one_pass_equal_each_alone():
+    # The renderer insets every body's silhouette (hulls of 3 to ~50 vertices) in one compiled
+    # pass over the polygons end to end; each must come out as it would alone.
+    rng = np.random.default_rng(0)
+    polygons = []
+    for k in (3, 4, 7, 24, 48):
+        a, r = np.sort(rng.uniform(0.0, 2 * np.pi, k)), rng.uniform(5.0, 50.0)
+        polygons.append(np.column_stack([100 + r * np.cos(a), 80 + 0.6 * r * np.sin(a)]))
+    polygons.insert(2, np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]))  # too narrow
+    together = _inset_each(polygons, AA_GROWTH_PX)
+    assert [got is None for got in together] == [False, False, True, False, False, False]
+    for P, got in zip(polygons, together, strict=True):
+        moved, ok = inset_polygons(P[None], AA_GROWTH_PX)
+        assert ok[0] == (got is not None)
+        if got is not None:
+            assert np.array_equal(got, np.round(moved[0] * (1 << SHIFT)).astype(np.int32))
+    assert _inset_each([], AA_GROWTH_PX) == []
 
 
 def _box_scene(renderer: str, p_CB: tuple[float, float, float] = (0.0, 0.0, 2.0),

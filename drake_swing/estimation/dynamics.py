@@ -66,8 +66,9 @@ class TrolleyDynamics:
     def parameter_duals(self, theta: np.ndarray) -> np.ndarray:
         """rigid_pendulum's kernel parameters P (15, 5) at theta (cached per value)."""
         t = self.trolley
-        return _duals(tuple(float(v) for v in theta), float(t.mass),
-                      tuple(float(v) for v in t.p_BCm), tuple(float(v) for v in t.I_BP.ravel()))
+        return _duals(tuple(np.asarray(theta, float).tolist()), float(t.mass),
+                      tuple(np.asarray(t.p_BCm, float).tolist()),
+                      tuple(np.asarray(t.I_BP, float).ravel().tolist()))
 
     def step_with_sensitivity(self, x: np.ndarray, S: np.ndarray, theta: np.ndarray, dt: float,
                               substeps: int) -> tuple[np.ndarray, np.ndarray]:

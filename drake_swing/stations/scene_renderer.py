@@ -96,6 +96,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     Box,
@@ -408,8 +409,10 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     crossing = np.zeros(len(scene.faces), bool)
     for f in kept[cut[scene.face_polytope[kept]]]:
         crossing[f] = z[scene.faces[f]].min() < near
-    behind = np.array([crossing[f] and z[scene.faces[f]].max() < near for f in kept], bool)
-    kept = kept[~behind.reshape(-1)]
+    behind = np.zeros(len(kept), bool)
+    for i in np.flatnonzero(crossing[kept]).tolist():
+        behind[i] = z[scene.faces[kept[i]]].max() < near
+    kept = kept[~behind]
     # Painter's order by convex body: its centre's distance from the optical centre.
     poly = scene.face_polytope[kept]
     P = scene.polytope_body
@@ -432,8 +435,8 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
         groups.append((np.array([i]), np.clip(puv, -1e6, 1e6)[None], np.ones((1, len(puv)), bool)))
     polygons: list[np.ndarray] = [np.zeros((0, 2))] * len(kept)
     for pos, P, _ in groups:
-        for j, i in enumerate(pos.tolist()):
-            polygons[i] = P[j]
+        for i, polygon in zip(pos.tolist(), list(P), strict=True):
+            polygons[i] = polygon
     lambert = np.clip(-n[kept, 2], 0.0, 1.0)
     rgb = 255.0 * scene.diffuse[kept] * (ambient + (1.0 - ambient) * lambert)[:, None]
     poly = scene.face_polytope[kept]
@@ -462,55 +465,93 @@ def inset_polygons(P: np.ndarray, d: float | np.ndarray) -> tuple[np.ndarray, np
     Vertex i moves by v with v . n_p = d_p (its edge before) and v . n = d (its edge after), for
     inward unit normals n_p, n with c = n_p . n: v = a n_p + b n, a = (d_p - d c) / (1 - c^2),
     b = (d - d_p c) / (1 - c^2); when both move by the same d, v = d (n_p + n) / (1 + c)."""
-    k = P.shape[1]
-    after, before = (np.arange(k) + 1) % k, (np.arange(k) - 1) % k
-    x, y = P[..., 0], P[..., 1]
-    ex, ey = x[:, after] - x, y[:, after] - y
-    length = np.hypot(ex, ey)
-    area2 = np.sum(x * y[:, after] - x[:, after] * y, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inverse = np.where(area2 >= 0, 1.0, -1.0)[:, None] / length
-        nx, ny = -ey * inverse, ex * inverse  # inward unit normals of the edges
-        px, py = nx[:, before], ny[:, before]  # of each vertex's edge before
-        c = nx * px + ny * py
-        if np.isscalar(d):
-            scale = d / (1.0 + c)
-            mx, my = x + scale * (nx + px), y + scale * (ny + py)
-        else:
-            d = np.asarray(d, float)
-            dp = d[:, before]
-            s2 = 1.0 - c * c
-            # Nearly parallel edges: the general form is ill-conditioned; their mean inset.
-            ok = s2 > 1e-9
-            a_ = np.where(ok, (dp - d * c) / s2, 0.5 * (d + dp) / (1.0 + c))
-            b_ = np.where(ok, (d - dp * c) / s2, 0.5 * (d + dp) / (1.0 + c))
-            mx, my = x + a_ * px + b_ * nx, y + a_ * py + b_ * ny
-    valid = (np.all((mx[:, after] - mx) * ex + (my[:, after] - my) * ey > 0, axis=1)
-             & np.all(length > 1e-9, axis=1) & np.all(np.isfinite(mx) & np.isfinite(my), axis=1))
-    return np.stack([mx, my], axis=-1), valid
+    P = np.asarray(P, float)
+    m, k = P.shape[:2]
+    uniform = bool(np.isscalar(d))
+    dv = np.full(m * k, float(d)) if uniform else np.asarray(d, float).reshape(m * k)
+    moved, valid = _inset_ragged(np.ascontiguousarray(P.reshape(m * k, 2)),
+                                 np.arange(0, m * k + 1, k), np.ascontiguousarray(dv), uniform)
+    return moved.reshape(m, k, 2), valid
+
+
+@njit(cache=True, error_model="numpy")
+def _inset_ragged(V: np.ndarray, offsets: np.ndarray, d: np.ndarray, uniform: bool
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """inset_polygons over polygons of any sizes, V[offsets[i]:offsets[i + 1]] each, d per
+    vertex (its edge after); uniform: every d is the same (the shorter form). Compiled: the
+    renderer insets a few hundred small polygons an image (issue 14: 1.3 ms in numpy)."""
+    out = np.empty_like(V)
+    valid = np.empty(offsets.shape[0] - 1, np.bool_)
+    longest = 0
+    for i in range(offsets.shape[0] - 1):
+        longest = max(longest, offsets[i + 1] - offsets[i])
+    nx, ny = np.empty(longest), np.empty(longest)
+    ex, ey = np.empty(longest), np.empty(longest)
+    for i in range(offsets.shape[0] - 1):
+        o, k = offsets[i], offsets[i + 1] - offsets[i]
+        sign = 1.0 if _area2(V, o, k) >= 0 else -1.0
+        ok = True
+        for j in range(k):
+            a = (j + 1) % k
+            ex[j], ey[j] = V[o + a, 0] - V[o + j, 0], V[o + a, 1] - V[o + j, 1]
+            length = np.hypot(ex[j], ey[j])
+            ok = ok and length > 1e-9
+            inverse = sign / length
+            nx[j], ny[j] = -ey[j] * inverse, ex[j] * inverse  # inward unit normals
+        for j in range(k):
+            b = (j - 1) % k
+            px, py = nx[b], ny[b]  # of the vertex's edge before
+            c = nx[j] * px + ny[j] * py
+            x, y = V[o + j, 0], V[o + j, 1]
+            if uniform:
+                scale = d[o + j] / (1.0 + c)
+                mx, my = x + scale * (nx[j] + px), y + scale * (ny[j] + py)
+            else:
+                dj, dp = d[o + j], d[o + b]
+                s2 = 1.0 - c * c
+                # Nearly parallel edges: the general form is ill-conditioned; their mean inset.
+                if s2 > 1e-9:
+                    a_, b_ = (dp - dj * c) / s2, (dj - dp * c) / s2
+                else:
+                    a_ = b_ = 0.5 * (dj + dp) / (1.0 + c)
+                mx, my = x + a_ * px + b_ * nx[j], y + a_ * py + b_ * ny[j]
+            ok = ok and np.isfinite(mx) and np.isfinite(my)
+            out[o + j, 0], out[o + j, 1] = mx, my
+        for j in range(k):
+            a = (j + 1) % k
+            ok = ok and ((out[o + a, 0] - out[o + j, 0]) * ex[j]
+                         + (out[o + a, 1] - out[o + j, 1]) * ey[j]) > 0
+        valid[i] = ok
+    return out, valid
+
+
+@njit(cache=True, inline="always")
+def _area2(V: np.ndarray, o: int, k: int) -> float:
+    """Twice the signed area of the polygon V[o:o + k] (its sign is the winding)."""
+    total = 0.0
+    for j in range(k):
+        a = o + (j + 1) % k
+        total += V[o + j, 0] * V[a, 1] - V[a, 0] * V[o + j, 1]
+    return total
 
 
 def _fixed(P: np.ndarray) -> np.ndarray:
     return np.round(P * (1 << SHIFT)).astype(np.int32)
 
 
-def _inset_each(polygons: list[np.ndarray], d: float | list[np.ndarray]
-                ) -> list[np.ndarray | None]:
-    """inset_polygons over polygons of any sizes (vectorised per size), in fixed point; None
+def _inset_each(polygons: list[np.ndarray], d: float) -> list[np.ndarray | None]:
+    """inset_polygons over polygons of any sizes (in one compiled pass), in fixed point; None
     where the polygon turned inside out."""
-    out: list[np.ndarray | None] = [None] * len(polygons)
-    sizes = [len(q) for q in polygons]
-    rows_of: dict[int, list[int]] = {}
-    for i, k in enumerate(sizes):
-        rows_of.setdefault(k, []).append(i)
-    for rows in rows_of.values():
-        group = d if np.isscalar(d) else np.array([d[i] for i in rows])
-        moved, valid = inset_polygons(np.array([polygons[i] for i in rows]), group)
-        fixed = _fixed(moved)
-        for i, m, ok in zip(rows, fixed, valid.tolist(), strict=True):
-            if ok:
-                out[i] = m
-    return out
+    if not polygons:
+        return []
+    offsets = np.zeros(len(polygons) + 1, np.int64)
+    np.cumsum([len(q) for q in polygons], out=offsets[1:])
+    V = np.ascontiguousarray(np.concatenate(polygons), dtype=float)
+    moved, valid = _inset_ragged(V, offsets, np.full(len(V), float(d)), True)
+    fixed = _fixed(moved)
+    return [fixed[a:b] if ok else None
+            for a, b, ok in zip(offsets[:-1].tolist(), offsets[1:].tolist(), valid.tolist(),
+                                strict=True)]
 
 
 def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
