@@ -445,13 +445,12 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     # plane cuts it: then of its clipped front faces.
     uv32 = uv.astype(np.float32)
     hulls = []
-    for i, start in enumerate(starts):
-        j = poly[start]
+    ends = starts[1:].tolist() + [len(kept)] if len(starts) else []
+    for start, stop, j in zip(starts.tolist(), ends, poly[starts].tolist(), strict=True):
         if cut[j] and zmin[j] < near:
-            stop = starts[i + 1] if i + 1 < len(starts) else len(kept)
             points = np.vstack(polygons[start:stop]).astype(np.float32)
         else:
-            a, b = scene.polytope_vertices[j]
+            a, b = scene.polytope_vertices[j].tolist()
             points = uv32[a:b]
         hulls.append(cv2.convexHull(points)[:, 0, :].astype(float))
     return FrontFaces(polygons, rgb, kept, poly, groups, starts, hulls)
@@ -568,7 +567,7 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
     inner: list[np.ndarray | None] = [None] * len(faces.polygons)
     area = np.zeros(len(faces.polygons))
     for pos, P, outline in faces.groups:
-        Q = np.roll(P, -1, axis=1)
+        Q = np.concatenate((P[:, 1:], P[:, :1]), axis=1)  # each vertex's next
         area[pos] = 0.5 * np.abs(np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], axis=1))
         moved, valid = inset_polygons(P, np.where(outline, SAMPLE_GROWTH_PX + 0.5,
                                                   SAMPLE_GROWTH_PX))
@@ -577,9 +576,9 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
             # its own shade then reaches the outline, instead of the body's mean colour.
             thin = ~valid
             moved[thin], valid[thin] = inset_polygons(P[thin], SAMPLE_GROWTH_PX)
-        fixed = _fixed(moved)
+        fixed, where = list(_fixed(moved)), pos.tolist()
         for j in np.flatnonzero(valid).tolist():
-            inner[pos[j]] = fixed[j]
+            inner[where[j]] = fixed[j]
     silhouettes = _inset_each(faces.hulls, AA_GROWTH_PX)
     counts = np.diff(np.r_[faces.starts, len(faces.polygons)])
     # The outline's colour: the faces' mean weighted by their image areas (+ a little, so an
@@ -587,13 +586,14 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
     w = area[:, None] + 1e-3
     mean = (np.add.reduceat(faces.rgb * w, faces.starts, axis=0)
             / np.add.reduceat(w, faces.starts, axis=0)).tolist()
-    rgb = faces.rgb.tolist()
+    face_strokes = [None if polygon is None else (polygon, (r, g, b, 255.0), cv2.LINE_8)
+                    for polygon, (r, g, b) in zip(inner, faces.rgb.tolist(), strict=True)]
     out = []
-    for i, start in enumerate(faces.starts.tolist()):
+    for i, (start, count) in enumerate(zip(faces.starts.tolist(), counts.tolist(),
+                                            strict=True)):
         hull = silhouettes[i] if silhouettes[i] is not None else _fixed(faces.hulls[i])
         out.append((hull, (*mean[i], 255.0), cv2.LINE_AA))
-        out.extend((inner[f], (*rgb[f], 255.0), cv2.LINE_8)
-                   for f in range(start, start + counts[i]) if inner[f] is not None)
+        out.extend(stroke for stroke in face_strokes[start:start + count] if stroke is not None)
     return out
 
 
