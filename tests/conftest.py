@@ -22,6 +22,7 @@ from collections.abc import Iterator
 import pytest
 
 from drake_swing.estimation.warm_up import all_kernels
+from drake_swing.stations import scene_renderer
 from drake_swing.testing.support import HOME, HOST
 from drake_swing.testing.ur_emulator import DEFAULT_VERSION
 from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmulatorProcess
@@ -32,10 +33,11 @@ _SPIN = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic()
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Compile the estimator's kernels before any xdist worker starts; the workers load them
-    from numba's cache (drake_swing.estimation.warm_up)."""
+    """Compile the estimator's and the renderer's kernels before any xdist worker starts; the
+    workers load them from numba's cache (drake_swing.estimation.warm_up)."""
     if not hasattr(config, "workerinput"):
         all_kernels()
+        scene_renderer.warm_up()
 
 
 def _xdist_group(item: pytest.Item) -> str:

@@ -183,13 +183,15 @@ def test_control_interface_servoj_follows_servo_model_then_stops(
         target = r.getActualQ()
         target[0] += 0.8
         target[2] -= 0.2
-        ok, log = True, []
-        for _ in range(125):  # 1 s at 125 Hz
+        ok, log, cut = True, [], None
+        for k in range(125):  # 1 s at 125 Hz
             t = c.initPeriod()
+            if k == 100:
+                cut = time.monotonic()  # 25 servoJ are sent after it
             ok = c.servoJ(target, 0.5, 0.5, 0.008, 0.1, 300) and ok
             log.append((r.getTimestamp(), r.getActualQ(), r.getActualQd()))
             c.waitPeriod(t)
-        emit("servo", target=target, ok=ok, log=log)
+        emit("servo", target=target, ok=ok, log=log, cut=cut)
         t0 = time.monotonic()
         stopped = c.servoStop()
         servo_stop_s = time.monotonic() - t0
@@ -206,15 +208,11 @@ def test_control_interface_servoj_follows_servo_model_then_stops(
     )
     assert client.expect("connected")["running"]
     assert emulator.programs_received == ["rtde_control"]
-    emulator.mark_fault()  # while it servoes: since_fault counts the servoJ after it
+    emulator.mark_fault()  # at the start of its 1 s of servoJ: since_fault counts from here
+    marked = time.monotonic()
 
     servo = client.expect("servo")
     assert servo["ok"]
-    since = emulator.since_fault()
-    assert 0 < since["servoj_sent"] == since["servoj_since_mark"] <= 125
-    # Counted from a time instead: all of them from before the mark, none from after the loop.
-    assert emulator.since_fault(after=0.0)["servoj_sent"] == since["servoj_sent"]
-    assert emulator.since_fault(after=time.monotonic())["servoj_sent"] == 0
     assert emulator.command_counts[Command.SERVOJ] >= 100
     target = np.array(servo["target"])
     stamps = np.array([entry[0] for entry in servo["log"]])
@@ -240,7 +238,16 @@ def test_control_interface_servoj_follows_servo_model_then_stops(
     assert ratios, "no consecutive samples in the lag regime"
     assert np.median(ratios) == pytest.approx(np.exp(-PERIOD / 0.02), abs=0.02)
 
-    stopped = client.expect("stopped")
+    stopped = client.expect("stopped")  # every servoJ has arrived (servoStop came after)
+    since = emulator.since_fault()
+    assert 0 < since["servoj_sent"] == since["servoj_since_mark"] <= 125
+    # Counted from a time instead: all from before the mark; from the client's clock read
+    # before its 25th-last servoJ (0.8 s after the mark), those 25 and any of the ones before
+    # still in flight then (at most two: 16 ms on a busy machine).
+    assert emulator.since_fault(after=0.0)["servoj_sent"] == since["servoj_sent"]
+    assert servo["cut"] > marked, "the test took 0.8 s to mark: the cut precedes the mark"
+    assert 25 <= emulator.since_fault(after=servo["cut"])["servoj_sent"] <= 27
+    assert emulator.since_fault(after=time.monotonic())["servoj_sent"] == 0
     assert stopped["stopped"]
     assert stopped["servo_stop_s"] < 1.0
     assert stopped["stop_script_s"] < 1.0

@@ -466,6 +466,8 @@ def inset_polygons(P: np.ndarray, d: float | np.ndarray) -> tuple[np.ndarray, np
     b = (d - d_p c) / (1 - c^2); when both move by the same d, v = d (n_p + n) / (1 + c)."""
     P = np.asarray(P, float)
     m, k = P.shape[:2]
+    if k == 0:  # no vertex: no polygon
+        return P.copy(), np.zeros(m, bool)
     uniform = bool(np.isscalar(d))
     dv = np.full(m * k, float(d)) if uniform else np.asarray(d, float).reshape(m * k)
     moved, valid = _inset_ragged(np.ascontiguousarray(P.reshape(m * k, 2)),
@@ -532,6 +534,12 @@ def _area2(V: np.ndarray, o: int, k: int) -> float:
         a = o + (j + 1) % k
         total += V[o + j, 0] * V[a, 1] - V[a, 0] * V[o + j, 1]
     return total
+
+
+def warm_up() -> None:
+    """Compiles (or loads from numba's cache) the inset kernel: 1.6 s of CPU once per checkout,
+    which a first image would otherwise pay."""
+    _inset_each([np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]])], AA_GROWTH_PX)
 
 
 def _fixed(P: np.ndarray) -> np.ndarray:

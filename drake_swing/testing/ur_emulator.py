@@ -81,6 +81,8 @@ _ACCEPT_TIMEOUT = 0.25  # s
 _MAX_QUEUED_PACKAGES = 32  # output packages kept for a slow client before dropping the oldest
 
 
+SERVOJ_TIMES_KEPT = 1 << 16  # servoJ receipt times kept after a mark_fault (since_fault)
+
 class RobotMode(IntEnum):
     NO_CONTROLLER = -1
     DISCONNECTED = 0
@@ -436,7 +438,9 @@ class UrEmulator:
         self.dashboard_log: list[str] = []  # dashboard commands received
         self.servoj_received = 0  # RTDE input packages that carried a servoJ command
         self._fault_servoj = 0
-        self._servoj_times: list[float] | None = None  # receipt times since a mark_fault
+        # Receipt times of the servoJ since a mark_fault (None before one), the newest
+        # SERVOJ_TIMES_KEPT: minutes at 125 Hz, more than any fault case watches.
+        self._servoj_times: deque[float] | None = None
         self._fault_counts: dict[int, int] = {}  # command_counts when the last fault began
         self._fault_programs = 0
         self._fault_time = time.monotonic()
@@ -598,7 +602,7 @@ class UrEmulator:
         self._fault_servoj = self.servoj_received
         self._fault_programs = len(self.programs_received)
         self._fault_time = time.monotonic()
-        self._servoj_times = []
+        self._servoj_times = deque(maxlen=SERVOJ_TIMES_KEPT)
 
     def mark_fault(self) -> None:
         """Marks now as a fault (e.g. before a signal to the client) for `since_fault`."""
@@ -614,15 +618,19 @@ class UrEmulator:
         `after`, a `time.monotonic()` reading later than the mark (the clock is the machine's,
         the same in every process), counts the servoJ packages received from then on instead:
         e.g. from the moment a test sent a signal, which on a loaded machine can come cycles
-        after the mark's reply reached it. The count since the mark is `servoj_since_mark`.
+        after the mark's reply reached it (all since the mark, an overcount, if `after` is older
+        than the SERVOJ_TIMES_KEPT newest). The count since the mark is `servoj_since_mark`.
         """
         with self._lock:
             counts = {Command(cmd).name: n - self._fault_counts.get(cmd, 0)
                       for cmd, n in self.command_counts.items()
                       if n != self._fault_counts.get(cmd, 0)}
             since_mark = self.servoj_received - self._fault_servoj
-            times = self._servoj_times or []
-            sent = since_mark if after is None else sum(1 for t in times if t >= after)
+            times = self._servoj_times or ()
+            if after is None or (len(times) < since_mark and after < times[0]):
+                sent = since_mark  # the times from `after` on are no longer all kept: more
+            else:
+                sent = sum(1 for t in times if t >= after)
             return {"commands": counts, "servoj_sent": sent, "servoj_since_mark": since_mark,
                     "programs": self.programs_received[self._fault_programs:],
                     "seconds": time.monotonic() - self._fault_time}
