@@ -40,8 +40,9 @@ RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included
 # to a cycle on a loaded machine (15 under `make test` in session 13, stopped 104 ms after it).
 # For a signal the count starts when the test sends it (the emulator's receipt times against
 # the test's clock read just before the kill; counted from the mark's reply it was once 4 under
-# `make test`, session 14): the cycle under way, and one more for a handler that runs after
-# the compiled code the main thread is in (SIGKILL: the client's cycle under way at the close).
+# `make test`, session 14): the cycle under way, and one more, since Python runs a handler
+# only between the main thread's bytecodes (after a compiled filter step, say); SIGKILL: the
+# client's cycle under way when the pipe closes, and one more as for the other signals.
 # A safety stop reaches the driver in the next state package, which on a loaded machine can
 # come after the driver's next cycle has sent its servoJ: one more too (2 under `make test`
 # in session 11, protective and emergency stop once each; 1 alone and with a core kept busy).

@@ -79,9 +79,8 @@ DEFAULT_Q = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
 _IO_TIMEOUT = 0.5  # s; bounds every blocking socket call so shutdown is never stuck
 _ACCEPT_TIMEOUT = 0.25  # s
 _MAX_QUEUED_PACKAGES = 32  # output packages kept for a slow client before dropping the oldest
-
-
 SERVOJ_TIMES_KEPT = 1 << 16  # servoJ receipt times kept after a mark_fault (since_fault)
+
 
 class RobotMode(IntEnum):
     NO_CONTROLLER = -1
@@ -628,7 +627,7 @@ class UrEmulator:
             since_mark = self.servoj_received - self._fault_servoj
             times = self._servoj_times or ()
             if after is None or (len(times) < since_mark and after < times[0]):
-                sent = since_mark  # the times from `after` on are no longer all kept: more
+                sent = since_mark  # `after` precedes the times kept: all, never fewer
             else:
                 sent = sum(1 for t in times if t >= after)
             return {"commands": counts, "servoj_sent": sent, "servoj_since_mark": since_mark,
