@@ -210,6 +210,7 @@ def test_control_interface_servoj_follows_servo_model_then_stops(
     assert emulator.programs_received == ["rtde_control"]
     emulator.mark_fault()  # at the start of its 1 s of servoJ: since_fault counts from here
     marked = time.monotonic()
+    emulator.record_motion()
 
     servo = client.expect("servo")
     assert servo["ok"]
@@ -220,22 +221,26 @@ def test_control_interface_servoj_follows_servo_model_then_stops(
     qd = np.array([entry[2] for entry in servo["log"]])
     np.testing.assert_allclose(q[-1], target, atol=1e-3)
     np.testing.assert_allclose(emulator.q, target, atol=1e-3)
-    # Velocity limit: reported velocities and the motion between packages respect it, and the
-    # 0.8 rad step is big enough to saturate it.
+    # Velocity limit: the reported velocities respect it (the motion between cycles below), and
+    # the 0.8 rad step is big enough to saturate it.
     assert np.max(np.abs(qd)) <= VELOCITY_LIMIT + 1e-9
     assert np.max(np.abs(qd[:, 0])) > 0.95 * VELOCITY_LIMIT
-    _, first = np.unique(stamps, return_index=True)
-    dq = np.abs(np.diff(q[first], axis=0)).max(axis=1)
-    dt = np.diff(stamps[first])
-    assert np.all(dq <= VELOCITY_LIMIT * dt + 1e-9)
+    assert np.all(np.diff(stamps) >= 0.0)
+    # The motion cycle by cycle, as the controller made it: the client's two getters can pair
+    # one package's timestamp with another's q on a busy machine (it failed 2 of 20 runs with a
+    # core kept busy on the pairs, session 15).
+    history = list(emulator.motion_history)
+    t_e = np.array([stamp for stamp, _ in history])
+    q_e = np.array([q_cycle for _, q_cycle in history])
+    assert len(history) >= 50 and np.allclose(np.diff(t_e), PERIOD)
+    np.testing.assert_allclose(q_e[-1], target, atol=1e-3)
+    dq = np.abs(np.diff(q_e, axis=0)).max(axis=1)
+    assert np.all(dq <= VELOCITY_LIMIT * PERIOD + 1e-9)
     # Close to the target the first-order lag rules: the error shrinks by exp(-T/tau) a cycle.
-    error = np.abs(target[0] - q[first, 0])
-    ratios = [
-        error[k + 1] / error[k]
-        for k in range(len(error) - 1)
-        if abs(dt[k] - PERIOD) < 1e-9 and 1e-4 < error[k] < 0.015
-    ]
-    assert ratios, "no consecutive samples in the lag regime"
+    error = np.abs(target[0] - q_e[:, 0])
+    ratios = [error[k + 1] / error[k] for k in range(len(error) - 1)
+              if 1e-4 < error[k] < 0.015]
+    assert ratios, "no consecutive cycles in the lag regime"
     assert np.median(ratios) == pytest.approx(np.exp(-PERIOD / 0.02), abs=0.02)
 
     stopped = client.expect("stopped")  # every servoJ has arrived (servoStop came after)

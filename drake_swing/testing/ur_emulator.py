@@ -440,6 +440,8 @@ class UrEmulator:
         # Receipt times of the servoJ since a mark_fault (None before one), the newest
         # SERVOJ_TIMES_KEPT: minutes at 125 Hz, more than any fault case watches.
         self._servoj_times: deque[float] | None = None
+        # (timestamp, q) after each cycle's motion once `record_motion` is called (tests).
+        self.motion_history: deque[tuple[float, np.ndarray]] | None = None
         self._fault_counts: dict[int, int] = {}  # command_counts when the last fault began
         self._fault_programs = 0
         self._fault_time = time.monotonic()
@@ -503,6 +505,13 @@ class UrEmulator:
         """Actual joint velocities (rad/s)."""
         with self._lock:
             return self._qd.copy()
+
+    def record_motion(self, cycles: int = 4096) -> None:
+        """From now on keep the newest `cycles` (timestamp, q) pairs, one per control cycle,
+        in `motion_history`: the arm as the controller moved it, each pair from one cycle (a
+        client reading `timestamp` and `actual_q` with two getters can pair two packages')."""
+        with self._lock:
+            self.motion_history = deque(maxlen=cycles)
 
     @property
     def timestamp(self) -> float:
@@ -1109,6 +1118,9 @@ class UrEmulator:
                 self._clock_ticks += 1
             self._step_program()
             self._step_motion(self.control_period)
+            if self.motion_history is not None:
+                self.motion_history.append((self._clock_ticks * self.control_period,
+                                            self._q.copy()))
             due = [
                 s
                 for s in self._sessions
