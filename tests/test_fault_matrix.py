@@ -92,6 +92,7 @@ class Outcome:
     running: bool | None  # control script still running after the exit
     children: list[int]
     output: Path
+    sent_at: float | None  # a signal's monotonic send time (None: counted from the mark)
 
     @property
     def summary(self) -> dict:
@@ -133,7 +134,7 @@ def _run_with_fault(emulators: Emulators, tmp_path: Path,
         while (running := emu.call("program_running")) and time.monotonic() < deadline:
             time.sleep(0.02)
     return Outcome(proc.returncode, stderr, stdout, emu.since_fault(sent_at) if alive else None,
-                   running, children, output)
+                   running, children, output, sent_at)
 
 
 def _one_line(outcome: Outcome, expected: str) -> str:
@@ -202,11 +203,14 @@ def test_emulator_killed(emulators, tmp_path) -> None:
     _common(outcome, "emulator_killed")
 
 
-def _signal_group(signum: int) -> Callable[[UrEmulatorProcess, subprocess.Popen], float]:
+def _signal(signum: int, group: bool = True
+            ) -> Callable[[UrEmulatorProcess, subprocess.Popen], float]:
+    """The fault of sending `signum` to the run (its whole group, as Ctrl-C in a terminal
+    does, or the run alone), marked first; returns the send time to count servoJ from."""
     def send(emu: UrEmulatorProcess, proc: subprocess.Popen) -> float:
         emu.call("mark_fault")
         sent_at = time.monotonic()
-        os.killpg(proc.pid, signum)  # the whole group, as Ctrl-C in a terminal does
+        (os.killpg if group else os.kill)(proc.pid, signum)
         return sent_at
     return send
 
@@ -214,7 +218,7 @@ def _signal_group(signum: int) -> Callable[[UrEmulatorProcess, subprocess.Popen]
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
                          ids=["SIGINT", "SIGTERM"])
 def test_stop_signal_to_the_process_group(emulators, tmp_path, signum, code) -> None:
-    outcome = _run_with_fault(emulators, tmp_path, _signal_group(signum))
+    outcome = _run_with_fault(emulators, tmp_path, _signal(signum))
     assert outcome.code == code
     name = signal.Signals(signum).name
     _one_line(outcome, f"interrupted by {name} at t = ")
@@ -230,7 +234,7 @@ def test_stop_signal_to_the_process_group(emulators, tmp_path, signum, code) -> 
 
 
 def test_sigint_while_moving_home_brakes_the_move(emulators, tmp_path) -> None:
-    outcome = _run_with_fault(emulators, tmp_path, _signal_group(signal.SIGINT), Command.MOVEJ,
+    outcome = _run_with_fault(emulators, tmp_path, _signal(signal.SIGINT), Command.MOVEJ,
                               1, "--move-home")
     assert outcome.code == 130
     _one_line(outcome, "interrupted by SIGINT at t = 0.00 s: robot stopped (servoStop "
@@ -248,21 +252,13 @@ def test_sigint_while_moving_home_brakes_the_move(emulators, tmp_path) -> None:
 def test_killed_run_leaves_a_replayable_recording_and_the_client_stops_the_arm(
         emulators, tmp_path) -> None:
     # SIGKILL: no handler runs in the run; its client sees the pipe close and stops the arm.
-    sent: list[float] = []
-
-    def kill(emu: UrEmulatorProcess, proc: subprocess.Popen) -> float:
-        emu.call("mark_fault")
-        sent.append(time.monotonic())
-        os.kill(proc.pid, signal.SIGKILL)
-        return sent[0]
-
-    outcome = _run_with_fault(emulators, tmp_path, kill)
+    outcome = _run_with_fault(emulators, tmp_path, _signal(signal.SIGKILL, group=False))
     assert outcome.code == -signal.SIGKILL
     deadline = time.monotonic() + 5.0
     while any(is_running(pid) for pid in outcome.children) and time.monotonic() < deadline:
         time.sleep(0.05)
     emu = emulators.get()
-    since = emu.since_fault(sent[0])
+    since = emu.since_fault(outcome.sent_at)
     assert since["commands"].get("SERVO_STOP", 0) == 1
     assert since["commands"].get("STOP_SCRIPT", 0) == 1
     assert not emu.call("program_running")

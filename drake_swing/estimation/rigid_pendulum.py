@@ -503,9 +503,9 @@ def step_with_sensitivity(x: np.ndarray, S: np.ndarray, P: np.ndarray, dt: float
     if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
     shape = xs.shape + (NUM_PARAMETERS,)
-    # No sensitivity to carry (`step`): zeros without broadcasting, a third of a one-state
-    # step's time (the predictor integrates one state a few hundred times a second).
-    S = (np.zeros(shape) if isinstance(S, float) and S == 0.0
+    # A scalar (`step`'s 0.0) is filled, not broadcast and copied: a third of a one-state step's
+    # time (the predictor integrates one state a few hundred times a second).
+    S = (np.full(shape, float(S)) if np.ndim(S) == 0
          else kernel_array(np.broadcast_to(np.asarray(S, dtype=np.float64), shape)))
     P = _check_P(P)
     x_out, S_out = np.empty(xs.shape), np.empty(S.shape)

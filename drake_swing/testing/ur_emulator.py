@@ -634,9 +634,9 @@ class UrEmulator:
                       for cmd, n in self.command_counts.items()
                       if n != self._fault_counts.get(cmd, 0)}
             since_mark = self.servoj_received - self._fault_servoj
-            times = self._servoj_times or ()
-            if after is None or (len(times) < since_mark and after < times[0]):
-                sent = since_mark  # `after` precedes the times kept: all, never fewer
+            times = self._servoj_times
+            if after is None or times is None or (len(times) < since_mark and after < times[0]):
+                sent = since_mark  # no mark, or `after` precedes the times kept: all, never fewer
             else:
                 sent = sum(1 for t in times if t >= after)
             return {"commands": counts, "servoj_sent": sent, "servoj_since_mark": since_mark,
