@@ -161,3 +161,32 @@ def test_bad_faults_are_rejected():
         CameraSource(["cam0"], IDEAL, TICK, 0, [CameraFaultConfig(camera="nope")])
     with pytest.raises(ValueError, match="fault"):
         CameraSource(["cam0"], IDEAL, TICK, 0, [CameraFaultConfig(kind="smoke")])
+
+
+def test_a_tick_with_nothing_to_take_or_deliver_leaves_the_frame_output_cached():
+    """Issue 14: the poll runs at the plant rate; on the ticks between frames it leaves the state
+    unwritten, so the frame output (and everything that reads it) is not recomputed."""
+    calcs = []
+
+    class Counted(CameraSource):
+        def _calc_frame(self, context, output):
+            calcs.append(context.get_time())
+            super()._calc_frame(context, output)
+
+    timing = dataclasses.replace(IDEAL, latency_mean_s=0.01)  # taken and delivered apart
+    builder = DiagramBuilder()
+    dut = builder.AddNamedSystem("dut", Counted(["cam0"], timing, TICK, 0))
+    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(_image(100))))
+    builder.Connect(source.get_output_port(), dut.GetInputPort("cam0_rgba"))
+    simulator = Simulator(builder.Build())
+    context = dut.GetMyContextFromRoot(simulator.get_context())
+    delivered = set()
+    for t in np.arange(TICK, 1.0, TICK):
+        simulator.AdvanceTo(t)
+        frame = dut.GetOutputPort("frame").Eval(context)
+        if frame is not None:
+            delivered.add(frame.seq)
+    captured = int(dut.GetOutputPort("stats").Eval(context)[0])
+    assert len(delivered) >= 30 and captured >= len(delivered)
+    # One computation per change of state (a frame taken, a frame delivered) and the first.
+    assert len(calcs) <= 2 * captured + 1, (len(calcs), captured)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, EventStatus, LeafSystem, State
 from pydrake.systems.sensors import ImageRgba8U
 
 from drake_swing.systems.context_value import ContextValue
@@ -228,11 +228,16 @@ class CameraSource(LeafSystem):
                 kept[i] = images[i]
         return images, latency, tuple(kept)
 
-    def _poll(self, context: Context, state: State) -> None:
+    def _poll(self, context: Context, state: State) -> EventStatus:
         s = self._source_state(context)
         t = context.get_time()
         half_tick = 0.5 * self._tick
-        if t >= s.next_acquisition - half_tick:
+        due = t >= s.next_acquisition - half_tick
+        if not due and not (s.in_flight and s.in_flight[0].t_delivered <= t + half_tick):
+            # Most ticks: nothing to take or deliver. Unchanged, the state is not written back,
+            # so the frame output and what reads it stay cached (issue 14).
+            return EventStatus.DidNothing()
+        if due:
             last = s.in_flight[-1].t_delivered if s.in_flight else (
                 s.latest.t_delivered if s.latest else -np.inf)
             frame, interval, dropped, kept = self._acquire(context, s.next_seq, t, last,
@@ -245,6 +250,7 @@ class CameraSource(LeafSystem):
             s = replace(s, in_flight=s.in_flight[len(arrived):], latest=arrived[-1],
                         delivered=s.delivered + len(arrived))
         state.get_mutable_abstract_state(self._state).set_value(s)
+        return EventStatus.Succeeded()
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._source_state(context).latest)

@@ -80,7 +80,7 @@ from dataclasses import dataclass, field, replace
 import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, EventStatus, LeafSystem, State
 
 from drake_swing.estimation import rest_tilt, rigid_pendulum, score_kernels, smc
 from drake_swing.estimation.dynamics import PORT_SIZE, TrolleyDynamics, default_trolley
@@ -556,21 +556,24 @@ class ParticleFilterEstimator(LeafSystem):
         if self._background is not None:
             self._background.close()
 
-    def _poll(self, context: Context, state: State) -> None:
+    def _poll(self, context: Context, state: State) -> EventStatus:
         frame = self.get_input_port(0).Eval(context)
         current = self.estimator_state(context)
+        changed = False
         if self._background is not None:
             finished = self._background.result(context, current)
             if finished is not None:
-                current = finished
+                current, changed = finished, True
                 state.get_mutable_abstract_state(self._state).set_value(finished)
-        if frame is None or frame.seq == current.last_seq:
-            return
-        if self._background is None:
-            state.get_mutable_abstract_state(self._state).set_value(
-                estimator_step(self._setup, current, frame))
-        else:
-            self._background.start(context, self._setup, current, frame)
+        if frame is not None and frame.seq != current.last_seq:
+            if self._background is None:
+                current, changed = estimator_step(self._setup, current, frame), True
+                state.get_mutable_abstract_state(self._state).set_value(current)
+            else:
+                self._background.start(context, self._setup, current, frame)
+        # Unchanged (most polls: no new frame), the state is not written back, so the outputs
+        # and what reads them stay cached (issue 14).
+        return EventStatus.Succeeded() if changed else EventStatus.DidNothing()
 
 
 BACKGROUND_PRIORITY_BELOW = 5  # the worker's real-time priority under its poll thread's

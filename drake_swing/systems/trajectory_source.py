@@ -67,7 +67,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    EventStatus,
+    LeafSystem,
+    State,
+    ValueProducer,
+)
 
 from drake_swing.control.trajectory import (
     LoadingProgram,
@@ -270,7 +277,7 @@ class TrajectorySource(LeafSystem):
         port = self.get_input_port(2)
         return not port.HasValue(context) or bool(port.Eval(context)[0] > 0.5)
 
-    def _update(self, context: Context, state: State) -> None:
+    def _update(self, context: Context, state: State) -> EventStatus:
         s, setup, t = self.program_state(context), self._setup, context.get_time()
         new = s
         if s.mode == WAIT and t >= setup.start_s:
@@ -296,8 +303,10 @@ class TrajectorySource(LeafSystem):
             new = replace(s, mode=ABORTED)
         elif s.mode == ABORTED and self._may_retry(s, t):
             new = self._retry(context, s, t)
-        if new is not s:
-            state.get_mutable_abstract_state(self._state).set_value(new)
+        if new is s:
+            return EventStatus.DidNothing()  # not written back: nothing that reads it is stale
+        state.get_mutable_abstract_state(self._state).set_value(new)
+        return EventStatus.Succeeded()
 
     def _leave_for_home(self, context: Context, s: ProgramState, t: float) -> ProgramState:
         """Back at X_BE_start: the blend home starts once the way home is open (module
