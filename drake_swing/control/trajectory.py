@@ -27,16 +27,24 @@ step 4: s = (t - t_approach) / t_move up to 1, holds for t_hold, then back to 0 
 (15, 5, 5, 5 s in the paper: load at 20 s, unload from 25 s, back at T1 at 30 s).
 """
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_swing.math.so3 import geodesic
+from drake_swing.math.so3 import geodesic, so3_exp, so3_log
 
 
 def logistic(z: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-z))
+
+
+@functools.cache
+def _beta_constants(k: float) -> tuple[np.float64, np.float64]:
+    """a and b of eq. 34 for steepness k (the trajectory source asks for them at 500 Hz)."""
+    a = 1.0 / (logistic(k / 2) - logistic(-k / 2))
+    return a, a * logistic(-k / 2)
 
 
 def beta(s: np.ndarray, k: float = 10.0) -> np.ndarray:
@@ -44,19 +52,39 @@ def beta(s: np.ndarray, k: float = 10.0) -> np.ndarray:
     if not k > 0:
         raise ValueError(f"beta: steepness k = {k} must be > 0")
     s = np.asarray(s, dtype=float)
-    a = 1.0 / (logistic(k / 2) - logistic(-k / 2))
-    b = a * logistic(-k / 2)
+    a, b = _beta_constants(float(k))
     return a * logistic(k * (s - 0.5)) - b
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The path of eq. 33 from T1 to T2, with what does not depend on s computed once: the
+    program evaluates the same segment four times a robot period (issue 14)."""
+
+    T1: RigidTransform
+    T2: RigidTransform
+    _R1: RotationMatrix = field(init=False, repr=False, compare=False)
+    _w12: np.ndarray = field(init=False, repr=False, compare=False)  # log(R1^T R2)
+
+    def __post_init__(self) -> None:
+        R1 = self.T1.rotation()
+        object.__setattr__(self, "_R1", R1)
+        object.__setattr__(self, "_w12", so3_log(R1.inverse() @ self.T2.rotation()))
+
+    def at(self, s: float, k: float = 10.0) -> RigidTransform:
+        """E_d^B(T1, T2, s) with beta of eq. 34; s outside [0, 1] is an error."""
+        if not 0.0 <= s <= 1.0:
+            raise ValueError(f"interpolate: s = {s} must be in [0, 1]")
+        b = float(beta(s, k))
+        t1 = self.T1.translation()
+        return RigidTransform(self._R1 @ so3_exp(b * self._w12),
+                              (self.T2.translation() - t1) * b + t1)
 
 
 def interpolate(T1: RigidTransform, T2: RigidTransform, s: float, k: float = 10.0
                 ) -> RigidTransform:
     """E_d^B(T1, T2, s) of eq. 33 with beta of eq. 34; s outside [0, 1] is an error."""
-    if not 0.0 <= s <= 1.0:
-        raise ValueError(f"interpolate: s = {s} must be in [0, 1]")
-    b = float(beta(s, k))
-    return RigidTransform(geodesic(T1.rotation(), T2.rotation(), b),
-                          (T2.translation() - T1.translation()) * b + T1.translation())
+    return Segment(T1, T2).at(s, k)
 
 
 @dataclass(frozen=True)
@@ -97,11 +125,16 @@ class LoadingProgram:
     def X_BE(self, t: float, X_BE_start: RigidTransform, T1: RigidTransform,
              T2: RigidTransform, k: float = 10.0) -> RigidTransform:
         """The reference of E in B at time t of the program (step 3 then step 4)."""
+        return self.X_BE_on(t, Segment(X_BE_start, T1), Segment(T1, T2), k)
+
+    def X_BE_on(self, t: float, approach: Segment, insertion: Segment, k: float = 10.0
+                ) -> RigidTransform:
+        """`X_BE` on step 3's segment (X_BE_start to T1) and step 4's (T1 to T2)."""
         if t < 0.0:
-            return X_BE_start
+            return approach.T1
         if t < self.t_approach:
-            return interpolate(X_BE_start, T1, t / self.t_approach, k)
-        return interpolate(T1, T2, self.s(t), k)
+            return approach.at(t / self.t_approach, k)
+        return insertion.at(self.s(t), k)
 
 
 def _about_axis(X_WA: RigidTransform, X_WC: RigidTransform, p_WO: np.ndarray

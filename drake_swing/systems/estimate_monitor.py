@@ -277,8 +277,9 @@ class EstimateMonitor(LeafSystem):
         ess = float(self.get_input_port(2).Eval(context)[0]) / self._n
         lowest = float(np.nanmin(ratio)) if np.any(np.isfinite(ratio)) else np.nan
         p_WE = self._measured_p_WE(context)
-        clearance = self._clearance_mm(context, p_WE)
-        tracking, near = self._tracking_error_mm(context, p_WE)
+        R_WB = rotation_xyz(self.get_input_port(4).Eval(context)[:3])  # the model's B now
+        clearance = self._clearance_mm(R_WB, p_WE)
+        tracking, near = self._tracking_error_mm(context, R_WB, p_WE)
         gap = np.max(t - np.where(np.isnan(last_image), -np.inf, last_image))
         # Averaged over disagreement_time_s: single frames of a true calibration reach values
         # that a biased one averages.
@@ -304,25 +305,25 @@ class EstimateMonitor(LeafSystem):
         self._plant.SetPositions(self._plant_context, self.get_input_port(5).Eval(context))
         return self._tool.CalcPoseInWorld(self._plant_context).translation()
 
-    def _tracking_error_mm(self, context: Context, p_WE: np.ndarray) -> tuple[float, bool]:
+    def _tracking_error_mm(self, context: Context, R_WB: np.ndarray, p_WE: np.ndarray
+                           ) -> tuple[float, bool]:
         """The mouth's distance from the program's reference now, mm (NaN: no reference), and
         whether the reference is within tracking_range_m of the hook's tip (in the model's B)."""
         if not self._reference.HasValue(context):
             return float("nan"), False
         p_WE_ref = self._reference.Eval(context).translation()
-        p_BE_ref = self._p_BW(context, p_WE_ref)
+        p_BE_ref = self._p_BW(R_WB, p_WE_ref)
         near = bool(np.linalg.norm(p_BE_ref - self._hook.q_B) <= self._config.tracking_range_m)
         return 1e3 * float(np.linalg.norm(p_WE - p_WE_ref)), near
 
-    def _p_BW(self, context: Context, p_W: np.ndarray) -> np.ndarray:
-        """A point of W in the model's trolley frame B now."""
-        phi = self.get_input_port(4).Eval(context)[:3]
-        return rotation_xyz(phi).T @ (p_W - self._p_WP)
+    def _p_BW(self, R_WB: np.ndarray, p_W: np.ndarray) -> np.ndarray:
+        """A point of W in the model's trolley frame B (at R_WB)."""
+        return R_WB.T @ (p_W - self._p_WP)
 
-    def _clearance_mm(self, context: Context, p_WE: np.ndarray) -> float:
+    def _clearance_mm(self, R_WB: np.ndarray, p_WE: np.ndarray) -> float:
         """Bore wall to hook, mm, from the measured mouth in the model's trolley frame."""
         h = self._hook
-        d = self._p_BW(context, p_WE) - h.q_B
+        d = self._p_BW(R_WB, p_WE) - h.q_B
         axial = float(d @ h.z_B)
         if axial < -0.5 * h.standoff_m or axial > h.length_m:
             # Not at the hook: the approach ends at T1 (the stand-off in front of the tip),

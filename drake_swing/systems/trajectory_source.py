@@ -78,10 +78,10 @@ from pydrake.systems.framework import (
 
 from drake_swing.control.trajectory import (
     LoadingProgram,
+    Segment,
     around_axis,
     around_axis_length,
     beta,
-    interpolate,
 )
 from drake_swing.estimation.dynamics import PORT_SIZE
 from drake_swing.math.euler import rotation_xyz
@@ -220,6 +220,8 @@ class TrajectorySource(LeafSystem):
         self._setup = setup
         self._lookahead = lookahead_s
         self._period = period_s
+        self._insertion = Segment(setup.T1, setup.T2)
+        self._approach_memo: Segment | None = None
         self.DeclareVectorInputPort("x_predicted", 6)
         self.DeclareVectorInputPort("theta", PORT_SIZE)
         self.DeclareVectorInputPort("health", HEALTH_SIZE)
@@ -249,6 +251,13 @@ class TrajectorySource(LeafSystem):
                                      prerequisites_of_calc=state_deps)
         self.DeclareVectorOutputPort("status", 3, self._calc_status,
                                      prerequisites_of_calc=state_deps)
+
+    def _approach(self, X_BE_start: RigidTransform) -> Segment:
+        """Step 3's segment, X_BE_start to T1, made once per start (a frozen ProgramState's
+        pose, never changed in place)."""
+        if self._approach_memo is None or self._approach_memo.T1 is not X_BE_start:
+            self._approach_memo = Segment(X_BE_start, self._setup.T1)
+        return self._approach_memo
 
     def program_state(self, context: Context) -> ProgramState:
         return context.get_abstract_state(self._state).get_value()
@@ -441,12 +450,11 @@ class TrajectorySource(LeafSystem):
         s_abort, t_out, u_abort, t_back, t_blend = self._retreat_phases(s.tau_abort)
         r = t - s.t_abort
         if r < t_out:
-            return interpolate(setup.T1, setup.T2, s_abort * (1.0 - r / t_out),
-                               setup.steepness), 0.0
+            return self._insertion.at(s_abort * (1.0 - r / t_out), setup.steepness), 0.0
         r -= t_out
         if r < t_back:
-            return interpolate(s.X_BE_start, setup.T1, u_abort * (1.0 - r / t_back),
-                               setup.steepness), 0.0
+            return self._approach(s.X_BE_start).at(u_abort * (1.0 - r / t_back),
+                                                   setup.steepness), 0.0
         if np.isnan(s.t_home) or t <= s.t_home:
             return s.X_BE_start, 0.0  # in front of the trolley, until the way home is open
         return s.X_BE_start, float(beta(min(1.0, (t - s.t_home) / t_blend), setup.steepness))
@@ -463,7 +471,8 @@ class TrajectorySource(LeafSystem):
                 return s.X_BE_start, 1.0
             return self._retreat_X_BE(s, t)
         tau = t - s.t0
-        X_BE = setup.program.X_BE(tau, s.X_BE_start, setup.T1, setup.T2, setup.steepness)
+        X_BE = setup.program.X_BE_on(tau, self._approach(s.X_BE_start), self._insertion,
+                                     setup.steepness)
         if setup.blend_s > 0 and tau < setup.blend_s:
             return X_BE, 1.0 - float(beta(max(tau, 0.0) / setup.blend_s, setup.steepness))
         return X_BE, 0.0
