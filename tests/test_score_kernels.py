@@ -1,6 +1,8 @@
 """The pruned eq.-10 kernel (drake_swing.estimation.score_kernels) against a dense numpy
 evaluation."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -80,6 +82,65 @@ def test_small_cutoffs_keep_exactly_the_terms_of_the_dense_sum(n, spread, log_w_
         alpha = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, cutoff=cutoff,
                                         hint=hint)
         np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def full_scan_alpha(u, wS, lwS, GB, cutoff):
+    """The windowed kernel's arithmetic with no window: per row every logit summed as the kernel
+    sums it, the terms within `cutoff` of the largest added one by one in the order of s (the
+    order of wS), math.exp being the C library's exp as in the kernel."""
+    n, m = wS.shape
+    p = GB.shape[1] // (n + 1)
+    out = np.empty((u.shape[0], p))
+    for i in range(u.shape[0]):
+        d = u[i][:, None] - wS
+        if n == 6:
+            logit = lwS - 0.5 * ((d[0] * d[0] + d[1] * d[1]) + (d[2] * d[2] + d[3] * d[3])
+                                 + (d[4] * d[4] + d[5] * d[5]))
+        else:
+            logit = lwS.copy()
+            for k in range(n):
+                logit -= 0.5 * d[k] * d[k]
+        top = logit.max()
+        acc, total = np.zeros(GB.shape[1]), 0.0
+        for j in np.flatnonzero(logit >= top - cutoff):
+            weight = math.exp(logit[j] - top)
+            total += weight
+            acc += weight * GB[j]
+        for q in range(p):
+            value = acc[q]
+            for k in range(n):
+                value += u[i, k] * acc[p + k * p + q]
+            out[i, q] = value / total
+    return out
+
+
+@pytest.mark.parametrize("n", [6, 2])
+def test_the_window_changes_no_bit_of_a_full_scan(n):
+    """Bitwise, not to rounding: the window and the listing of the terms within the cutoff
+    neither drop a term nor add one, and the terms are added in the order of s."""
+    rng = np.random.default_rng(20 + n)
+    m, n_rows, p = 400, 300, 3
+    w = rng.normal(size=(m, n)) * np.array([16.0, 10.0, 8.0, 1.0, 1.0, 1.0])[:n]  # as on frames
+    log_w = rng.normal(0.0, 2.0, m)
+    w[m // 2:], log_w[m // 2:] = w[: m - m // 2], log_w[: m - m // 2]  # duplicates: ties in s
+    ancestors = rng.integers(0, m, n_rows)
+    u = w[ancestors] + rng.normal(size=(n_rows, n))
+    lw_max = log_w.max()
+    z = np.sqrt(2.0 * (lw_max - log_w))
+    axis = np.linalg.eigh(np.cov(np.column_stack([w, z]).T))[1][:, -1]
+    s = w @ axis[:-1] + z * axis[-1]
+    order = np.argsort(s)
+    position = np.argsort(order)
+    wS, lwS = np.ascontiguousarray(w[order].T), log_w[order]
+    GB = rng.normal(size=(m, p + n * p))
+    t = u @ axis[:-1]
+    for cutoff in (0.0, 3.0, 40.0):
+        expected = full_scan_alpha(u, wS, lwS, GB, cutoff)
+        for hint in (ancestors, np.full(n_rows, -1)):
+            alpha, window = score_kernels._windowed_alpha(
+                u, t, np.argsort(t), hint, position, wS, lwS, s[order], GB, lw_max, cutoff)
+            np.testing.assert_array_equal(alpha, expected)
+            assert window.mean() < 0.5 * m  # the window does prune
 
 
 def test_zero_weights_are_not_in_the_mixture_and_hints_to_them_are_ignored():

@@ -46,6 +46,10 @@ rounding of s, t and z.
 
 The window loop is written for n = 6 (the pendulum state) in one fused pass and for any other n
 in one pass per coordinate; both index views starting at zero, which lets LLVM vectorise them.
+The terms within the cutoff (about a fifth of a window on the filter's frames) are then listed
+by a pass without a branch: whether a term passes is unpredictable, and a branch per term cost
+about as much as the exponentials and the weighted sum together. The list is in window order,
+so the terms are added in the order of s, as a loop over the window would add them.
 """
 
 import numpy as np
@@ -119,15 +123,18 @@ def _window_max(buf: np.ndarray, length: int, start: float) -> float:
 @njit(parallel=True, cache=True, nogil=True)
 def _sorted_inputs(order: np.ndarray, w: np.ndarray, dmean: np.ndarray, L_inv: np.ndarray,
                    alpha: np.ndarray, log_w: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The mixture in the order of s: w^T (n, M), log w (M,) and [beta_j, G_j] (M, p + n p)."""
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The mixture in the order of s: w^T (n, M), log w (M,), [beta_j, G_j] (M, p + n p), and
+    the position in that order of each mixture index (M,)."""
     m, n = w.shape
     p = alpha.shape[1]
     wS = np.empty((n, m))
     lwS = np.empty(m)
     GB = np.empty((m, p + n * p))
+    position = np.empty(m, np.int64)
     for r in prange(m):
         j = order[r]
+        position[j] = r
         lwS[r] = log_w[j]
         for k in range(n):
             wS[k, r] = w[j, k]
@@ -140,14 +147,15 @@ def _sorted_inputs(order: np.ndarray, w: np.ndarray, dmean: np.ndarray, L_inv: n
                 GB[r, p + k * p + q] = g
                 beta -= g * w[j, k]
             GB[r, q] = beta
-    return wS, lwS, GB
+    return wS, lwS, GB, position
 
 
 @njit(parallel=True, cache=True, fastmath=False, nogil=True)
 def _windowed_alpha(u: np.ndarray, t: np.ndarray, row_order: np.ndarray, hint: np.ndarray,
-                    wS: np.ndarray, lwS: np.ndarray, s: np.ndarray, GB: np.ndarray,
-                    lw_max: float, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
-    """alpha (N, p) and the window length of each row (N,); see the module docstring."""
+                    position: np.ndarray, wS: np.ndarray, lwS: np.ndarray, s: np.ndarray,
+                    GB: np.ndarray, lw_max: float, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """alpha (N, p) and the window length of each row (N,); see the module docstring. hint holds
+    mixture indices (or -1), position[j] is the place of mixture index j in the order of s."""
     n_rows, n = u.shape
     m = wS.shape[1]
     width = GB.shape[1]
@@ -156,13 +164,14 @@ def _windowed_alpha(u: np.ndarray, t: np.ndarray, row_order: np.ndarray, hint: n
     window = np.empty(n_rows, np.int64)
     for blk in prange((n_rows + _ROW_BLOCK - 1) // _ROW_BLOCK):
         buf = np.empty(m)
+        kept = np.empty(m, np.int64)
         acc = np.empty(width)
         for r in range(blk * _ROW_BLOCK, min(n_rows, (blk + 1) * _ROW_BLOCK)):
             i = row_order[r]
             ti = t[i]
             h = hint[i]
             if h >= 0:
-                bound = _logit(u, i, wS, lwS, h)
+                bound = _logit(u, i, wS, lwS, position[h])
             else:  # the best of the neighbours in s
                 c = _first_not_below(s, ti)
                 bound = -np.inf
@@ -197,11 +206,15 @@ def _windowed_alpha(u: np.ndarray, t: np.ndarray, row_order: np.ndarray, hint: n
             # window's copy of the same term would leave no term for cutoff = 0.
             top = _window_max(buf, length, -np.inf)
             threshold = top - cutoff
+            # The window indices of the terms within the cutoff, listed without a branch.
+            count = 0
+            for j in range(length):
+                kept[count] = j
+                count += not (buf[j] < threshold)
             acc[:] = 0.0
             total = 0.0
-            for j in range(length):
-                if buf[j] < threshold:
-                    continue
+            for c in range(count):
+                j = kept[c]
                 weight = np.exp(buf[j] - top)
                 total += weight
                 row = GB[j0 + j]
@@ -216,18 +229,19 @@ def _windowed_alpha(u: np.ndarray, t: np.ndarray, row_order: np.ndarray, hint: n
 
 
 @njit(cache=True, nogil=True)
-def _scatter(w: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Scatter matrix (n + 1, n + 1) of the points (w_j, z_j) about their mean."""
+def _scatter(w: np.ndarray, z: np.ndarray, every: int) -> np.ndarray:
+    """Scatter matrix (n + 1, n + 1) of the points (w_j, z_j), j = 0, every, 2 every, ..., about
+    their mean."""
     m, n = w.shape
     mean = np.zeros(n + 1)
-    for j in range(m):
+    for j in range(0, m, every):
         for k in range(n):
             mean[k] += w[j, k]
         mean[n] += z[j]
-    mean /= m
+    mean /= len(range(0, m, every))
     out = np.zeros((n + 1, n + 1))
     d = np.empty(n + 1)
-    for j in range(m):
+    for j in range(0, m, every):
         for k in range(n):
             d[k] = w[j, k] - mean[k]
         d[n] = z[j] - mean[n]
@@ -257,20 +271,23 @@ def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np
         raise ValueError(f"cutoff must be a finite number >= 0, got {cutoff!r}")
     L_inv = np.linalg.inv(np.asarray(L, dtype=np.float64))
     log_w_prev = np.asarray(log_w_prev, dtype=np.float64)
+    n_rows, m_all = x.shape[0], log_w_prev.shape[0]
     keep = np.isfinite(log_w_prev)
-    if not np.any(keep):
+    n_keep = np.count_nonzero(keep)
+    if n_keep == 0:
         raise ValueError("log_w_prev has no finite entry: the mixture is empty")
-    if np.max(log_w_prev[keep]) - np.min(log_w_prev[keep]) > _MAX_LOG_SPREAD:
+    finite = log_w_prev if n_keep == m_all else log_w_prev[keep]
+    lw_max = float(finite.max())
+    if lw_max - finite.min() > _MAX_LOG_SPREAD:
         raise ValueError(f"log_w_prev spans more than {_MAX_LOG_SPREAD:g}: give zero weights as "
                          f"-inf, not as a huge negative number")
-    n_rows, m_all = x.shape[0], log_w_prev.shape[0]
     hint_j = (np.full(n_rows, -1, np.int64) if hint is None
               else np.asarray(hint, dtype=np.int64))
     if hint_j.shape != (n_rows,):
         raise ValueError(f"hint must have shape ({n_rows},), got {hint_j.shape}")
     if np.any((hint_j < -1) | (hint_j >= m_all)):
         raise ValueError(f"hint entries must be mixture indices in [0, {m_all}) or -1 (none)")
-    if not np.all(keep):
+    if n_keep < m_all:
         index = np.where(keep, np.cumsum(keep) - 1, -1)
         hint_j = np.where(hint_j >= 0, index[np.maximum(hint_j, 0)], -1)
         mean_prev, dmean_prev = mean_prev[keep], dmean_prev[keep]
@@ -281,20 +298,16 @@ def marginal_alpha_gaussian(x: np.ndarray, mean_prev: np.ndarray, dmean_prev: np
     centre = w.mean(axis=0)
     u = kernel_array(x @ L_inv.T - centre)
     w = kernel_array(w - centre)
-    lw_max = float(np.max(log_w_prev))
     z = np.sqrt(2.0 * (lw_max - log_w_prev))
     # The principal axis of {w'_j}; any axis keeps the result exact, so a subsample will do.
     every = max(1, w.shape[0] // _AXIS_SAMPLES)
-    axis = np.linalg.eigh(_scatter(kernel_array(w[::every]), kernel_array(z[::every])))[1][:, -1]
+    axis = np.linalg.eigh(_scatter(w, z, every))[1][:, -1]
     s = w @ axis[:-1] + z * axis[-1]
     t = u @ axis[:-1]
     order = np.argsort(s)
-    position = np.empty_like(order)
-    position[order] = np.arange(order.size)
-    hint_pos = np.where(hint_j >= 0, position[np.maximum(hint_j, 0)], -1)
-    wS, lwS, GB = _sorted_inputs(order, w, kernel_array(dmean_prev), kernel_array(L_inv),
-                                 kernel_array(alpha_prev), kernel_array(log_w_prev))
-    alpha, window = _windowed_alpha(u, kernel_array(t), np.argsort(t), hint_pos, wS, lwS,
+    wS, lwS, GB, position = _sorted_inputs(order, w, kernel_array(dmean_prev), kernel_array(L_inv),
+                                           kernel_array(alpha_prev), kernel_array(log_w_prev))
+    alpha, window = _windowed_alpha(u, kernel_array(t), np.argsort(t), hint_j, position, wS, lwS,
                                     kernel_array(s[order]), GB, lw_max, float(cutoff))
     return (alpha, window) if return_window else alpha
 
