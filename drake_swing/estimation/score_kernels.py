@@ -125,16 +125,18 @@ def _sorted_inputs(order: np.ndarray, w: np.ndarray, dmean: np.ndarray, L_inv: n
                    alpha: np.ndarray, log_w: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The mixture in the order of s: w^T (n, M), log w (M,), [beta_j, G_j] (M, p + n p), and
-    the position in that order of each mixture index (M,)."""
+    the position in that order of each mixture index (M,). The inputs are read in their own
+    order and the outputs written at the positions: scattered reads cost more."""
     m, n = w.shape
     p = alpha.shape[1]
     wS = np.empty((n, m))
     lwS = np.empty(m)
     GB = np.empty((m, p + n * p))
     position = np.empty(m, np.int64)
-    for r in prange(m):
-        j = order[r]
-        position[j] = r
+    for r in range(m):
+        position[order[r]] = r
+    for j in prange(m):
+        r = position[j]
         lwS[r] = log_w[j]
         for k in range(n):
             wS[k, r] = w[j, k]
