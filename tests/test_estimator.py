@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from pydrake.systems.framework import EventStatus
 
 from drake_swing.apps.simulate import EXPERIMENTS, theta_true
 from drake_swing.scenario import load_scenario
@@ -352,6 +353,37 @@ def test_a_frame_that_comes_while_a_step_runs_waits_and_only_the_newest_is_taken
         _poll_until(dut, context, f2, 2)
         state = dut.estimator_state(context)
         assert state.processed == 2 and state.skipped == 1
+    finally:
+        held.set()
+        dut.close()
+
+
+def _status(dut, context, frame):
+    dut.get_input_port(0).FixValue(context, frame)
+    return dut._poll(context, context.get_mutable_state()).severity()  # noqa: SLF001
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_a_poll_that_changes_nothing_says_so(held, background):
+    """Issue 14: a poll without a new frame (or result) returns DidNothing, so Drake leaves the
+    state unwritten and the outputs cached; one that takes a frame (or a result) Succeeded."""
+    scenario, setup = _synthetic()
+    f0, f1 = _frames(scenario, 2)
+    dut = ParticleFilterEstimator(setup, 0.001, background=background)
+    context = dut.CreateDefaultContext()
+    nothing, done = EventStatus.Severity.kDidNothing, EventStatus.Severity.kSucceeded
+    if not background:
+        held.set()  # the step runs in the poll
+    try:
+        # Polled: the step is in the state at once. Background: the poll starts it, and the
+        # state changes only at the poll that takes the result.
+        assert _status(dut, context, f0) == (nothing if background else done)
+        if background:
+            held.set()
+            _poll_until(dut, context, f0, 0)
+        assert _status(dut, context, f0) == nothing  # the same frame again
+        assert dut.estimator_state(context).last_seq == 0
+        assert _status(dut, context, f1) == (nothing if background else done)
     finally:
         held.set()
         dut.close()
