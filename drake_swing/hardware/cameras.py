@@ -52,7 +52,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import (
+    AbstractStateIndex,
+    BasicVector,
+    Context,
+    EventStatus,
+    LeafSystem,
+    State,
+)
 
 from drake_swing.systems.camera_source import CameraFrame
 from drake_swing.systems.context_value import ContextValue
@@ -79,6 +86,16 @@ def _abstract(value: object) -> AbstractValue:
 def _read_only(image: np.ndarray) -> np.ndarray:
     image.flags.writeable = False
     return image
+
+
+def _write(state: State, index: AbstractStateIndex, before: ContextValue, s: ContextValue,
+           captured: int) -> EventStatus:
+    """A camera poll's end: `s` with its `captured` count, written only if it changed, so that
+    on the ticks between frames the frame output stays cached."""
+    if s is before and captured == before.captured:
+        return EventStatus.DidNothing()
+    state.get_mutable_abstract_state(index).set_value(replace(s, captured=captured))
+    return EventStatus.Succeeded()
 
 
 def grey(image: np.ndarray) -> np.ndarray:
@@ -274,9 +291,9 @@ class OpenCvCameraSource(LeafSystem):
                 f"{self._labels[i]} delivers {image.shape[1]}x{image.shape[0]} images but the "
                 f"scenario's calibration of {self._names[i]} is {w}x{h}")
 
-    def _poll(self, context: Context, state: State) -> None:
+    def _poll(self, context: Context, state: State) -> EventStatus:
         s: _LiveState = context.get_abstract_state(self._state).get_value()
-        t = context.get_time()
+        before, t = s, context.get_time()
         now = time.monotonic()
         if s.offset is None:
             for grabber in self._grabbers:
@@ -302,7 +319,7 @@ class OpenCvCameraSource(LeafSystem):
                 frame = CameraFrame(s.delivered, t_acquired, t, self._names, tuple(images))
                 s = replace(s, seen=seen, latest=frame, delivered=s.delivered + 1,
                             dropped=s.dropped + sum(image is None for image in images))
-        state.get_mutable_abstract_state(self._state).set_value(replace(s, captured=captured))
+        return _write(state, self._state, before, s, captured)
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._state).get_value().latest)
@@ -635,9 +652,9 @@ class ReplayCameraSource(LeafSystem):
         return CameraFrame(frame.seq, frame.t_acquired, frame.t_delivered, self._names,
                            tuple(images))
 
-    def _poll(self, context: Context, state: State) -> None:
+    def _poll(self, context: Context, state: State) -> EventStatus:
         s: _ReplayState = context.get_abstract_state(self._state).get_value()
-        t = context.get_time() + 0.5 * self._tick
+        before, t = s, context.get_time() + 0.5 * self._tick
         end = s.next_index
         while end < len(self.frames) and self.frames[end].t_delivered <= t:
             end += 1
@@ -647,7 +664,7 @@ class ReplayCameraSource(LeafSystem):
             s = replace(s, next_index=end, latest=self._load(arrived[-1]),
                         delivered=s.delivered + len(arrived),
                         dropped=s.dropped + sum(f.images.count(None) for f in arrived))
-        state.get_mutable_abstract_state(self._state).set_value(replace(s, captured=captured))
+        return _write(state, self._state, before, s, captured)
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._state).get_value().latest)

@@ -61,7 +61,7 @@ from multiprocessing.connection import Connection
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, EventStatus, LeafSystem, State
 
 from drake_swing.hardware.child_process import how_it_ended, start_module
 from drake_swing.hardware.ur_client_process import set_realtime_priority
@@ -395,9 +395,9 @@ class SimulatedCameraRig(LeafSystem):
                                      f"({type(e).__name__}, {self._exit()})") from e
         return self._went
 
-    def _poll(self, context: Context, state: State) -> None:
+    def _poll(self, context: Context, state: State) -> EventStatus:
         s: _RigState = context.get_abstract_state(self._state).get_value()
-        t = context.get_time()
+        before, t = s, context.get_time()
         if s.offset is None:
             s = replace(s, offset=t - self._go())
         if self._ring is None:
@@ -419,7 +419,10 @@ class SimulatedCameraRig(LeafSystem):
                 s = replace(s, latest=frame, captured=newest.seq + 1,
                             delivered=s.delivered + 1, dropped=s.dropped + lost + sum(
                                 image is None for image in images))
+        if s is before:  # no frame: not written back, the frame output stays cached
+            return EventStatus.DidNothing()
         state.get_mutable_abstract_state(self._state).set_value(s)
+        return EventStatus.Succeeded()
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._state).get_value().latest)
