@@ -1,6 +1,7 @@
 """The observation model (eq. 29): kernel vs reference, peak, ghosts, occlusion, bad input."""
 
 import itertools
+import math
 
 import cv2
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 from drake_swing.estimation.observation import (
     ObservationConfig,
     ObservationModel,
+    _camera_matrices,
     contrast,
     log_likelihood,
     sample_points,
@@ -100,6 +102,95 @@ def test_kernel_matches_the_numpy_reference(station, parallel):
         np.testing.assert_allclose(score, ref_score, rtol=1e-12, atol=1e-9)
         assert score.dtype == np.float64 and n.dtype == np.int64
         assert 0 < n.min() < n.max() <= 96 * sum(i is not None for i in images)
+
+
+def _contrast_in_kernel_order(phi, p_WP, points_B, segments_B, cameras, images, config):
+    """`contrast` written plainly, with the kernel's float operations in the kernel's order.
+
+    numpy over the particles, loops over (camera, segment, sample); each evaluation point is
+    bounds-checked on its own and read from the 2-D image. IEEE float64 +, -, *, /, sqrt and
+    floor are exact operations, so this agrees with the kernel to the bit whatever its loop
+    structure, as long as no sum is reassociated and no a * b + c fused.
+    """
+    phi = np.asarray(phi, float)
+    M, b = _camera_matrices(cameras, np.asarray(p_WP, float))
+    cx, sx, cy, sy, cz, sz = (np.array([f(a) for a in phi[:, axis]])
+                              for axis in range(3) for f in (math.cos, math.sin))
+    R = [cy * cz, -cy * sz, sy,
+         cx * sz + sx * sy * cz, cx * cz - sx * sy * sz, -sx * cy,
+         sx * sz - cx * sy * cz, sx * cz + cx * sy * sz, cx * cy]
+    lam, cap, sides = config.lambda_px, config.contrast_cap, config.sides
+    total, count = np.zeros(len(phi)), np.zeros(len(phi), np.int64)
+    for c, image in enumerate(images):
+        if image is None:
+            continue
+        H, W = image.shape
+        A = [M[c, r, 0] * R[k] + M[c, r, 1] * R[3 + k] + M[c, r, 2] * R[6 + k]
+             for r in range(3) for k in range(3)]
+
+        def project(x, c=c, A=A):
+            return [A[3 * r] * x[0] + A[3 * r + 1] * x[1] + A[3 * r + 2] * x[2] + b[c, r]
+                    for r in range(3)]
+
+        def read(u, v, ok, image=image, H=H, W=W):
+            x = np.minimum(np.floor(u), W - 2.0)
+            y = np.minimum(np.floor(v), H - 2.0)
+            fx, fy = u - x, v - y
+            xi, yi = np.where(ok, x, 0).astype(int), np.where(ok, y, 0).astype(int)
+            a, b_, c_, d = (image[yi + dy, xi + dx].astype(float) for dy in (0, 1)
+                            for dx in (0, 1))
+            top = (1.0 - fx) * a + fx * b_
+            return top + fy * ((1.0 - fx) * c_ + fx * d - top)
+
+        with np.errstate(all="ignore"):  # particles behind the camera or seen end-on
+            for g in range(len(segments_B)):
+                hp, hq = project(segments_B[g, 0]), project(segments_B[g, 1])
+                la = hq[1] * hp[2] - hq[2] * hp[1]
+                lb = hq[2] * hp[0] - hq[0] * hp[2]
+                norm2 = la * la + lb * lb
+                scale = np.where(norm2 > 0.0, lam / np.sqrt(norm2), 0.0)
+                nu, nv = la * scale, lb * scale
+                for x in points_B[g]:
+                    h = project(x)
+                    w = np.where(h[2] > 0.0, 1.0 / h[2], 0.0)
+                    u, v = h[0] * w, h[1] * w
+                    points = [(u, v), (u + nu, v + nv), (u - nu, v - nv)][:sides + 1]
+                    ok = (h[2] > 0.0) & (norm2 > 0.0)
+                    for pu, pv in points:
+                        ok &= (pu >= 0.0) & (pu <= W - 1.0) & (pv >= 0.0) & (pv <= H - 1.0)
+                    centre = read(u, v, ok)
+                    term = 0.0
+                    for pu, pv in points[1:]:
+                        term = term + np.minimum((centre - read(pu, pv, ok)) ** 2, cap)
+                    total += np.where(ok, term, 0.0)
+                    count += ok
+    return np.where(count > 0, total / (sides * np.maximum(count, 1)), 0.0), count
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_kernel_is_bitwise_the_plain_computation(station, parallel):
+    """The kernel's blocks, scratch rows and packed cells change nothing, to the bit."""
+    cameras, segments_B, points_B, p_WP = station
+    rng = np.random.default_rng(11)
+    phi_true = np.radians([3.0, -2.0, 4.0])
+    drawn = [_draw(station, phi_true, rng, c) for c in range(2)]
+    # Near the truth (as the filter's cloud), and far off: samples leave the image.
+    phi = np.concatenate([phi_true + rng.normal(0.0, 0.01, (70, 3)),
+                          phi_true + rng.normal(0.0, 0.5, (70, 3))])
+    small = [PinholeCamera(intrinsics(300.0, 280.0, 40.0, 30.0), cameras[c].R_CW,
+                           cameras[c].t_CW, 81, 61) for c in range(2)]
+    tiny = [rng.integers(0, 256, (61, 81), dtype=np.uint8) for _ in range(2)]
+    cases = [(cameras, drawn), (cameras, [drawn[0], None]), (cameras, [None, drawn[1]]),
+             (small, tiny), (small[:1], tiny[:1])]
+    configs = [ObservationConfig(parallel=parallel), ObservationConfig(sides=1, parallel=parallel),
+               ObservationConfig(contrast_cap_grey=np.inf, lambda_px=3.5, parallel=parallel)]
+    for (cams, images), config in itertools.product(cases, configs):
+        score, n = contrast(phi, p_WP, points_B, segments_B, cams, images, config)
+        ref_score, ref_n = _contrast_in_kernel_order(phi, p_WP, points_B, segments_B, cams,
+                                                     images, config)
+        assert 0 < n.max() and n.min() < n.max()  # some samples used, some not
+        assert np.array_equal(n, ref_n)
+        assert np.array_equal(score, ref_score), np.abs(score - ref_score).max()
 
 
 def test_samples_outside_the_image_or_behind_the_camera_are_skipped(station):

@@ -122,8 +122,13 @@ camera matrices, and one call scores all the particles of a frame.
 `contrast` is a numba kernel, float64 with fastmath off, compiled with cache=True so that later
 processes load it from `__pycache__`. It works on blocks of 64 particles. For one (camera,
 segment, sample) at a time, branch-free loops over the block project the point, compute the
-normal offsets, bounds and bilinear cells (LLVM vectorises these), load the 2 x 2 cells (scalar
-byte loads, packed into one uint32 each) and interpolate. Images are passed without copying, as a
+normal offsets, bounds and bilinear cells (LLVM vectorises these), load the 2 x 2 cells (scalar:
+two unaligned 16-bit loads, one per row, packed into one uint32) and interpolate. The cell
+indices stay float64 until the scalar load loop (AVX2 cannot convert float64 vectors to int64),
+and the per-particle scratch rows share one array (one base pointer, fewer register spills):
+together ~20 % less time than byte loads, int64 indices and separate arrays, with the same
+operations in the same order on every float, so the same bits (tests/test_observation.py
+compares them with a plain computation). Images are passed without copying, as a
 tuple of flat read-only views: numba types read-only arrays separately, and the views make every
 tuple homogeneous. `parallel=True` runs the blocks with prange on numba's thread pool, which
 halves the time when the second core is free (benchmarks/bench_observation.py: 0.73 vs 1.31 ms at
@@ -141,7 +146,10 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from llvmlite import ir
 from numba import float64, int64, njit, prange, uint64
+from numba.core import types
+from numba.extending import intrinsic
 
 from drake_swing.estimation.kernels import use_parallel
 from drake_swing.math.pinhole import PinholeCamera
@@ -225,9 +233,16 @@ def sample_points(segments_B: np.ndarray, samples_per_segment: int) -> np.ndarra
 
 # Particles are processed in blocks of _BLOCK, one (camera, segment, sample) at a time for the
 # whole block: the loops over a block's particles have no branches, so LLVM vectorises them
-# (projection, index and weight computation, interpolation), and only the byte loads stay
-# scalar. At N = 1000 this takes 1.2 ms; a loop over the samples of each particle took 4.7 ms.
+# (projection, index and weight computation, interpolation), and only the loads stay
+# scalar. At N = 1000 this took 1.2 ms; a loop over the samples of each particle took 4.7 ms.
 _BLOCK = 64
+# Rows of the block's float scratch array: one array, so the loops address every row from one
+# base pointer (separate arrays ran out of registers: spills and pointer reloads in the loops).
+_NU, _NV = 0, 1  # lambda n per particle of the current segment
+_ULO, _UHI, _VLO, _VHI = 2, 3, 4, 5  # offsets from (u, v) to the extreme evaluation points
+_K, _FX, _FY = 6, 9, 12  # cell index and weights of p, p + lambda n, p - lambda n (3 rows each)
+_TOTAL = 15  # the sum of the terms
+_ROWS = 16
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -235,13 +250,14 @@ def _cell(u, v, good, umax, vmax, W):
     """Flat index of the top-left pixel of the bilinear cell of (u, v), and the weights fx, fy.
 
     Integer pixel coordinates are pixel centres; u = W - 1 uses the last cell with fx = 1. The
-    index is computed in float64 (exact below 2^53: one conversion, no integer multiply) and
-    replaced by 0 when the sample is not used, so every load is in bounds whatever (u, v) is.
+    index stays in float64 (exact below 2^53, no integer multiply) and is 0 when the sample is
+    not used, so every load is in bounds whatever (u, v) is. `_load` converts it: AVX2 has no
+    vector float64 -> int64 conversion, so converting here, in the vectorised loop, took four
+    scalar conversions and shuffles per vector; the load loop is scalar anyway.
     """
     x = min(np.floor(u), umax - 1.0)
     y = min(np.floor(v), vmax - 1.0)
-    k = int64(y * W + x) if good else int64(0)
-    return k, u - x, v - y
+    return (y * W + x if good else 0.0), u - x, v - y
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -255,13 +271,30 @@ def _interpolate(cell, fx, fy):
     return top + fy * ((1.0 - fx) * c + fx * d - top)
 
 
+@intrinsic
+def _pair(typingctx, image, j):
+    """image[j] | image[j + 1] << 8: one unaligned 16-bit load (numba's targets are all
+    little-endian), no bounds check. LLVM merges only the first pair of an or-chain of byte
+    loads, so written as bytes the cell took three loads instead of two.
+    """
+    if not (isinstance(image, types.Array) and image.dtype == types.uint8 and image.ndim == 1
+            and j == types.uint64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        pointer = builder.bitcast(builder.gep(data, [args[1]]), ir.IntType(16).as_pointer())
+        return builder.zext(builder.load(pointer, align=1), ir.IntType(32))
+
+    return types.uint32(image, j), codegen
+
+
 @njit(cache=True, fastmath=False, inline="always")
 def _load(image, k, W):
-    """The 2 x 2 cell at flat index k packed into one uint32 (uint64 indices: no wraparound)."""
-    j = uint64(k)
-    return (np.uint32(image[j]) | (np.uint32(image[j + uint64(1)]) << np.uint32(8))
-            | (np.uint32(image[j + uint64(W)]) << np.uint32(16))
-            | (np.uint32(image[j + uint64(W + 1)]) << np.uint32(24)))
+    """The 2 x 2 cell at flat index k (float64, see `_cell`) packed into one uint32: the top
+    row in the low 16 bits (uint64 indices: no wraparound)."""
+    j = uint64(int64(k))
+    return _pair(image, j) | (_pair(image, j + uint64(W)) << np.uint32(16))
 
 
 @njit(cache=True, fastmath=False, nogil=True)
@@ -272,17 +305,12 @@ def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, 
     G, S = points_B.shape[0], points_B.shape[1]
     R = np.zeros((9, _BLOCK))  # R_WB row-major; unused lanes stay 0 (finite, masked later)
     A = np.zeros((9, _BLOCK))
-    nu, nv = np.zeros(_BLOCK), np.zeros(_BLOCK)
-    # Offsets from (u, v) to the extreme evaluation points: all are inside iff both extremes are.
-    ulo, uhi, vlo, vhi = np.zeros(_BLOCK), np.zeros(_BLOCK), np.zeros(_BLOCK), np.zeros(_BLOCK)
-    k0, k1, k2 = (np.zeros(_BLOCK, np.int64), np.zeros(_BLOCK, np.int64),
-                  np.zeros(_BLOCK, np.int64))
-    fx0, fx1, fx2 = np.zeros(_BLOCK), np.zeros(_BLOCK), np.zeros(_BLOCK)
-    fy0, fy1, fy2 = np.zeros(_BLOCK), np.zeros(_BLOCK), np.zeros(_BLOCK)
-    c0, c1, c2 = (np.zeros(_BLOCK, np.uint32), np.zeros(_BLOCK, np.uint32),
-                  np.zeros(_BLOCK, np.uint32))
-    ok = np.zeros(_BLOCK, np.bool_)
-    total, count = np.zeros(_BLOCK), np.zeros(_BLOCK, np.int64)
+    F = np.zeros((_ROWS, _BLOCK))  # the per-particle scratch rows _NU .. _TOTAL
+    cells = np.zeros((3, _BLOCK), np.uint32)  # the packed cells of p, p + lambda n, p - lambda n
+    # Whether the current sample is used, as int64: a bool array costs packing to bytes in the
+    # first loop and unpacking in the last.
+    ok = np.zeros(_BLOCK, np.int64)
+    count = np.zeros(_BLOCK, np.int64)
     symmetric = sides == 2  # with sides = 1, p - lambda n is neither checked nor loaded
     two = 1.0 if symmetric else 0.0
     for i in range(n):  # R_WB = Rx Ry Rz (drake_swing.math.euler)
@@ -316,13 +344,15 @@ def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, 
                 lb = hq2 * hp0 - hq0 * hp2
                 norm2 = la * la + lb * lb
                 scale = lam / np.sqrt(norm2) if norm2 > 0.0 else 0.0
-                nu[i], nv[i] = la * scale, lb * scale
-                # sides = 2: p -+ |lambda n|; sides = 1: p and p + lambda n. A degenerate
-                # line (the segment seen end-on) gets uhi = inf: never inside.
-                ulo[i] = min(nu[i], 0.0) - two * max(nu[i], 0.0)
-                uhi[i] = max(nu[i], 0.0) - two * min(nu[i], 0.0) if norm2 > 0.0 else np.inf
-                vlo[i] = min(nv[i], 0.0) - two * max(nv[i], 0.0)
-                vhi[i] = max(nv[i], 0.0) - two * min(nv[i], 0.0)
+                nu, nv = la * scale, lb * scale
+                F[_NU, i], F[_NV, i] = nu, nv
+                # All evaluation points are inside iff both extremes are. sides = 2: p -+
+                # |lambda n|; sides = 1: p and p + lambda n. A degenerate line (the segment seen
+                # end-on) gets uhi = inf: never inside.
+                F[_ULO, i] = min(nu, 0.0) - two * max(nu, 0.0)
+                F[_UHI, i] = max(nu, 0.0) - two * min(nu, 0.0) if norm2 > 0.0 else np.inf
+                F[_VLO, i] = min(nv, 0.0) - two * max(nv, 0.0)
+                F[_VHI, i] = max(nv, 0.0) - two * min(nv, 0.0)
             for s in range(S):
                 x0, x1, x2 = points_B[g, s, 0], points_B[g, s, 1], points_B[g, s, 2]
                 for i in range(m):
@@ -331,26 +361,28 @@ def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, 
                     w = 1.0 / h2 if front else 0.0  # one division for u and v
                     u = (A[0, i] * x0 + A[1, i] * x1 + A[2, i] * x2 + b0) * w
                     v = (A[3, i] * x0 + A[4, i] * x1 + A[5, i] * x2 + b1) * w
-                    good = (front & (u + ulo[i] >= 0.0) & (u + uhi[i] <= umax)
-                            & (v + vlo[i] >= 0.0) & (v + vhi[i] <= vmax))
+                    good = (front & (u + F[_ULO, i] >= 0.0) & (u + F[_UHI, i] <= umax)
+                            & (v + F[_VLO, i] >= 0.0) & (v + F[_VHI, i] <= vmax))
                     ok[i] = good
-                    k0[i], fx0[i], fy0[i] = _cell(u, v, good, umax, vmax, W)
-                    k1[i], fx1[i], fy1[i] = _cell(u + nu[i], v + nv[i], good, umax, vmax, W)
-                    k2[i], fx2[i], fy2[i] = _cell(u - nu[i], v - nv[i], good & symmetric, umax,
-                                                  vmax, W)
-                for i in range(m):  # the scalar part: the byte loads
-                    c0[i] = _load(image, k0[i], W)
-                    c1[i] = _load(image, k1[i], W)
-                    c2[i] = _load(image, k2[i], W)
+                    count[i] += good
+                    nu, nv = F[_NU, i], F[_NV, i]
+                    F[_K, i], F[_FX, i], F[_FY, i] = _cell(u, v, good, umax, vmax, W)
+                    F[_K + 1, i], F[_FX + 1, i], F[_FY + 1, i] = _cell(u + nu, v + nv, good,
+                                                                       umax, vmax, W)
+                    F[_K + 2, i], F[_FX + 2, i], F[_FY + 2, i] = _cell(u - nu, v - nv,
+                                                                       good & symmetric, umax,
+                                                                       vmax, W)
+                for i in range(m):  # the scalar part: the loads
+                    for j in range(3):
+                        cells[j, i] = _load(image, F[_K + j, i], W)
                 for i in range(m):
-                    centre = _interpolate(c0[i], fx0[i], fy0[i])
-                    d1 = centre - _interpolate(c1[i], fx1[i], fy1[i])
-                    d2 = centre - _interpolate(c2[i], fx2[i], fy2[i])
+                    centre = _interpolate(cells[0, i], F[_FX, i], F[_FY, i])
+                    d1 = centre - _interpolate(cells[1, i], F[_FX + 1, i], F[_FY + 1, i])
+                    d2 = centre - _interpolate(cells[2, i], F[_FX + 2, i], F[_FY + 2, i])
                     term = min(d1 * d1, cap) + two * min(d2 * d2, cap)
-                    total[i] += term if ok[i] else 0.0  # masked lanes may hold NaN
-                    count[i] += ok[i]
+                    F[_TOTAL, i] += term if ok[i] != 0 else 0.0  # masked lanes may hold NaN
     for i in range(n):
-        score[i0 + i] = total[i] / (sides * count[i]) if count[i] > 0 else 0.0
+        score[i0 + i] = F[_TOTAL, i] / (sides * count[i]) if count[i] > 0 else 0.0
         visible[i0 + i] = count[i]
 
 
