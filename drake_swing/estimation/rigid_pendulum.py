@@ -270,12 +270,29 @@ def _div(x, y):
             (x[4] - q * y[4]) * inv)
 
 
+@njit(**_INLINE)
+def _params(P):
+    return ((P[0, 0], P[0, 1], P[0, 2], P[0, 3], P[0, 4]),
+            (P[1, 0], P[1, 1], P[1, 2], P[1, 3], P[1, 4]),
+            (P[2, 0], P[2, 1], P[2, 2], P[2, 3], P[2, 4]),
+            (P[3, 0], P[3, 1], P[3, 2], P[3, 3], P[3, 4]),
+            (P[4, 0], P[4, 1], P[4, 2], P[4, 3], P[4, 4]),
+            (P[5, 0], P[5, 1], P[5, 2], P[5, 3], P[5, 4]),
+            (P[6, 0], P[6, 1], P[6, 2], P[6, 3], P[6, 4]),
+            (P[7, 0], P[7, 1], P[7, 2], P[7, 3], P[7, 4]),
+            (P[8, 0], P[8, 1], P[8, 2], P[8, 3], P[8, 4]),
+            (P[9, 0], P[9, 1], P[9, 2], P[9, 3], P[9, 4]),
+            (P[10, 0], P[10, 1], P[10, 2], P[10, 3], P[10, 4]),
+            (P[11, 0], P[11, 1], P[11, 2], P[11, 3], P[11, 4]),
+            (P[12, 0], P[12, 1], P[12, 2], P[12, 3], P[12, 4]),
+            (P[13, 0], P[13, 1], P[13, 2], P[13, 3], P[13, 4]),
+            (P[14, 0], P[14, 1], P[14, 2], P[14, 3], P[14, 4]))
+
+
 @njit(**_CALL)
 def _accelerations(a, b, c, pa, pb, pc, P, g):
-    """ddphi of R4 in dual numbers; P the 15 parameter duals (`parameter_duals`)."""
-    Jxx, Jyy, Jzz, Jxy, Jxz, Jyz = P[0], P[1], P[2], P[3], P[4], P[5]
-    Kxx, Kyy, Kzz, Kxy, Kxz, Kyz = P[6], P[7], P[8], P[9], P[10], P[11]
-    cx, cy, cz = P[12], P[13], P[14]
+    """ddphi of R4 in dual numbers; P the (15, 5) array of `parameter_duals`."""
+    Jxx, Jyy, Jzz, Jxy, Jxz, Jyz, Kxx, Kyy, Kzz, Kxy, Kxz, Kyz, cx, cy, cz = _params(P)
     sa, ca = _sincos(a)
     sb, cb = _sincos(b)
     sc, cc = _sincos(c)
@@ -315,25 +332,6 @@ def _accelerations(a, b, c, pa, pb, pc, P, g):
 
 
 @njit(**_INLINE)
-def _params(P):
-    return ((P[0, 0], P[0, 1], P[0, 2], P[0, 3], P[0, 4]),
-            (P[1, 0], P[1, 1], P[1, 2], P[1, 3], P[1, 4]),
-            (P[2, 0], P[2, 1], P[2, 2], P[2, 3], P[2, 4]),
-            (P[3, 0], P[3, 1], P[3, 2], P[3, 3], P[3, 4]),
-            (P[4, 0], P[4, 1], P[4, 2], P[4, 3], P[4, 4]),
-            (P[5, 0], P[5, 1], P[5, 2], P[5, 3], P[5, 4]),
-            (P[6, 0], P[6, 1], P[6, 2], P[6, 3], P[6, 4]),
-            (P[7, 0], P[7, 1], P[7, 2], P[7, 3], P[7, 4]),
-            (P[8, 0], P[8, 1], P[8, 2], P[8, 3], P[8, 4]),
-            (P[9, 0], P[9, 1], P[9, 2], P[9, 3], P[9, 4]),
-            (P[10, 0], P[10, 1], P[10, 2], P[10, 3], P[10, 4]),
-            (P[11, 0], P[11, 1], P[11, 2], P[11, 3], P[11, 4]),
-            (P[12, 0], P[12, 1], P[12, 2], P[12, 3], P[12, 4]),
-            (P[13, 0], P[13, 1], P[13, 2], P[13, 3], P[13, 4]),
-            (P[14, 0], P[14, 1], P[14, 2], P[14, 3], P[14, 4]))
-
-
-@njit(**_INLINE)
 def _load(x, S, i, r):
     return (x[i, r], S[i, r, 0], S[i, r, 1], S[i, r, 2], S[i, r, 3])
 
@@ -367,11 +365,11 @@ def _store(X, x_out, S_out, i, r):
 
 
 @njit(**_INLINE)
-def _one_particle(x, S, Pd, h, n, g, x_out, S_out, i):
+def _one_particle(x, S, P, h, n, g, x_out, S_out, i):
     X0, X1, X2 = _load(x, S, i, 0), _load(x, S, i, 1), _load(x, S, i, 2)
     X3, X4, X5 = _load(x, S, i, 3), _load(x, S, i, 4), _load(x, S, i, 5)
     for _ in range(n):
-        X0, X1, X2, X3, X4, X5 = _rk4_substep(X0, X1, X2, X3, X4, X5, Pd, h, g)
+        X0, X1, X2, X3, X4, X5 = _rk4_substep(X0, X1, X2, X3, X4, X5, P, h, g)
     _store(X0, x_out, S_out, i, 0)
     _store(X1, x_out, S_out, i, 1)
     _store(X2, x_out, S_out, i, 2)
@@ -384,9 +382,8 @@ def _one_particle(x, S, Pd, h, n, g, x_out, S_out, i):
 # is read before it is written, so the outputs may be the inputs.
 @njit(**_JIT)
 def _sensitivity_kernel(x, S, P, h, n, g, x_out, S_out):
-    Pd = _params(P)
     for i in range(x.shape[0]):
-        _one_particle(x, S, Pd, h, n, g, x_out, S_out, i)
+        _one_particle(x, S, P, h, n, g, x_out, S_out, i)
 
 
 _BLOCK = 32  # particles per task of the parallel kernel
@@ -396,9 +393,8 @@ _BLOCK = 32  # particles per task of the parallel kernel
 # does not take the inlined tuple code.
 @njit(**_JIT)
 def _block(x, S, P, h, n, g, x_out, S_out, start):
-    Pd = _params(P)
     for i in range(start, min(start + _BLOCK, x.shape[0])):
-        _one_particle(x, S, Pd, h, n, g, x_out, S_out, i)
+        _one_particle(x, S, P, h, n, g, x_out, S_out, i)
 
 
 @njit(parallel=True, **_JIT)
@@ -410,11 +406,10 @@ def _sensitivity_kernel_parallel(x, S, P, h, n, g, x_out, S_out):
 @njit(**_JIT)
 def _derivative_kernel(x, T, P, g, out):
     """out[i, r] = (F_r, dF_r . (T_i, theta-tangents of P)) for tangents T (N, 6, 4)."""
-    Pd = _params(P)
     for i in range(x.shape[0]):
         X0, X1, X2 = _load(x, T, i, 0), _load(x, T, i, 1), _load(x, T, i, 2)
         X3, X4, X5 = _load(x, T, i, 3), _load(x, T, i, 4), _load(x, T, i, 5)
-        qa, qb, qc = _accelerations(X0, X1, X2, X3, X4, X5, Pd, g)
+        qa, qb, qc = _accelerations(X0, X1, X2, X3, X4, X5, P, g)
         for k, v in enumerate((X3, X4, X5, qa, qb, qc)):
             for j in range(_D):
                 out[i, k, j] = v[j]
