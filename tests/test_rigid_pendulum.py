@@ -287,3 +287,39 @@ def test_the_smallest_load_fraction_keeps_the_load_on_the_trolley():
     # The empty trolley's own centre of mass needs no load at all.
     theta0 = np.r_[-t.equilibrium_angles(), np.linalg.norm(t.p_BCm), 0.5]
     assert rp.min_load_fraction(theta0, t.p_BCm, box_min, box_max) < 1e-6
+
+
+def _rk4_by_stages(x, S, P, dt, n):
+    """step_with_sensitivity written out: RK4 in numpy on the derivative kernel's duals."""
+    h = dt / n
+    X = np.concatenate([x[:, :, None], S], axis=2)  # (N, 6, 5) duals
+
+    def f(Y):
+        return rp._evaluate(np.ascontiguousarray(Y[:, :, 0]),
+                            np.ascontiguousarray(Y[:, :, 1:]), P, G)
+
+    for _ in range(n):
+        k1 = f(X)
+        k2 = f(X + 0.5 * h * k1)
+        k3 = f(X + 0.5 * h * k2)
+        k4 = f(X + h * k3)
+        X = X + h / 6.0 * ((k1 + k4) + 2.0 * (k2 + k3))
+    return X[:, :, 0], X[:, :, 1:]
+
+
+@pytest.mark.parametrize("kernel", ["_sensitivity_kernel", "_sensitivity_kernel_parallel"])
+def test_the_rk4_kernel_is_bitwise_rk4_on_the_derivative_kernel(kernel):
+    """The kernel's stage loop, blocks and loads/stores against RK4 written out, bit for bit;
+    zero S (the filter's), nonzero S, and S with signed zeros."""
+    rng = np.random.default_rng(11)
+    P = _P(THETA)
+    for N, n in ((1, 1), (33, 2), (70, 5)):
+        xs = np.array([_random_state(rng) for _ in range(N)])
+        xs[::3, 3:] = 0.0  # at rest
+        for S in (np.zeros((N, 6, 4)), rng.normal(size=(N, 6, 4)),
+                  np.where(rng.random((N, 6, 4)) < 0.5, 0.0, -0.0)):
+            x_out, S_out = np.empty((N, 6)), np.empty((N, 6, 4))
+            getattr(rp, kernel)(xs, S, P, FRAME_DT / n, n, G, x_out, S_out)
+            x_ref, S_ref = _rk4_by_stages(xs, S, P, FRAME_DT, n)
+            np.testing.assert_array_equal(x_out.view(np.uint64), x_ref.view(np.uint64))
+            np.testing.assert_array_equal(S_out.view(np.uint64), S_ref.view(np.uint64))

@@ -104,10 +104,9 @@ _D = NUM_PARAMETERS + 1  # a dual number: value and the four theta-derivatives
 
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
-# _accelerations is called, not inlined in numba's IR: inlined 4x per RK4 substep it took numba
-# 218 s to compile the three kernels on a busy 2-core machine, 36 s called; the outputs are
-# bitwise the same and RK4 12 % slower (3.1 -> 3.5 ms of CPU at N = 1000, 2 substeps).
-_CALL = {"cache": True, "error_model": "numpy"}
+# _accelerations is inlined in numba's IR once per kernel: `_rk4_substep` runs its four stages
+# in a loop. Inlined four times (the stages written out) it took numba 218 s to compile the
+# kernels on a busy 2-core machine; called (no inlining), RK4 took 12 % more CPU.
 
 
 # ---------------------------------------------------------------------------------------------
@@ -289,7 +288,7 @@ def _params(P):
             (P[14, 0], P[14, 1], P[14, 2], P[14, 3], P[14, 4]))
 
 
-@njit(**_CALL)
+@njit(**_INLINE)
 def _accelerations(a, b, c, pa, pb, pc, P, g):
     """ddphi of R4 in dual numbers; P the (15, 5) array of `parameter_duals`."""
     Jxx, Jyy, Jzz, Jxy, Jxz, Jyz, Kxx, Kyy, Kzz, Kxy, Kxz, Kyz, cx, cy, cz = _params(P)
@@ -338,23 +337,34 @@ def _load(x, S, i, r):
 
 @njit(**_INLINE)
 def _rk4_substep(X0, X1, X2, X3, X4, X5, P, h, g):
+    """One RK4 step of length h: stages Y in a loop (one inlined copy of _accelerations), slopes
+    K1 (first stage), K2 (second), S = K2 + K3, and the last stage's slope in (Y3..Y5, a, b, d);
+    the same operations in the same order as the four stages written out."""
     c, e = 0.5 * h, h / 6.0
-    a1, b1, d1 = _accelerations(X0, X1, X2, X3, X4, X5, P, g)
-    Y0, Y1, Y2 = _axpy(X0, c, X3), _axpy(X1, c, X4), _axpy(X2, c, X5)
-    Y3, Y4, Y5 = _axpy(X3, c, a1), _axpy(X4, c, b1), _axpy(X5, c, d1)
-    a2, b2, d2 = _accelerations(Y0, Y1, Y2, Y3, Y4, Y5, P, g)
-    Z0, Z1, Z2 = _axpy(X0, c, Y3), _axpy(X1, c, Y4), _axpy(X2, c, Y5)
-    Z3, Z4, Z5 = _axpy(X3, c, a2), _axpy(X4, c, b2), _axpy(X5, c, d2)
-    a3, b3, d3 = _accelerations(Z0, Z1, Z2, Z3, Z4, Z5, P, g)
-    W0, W1, W2 = _axpy(X0, h, Z3), _axpy(X1, h, Z4), _axpy(X2, h, Z5)
-    W3, W4, W5 = _axpy(X3, h, a3), _axpy(X4, h, b3), _axpy(X5, h, d3)
-    a4, b4, d4 = _accelerations(W0, W1, W2, W3, W4, W5, P, g)
-    N0 = _axpy(X0, e, _add(_add(X3, W3), _scale(2.0, _add(Y3, Z3))))
-    N1 = _axpy(X1, e, _add(_add(X4, W4), _scale(2.0, _add(Y4, Z4))))
-    N2 = _axpy(X2, e, _add(_add(X5, W5), _scale(2.0, _add(Y5, Z5))))
-    N3 = _axpy(X3, e, _add(_add(a1, a4), _scale(2.0, _add(a2, a3))))
-    N4 = _axpy(X4, e, _add(_add(b1, b4), _scale(2.0, _add(b2, b3))))
-    N5 = _axpy(X5, e, _add(_add(d1, d4), _scale(2.0, _add(d2, d3))))
+    Y0, Y1, Y2, Y3, Y4, Y5 = X0, X1, X2, X3, X4, X5
+    K10, K11, K12, K13, K14, K15 = X0, X1, X2, X3, X4, X5
+    K20, K21, K22, K23, K24, K25 = X0, X1, X2, X3, X4, X5
+    S0, S1, S2, S3, S4, S5 = X0, X1, X2, X3, X4, X5
+    for stage in range(4):
+        a, b, d = _accelerations(Y0, Y1, Y2, Y3, Y4, Y5, P, g)
+        if stage == 0:
+            K10, K11, K12, K13, K14, K15 = Y3, Y4, Y5, a, b, d
+        elif stage == 1:
+            K20, K21, K22, K23, K24, K25 = Y3, Y4, Y5, a, b, d
+        elif stage == 2:
+            S0, S1, S2 = _add(K20, Y3), _add(K21, Y4), _add(K22, Y5)
+            S3, S4, S5 = _add(K23, a), _add(K24, b), _add(K25, d)
+        else:
+            break
+        k = c if stage < 2 else h
+        Y0, Y1, Y2 = _axpy(X0, k, Y3), _axpy(X1, k, Y4), _axpy(X2, k, Y5)
+        Y3, Y4, Y5 = _axpy(X3, k, a), _axpy(X4, k, b), _axpy(X5, k, d)
+    N0 = _axpy(X0, e, _add(_add(K10, Y3), _scale(2.0, S0)))
+    N1 = _axpy(X1, e, _add(_add(K11, Y4), _scale(2.0, S1)))
+    N2 = _axpy(X2, e, _add(_add(K12, Y5), _scale(2.0, S2)))
+    N3 = _axpy(X3, e, _add(_add(K13, a), _scale(2.0, S3)))
+    N4 = _axpy(X4, e, _add(_add(K14, b), _scale(2.0, S4)))
+    N5 = _axpy(X5, e, _add(_add(K15, d), _scale(2.0, S5)))
     return N0, N1, N2, N3, N4, N5
 
 
@@ -378,23 +388,23 @@ def _one_particle(x, S, P, h, n, g, x_out, S_out, i):
     _store(X5, x_out, S_out, i, 5)
 
 
+_BLOCK = 32  # particles per `_block` call (a task of the parallel kernel)
+
+
 # Kernels: x, x_out (N, 6); S, S_out (N, 6, 4); P (15, 5); C-contiguous float64. Each particle
-# is read before it is written, so the outputs may be the inputs.
-@njit(**_JIT)
-def _sensitivity_kernel(x, S, P, h, n, g, x_out, S_out):
-    for i in range(x.shape[0]):
-        _one_particle(x, S, P, h, n, g, x_out, S_out, i)
-
-
-_BLOCK = 32  # particles per task of the parallel kernel
-
-
-# The parallel kernel runs blocks through a non-inlined function: numba's parfor analysis
-# does not take the inlined tuple code.
+# is read before it is written, so the outputs may be the inputs. Both kernels run blocks
+# through one non-inlined function: numba's parfor analysis does not take the inlined tuple
+# code, and one copy of the inlined RK4 compiles in about half the time of two.
 @njit(**_JIT)
 def _block(x, S, P, h, n, g, x_out, S_out, start):
     for i in range(start, min(start + _BLOCK, x.shape[0])):
         _one_particle(x, S, P, h, n, g, x_out, S_out, i)
+
+
+@njit(**_JIT)
+def _sensitivity_kernel(x, S, P, h, n, g, x_out, S_out):
+    for start in range(0, x.shape[0], _BLOCK):
+        _block(x, S, P, h, n, g, x_out, S_out, start)
 
 
 @njit(parallel=True, **_JIT)
