@@ -18,6 +18,7 @@ from drake_swing.stations.scene_renderer import (
     SAMPLE_GROWTH_PX,
     SHIFT,
     _inset_each,
+    _pairwise_sum,
     box_polytope,
     clip_near,
     cylinder_polytope,
@@ -113,6 +114,15 @@ def test_insets_of_polygons_of_any_sizes_in_one_pass_equal_each_alone():
         if got is not None:
             assert np.array_equal(got, np.round(moved[0] * (1 << SHIFT)).astype(np.int32))
     assert _inset_each([], AA_GROWTH_PX) == []
+
+
+def test_compiled_sums_are_numpys():
+    # The stroke kernel weighs a body's outline colour by its faces' areas; summed in numpy's
+    # order, the colours handed to OpenCV are those numpy's form gave, bit for bit.
+    rng = np.random.default_rng(1)
+    for k in [*range(40), 127, 128, 129, 300, 1000]:
+        terms = rng.standard_normal(k + 3) * 10.0 ** rng.integers(-8, 8, k + 3)
+        assert _pairwise_sum(terms, 3, k) == np.sum(terms[3:]), k
 
 
 def _box_scene(renderer: str, p_CB: tuple[float, float, float] = (0.0, 0.0, 2.0),

@@ -271,13 +271,12 @@ class _Scene:
     vertices: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     vertex_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     faces: list[np.ndarray] = field(default_factory=list)  # global vertex indices
-    # Per face, the face across each of its edges (edge i: vertex i to i + 1), -1 for none.
-    neighbours: np.ndarray = field(default_factory=lambda: np.zeros((0, 1), int))
-    # Faces by vertex count k, for vectorised work: k -> (vertex indices, neighbours), (F_k, k)
-    # each; and each face's row there.
-    by_size: dict = field(default_factory=dict)
+    # The faces end to end, for vectorised gathers: their vertex indices, and the face across
+    # each edge (edge i: vertex i to i + 1; -1 for none); face f at face_start[f], face_size[f].
+    face_vertices: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    edge_neighbour: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    face_start: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     face_size: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
-    face_row: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     centroids: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     face_body: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
@@ -327,29 +326,23 @@ def _stack(visuals: dict) -> _Scene:
         scene.polytope_centre = np.array(polytope_centre)
         scene.polytope_body = np.array(polytope_body)
         scene.polytope_vertices = np.array(scene_slices)
-        longest = max(len(f) for f in scene.faces)
-        scene.neighbours = _neighbours(scene.faces, longest)
+        scene.face_vertices = np.concatenate(scene.faces)
+        scene.edge_neighbour = _neighbours(scene.faces)
         scene.face_size = np.array([len(f) for f in scene.faces])
-        scene.face_row = np.zeros(len(scene.faces), int)
-        for k in np.unique(scene.face_size):
-            ids = np.flatnonzero(scene.face_size == k)
-            scene.face_row[ids] = np.arange(len(ids))
-            scene.by_size[int(k)] = (np.array([scene.faces[i] for i in ids]),
-                                     scene.neighbours[ids, :k])
+        scene.face_start = np.cumsum(scene.face_size) - scene.face_size
     return scene
 
 
-def _neighbours(faces: list[np.ndarray], longest: int) -> np.ndarray:
-    """The face across each edge of each face (faces sharing an edge's two vertices)."""
+def _neighbours(faces: list[np.ndarray]) -> np.ndarray:
+    """The face across each edge of each face (faces sharing an edge's two vertices), -1 for
+    none; the faces' edges end to end."""
     by_edge: dict[tuple[int, int], list[int]] = {}
     for i, f in enumerate(faces):
         for a, b in zip(f.tolist(), np.roll(f, -1).tolist(), strict=True):
             by_edge.setdefault((min(a, b), max(a, b)), []).append(i)
-    out = np.full((len(faces), longest), -1)
-    for i, f in enumerate(faces):
-        for j, (a, b) in enumerate(zip(f.tolist(), np.roll(f, -1).tolist(), strict=True)):
-            out[i, j] = next((g for g in by_edge[(min(a, b), max(a, b))] if g != i), -1)
-    return out
+    return np.array([next((g for g in by_edge[(min(a, b), max(a, b))] if g != i), -1)
+                     for i, f in enumerate(faces)
+                     for a, b in zip(f.tolist(), np.roll(f, -1).tolist(), strict=True)], int)
 
 
 def clip_near(polygon_C: np.ndarray, near: float) -> np.ndarray:
@@ -367,18 +360,22 @@ def clip_near(polygon_C: np.ndarray, near: float) -> np.ndarray:
 @dataclass(frozen=True)
 class FrontFaces:
     """The front faces of a view in painting order (convex bodies far to near): pixel polygons
-    (float, OpenCV convention), shaded colours (0-255 RGB), index into the scene's faces, and
-    the convex body (polytope) each belongs to."""
+    (float, OpenCV convention) end to end, shaded colours (0-255 RGB), index into the scene's
+    faces, and the convex body (polytope) each belongs to; and each body's silhouette."""
 
-    polygons: list[np.ndarray]
+    vertices: np.ndarray  # (n, 2): face i is vertices[offsets[i]:offsets[i + 1]]
+    offsets: np.ndarray  # (k + 1,)
+    outline: np.ndarray  # (n,) per edge (vertex j to j + 1 of its face): on the body's outline
     rgb: np.ndarray  # (k, 3) float
     index: np.ndarray  # (k,)
     polytope: np.ndarray  # (k,)
-    # The same faces by vertex count: (positions in the painting order, polygons (m, k, 2),
-    # per edge on the body's outline (m, k)); a face clipped by the near plane is its own group.
-    groups: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     starts: np.ndarray  # where each body's run of faces starts
-    hulls: list[np.ndarray]  # each body's silhouette (pixel polygon), in the same order
+    hulls: np.ndarray  # (h, 2) each body's silhouette (pixel polygon), in the same order, end
+    hull_offsets: np.ndarray  # to end as the faces
+
+    @property
+    def polygons(self) -> list[np.ndarray]:
+        return np.split(self.vertices, self.offsets[1:-1]) if len(self.index) else []
 
 
 def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far: float,
@@ -396,7 +393,7 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = (v[:, :2] / z[:, None]) * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
     # Points at or behind the optical centre only occur in faces clipped below.
-    uv = np.clip(np.nan_to_num(uv), -1e6, 1e6)
+    np.clip(np.nan_to_num(uv, copy=False), -1e6, 1e6, out=uv)
     width, height = size
     # Culling by convex body: behind the near plane, beyond the far one, or off the image.
     first = scene.polytope_vertices[:, 0]
@@ -413,47 +410,51 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     for i in np.flatnonzero(crossing[kept]).tolist():
         behind[i] = z[scene.faces[kept[i]]].max() < near
     kept = kept[~behind]
-    # Painter's order by convex body: its centre's distance from the optical centre.
-    poly = scene.face_polytope[kept]
+    # Painter's order by convex body: its centre's distance from the optical centre (taken per
+    # body, the same value for each of its faces).
     P = scene.polytope_body
     centre = np.einsum("nij,nj->ni", R[P], scene.polytope_centre) + p[P]
-    kept = kept[np.argsort(-np.linalg.norm(centre[poly], axis=1), kind="stable")]
-    # The faces' pixel polygons, by vertex count. An edge is on the outline when the face
-    # across it faces away (or there is none).
+    distance = np.linalg.norm(centre, axis=1)
+    kept = kept[np.argsort(-distance[scene.face_polytope[kept]], kind="stable")]
+    # The faces' pixel polygons end to end, gathered at once. An edge is on the outline when
+    # the face across it faces away (or there is none).
     sizes = scene.face_size[kept]
-    clipped = crossing[kept]
-    groups = []
-    for k in np.unique(sizes[~clipped]).tolist():
-        pos = np.flatnonzero(~clipped & (sizes == k))
-        vertices, neighbours = scene.by_size[k]
-        rows = scene.face_row[kept[pos]]
-        nb = neighbours[rows]
-        groups.append((pos, uv[vertices[rows]], (nb < 0) | ~front[np.maximum(nb, 0)]))
-    for i in np.flatnonzero(clipped):
-        polygon_C = clip_near(v[scene.faces[kept[i]]], near)
-        puv = polygon_C[:, :2] / polygon_C[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
-        groups.append((np.array([i]), np.clip(puv, -1e6, 1e6)[None], np.ones((1, len(puv)), bool)))
-    polygons: list[np.ndarray] = [np.zeros((0, 2))] * len(kept)
-    for pos, P, _ in groups:
-        for i, polygon in zip(pos.tolist(), list(P), strict=True):
-            polygons[i] = polygon
+    offsets = np.zeros(len(kept) + 1, int)
+    np.cumsum(sizes, out=offsets[1:])
+    at = np.repeat(scene.face_start[kept] - offsets[:-1], sizes) + np.arange(offsets[-1])
+    vertices = uv[scene.face_vertices[at]]
+    neighbour = scene.edge_neighbour[at]
+    outline = (neighbour < 0) | ~front[np.maximum(neighbour, 0)]
+    clipped = np.flatnonzero(crossing[kept]).tolist()
+    if clipped:  # faces through the near plane: their clipped polygons, all edges outline
+        polygons = np.split(vertices, offsets[1:-1])
+        edges = np.split(outline, offsets[1:-1])
+        for i in clipped:
+            polygon_C = clip_near(v[scene.faces[kept[i]]], near)
+            puv = polygon_C[:, :2] / polygon_C[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+            polygons[i], edges[i] = np.clip(puv, -1e6, 1e6), np.ones(len(puv), bool)
+        np.cumsum([len(q) for q in polygons], out=offsets[1:])
+        vertices, outline = np.concatenate(polygons), np.concatenate(edges)
     lambert = np.clip(-n[kept, 2], 0.0, 1.0)
     rgb = 255.0 * scene.diffuse[kept] * (ambient + (1.0 - ambient) * lambert)[:, None]
     poly = scene.face_polytope[kept]
-    starts = np.flatnonzero(np.r_[True, poly[1:] != poly[:-1]]) if len(kept) else np.zeros(0, int)
+    change = np.ones(len(kept), bool)
+    np.not_equal(poly[1:], poly[:-1], out=change[1:])
+    starts = np.flatnonzero(change)
     # A convex body's silhouette is the hull of all its projected vertices, unless the near
     # plane cuts it: then of its clipped front faces.
     uv32 = uv.astype(np.float32)
     hulls = []
-    ends = starts[1:].tolist() + [len(kept)] if len(starts) else []
-    for start, stop, j in zip(starts.tolist(), ends, poly[starts].tolist(), strict=True):
-        if cut[j] and zmin[j] < near:
-            points = np.vstack(polygons[start:stop]).astype(np.float32)
-        else:
-            a, b = scene.polytope_vertices[j].tolist()
-            points = uv32[a:b]
-        hulls.append(cv2.convexHull(points)[:, 0, :].astype(float))
-    return FrontFaces(polygons, rgb, kept, poly, groups, starts, hulls)
+    bodies = poly[starts]
+    bounds = offsets[np.append(starts, len(kept))].tolist()  # each body's vertices
+    for (a, b), start, stop, j in zip(scene.polytope_vertices[bodies].tolist(), bounds[:-1],
+                                      bounds[1:], bodies.tolist(), strict=True):
+        points = vertices[start:stop].astype(np.float32) if cut[j] else uv32[a:b]
+        hulls.append(cv2.convexHull(points))
+    hull_offsets = np.zeros(len(hulls) + 1, int)
+    np.cumsum(list(map(len, hulls)), out=hull_offsets[1:])
+    hull = np.concatenate(hulls).reshape(-1, 2).astype(float) if hulls else np.zeros((0, 2))
+    return FrontFaces(vertices, offsets, outline, rgb, kept, poly, starts, hull, hull_offsets)
 
 
 def inset_polygons(P: np.ndarray, d: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -483,47 +484,60 @@ def _inset_ragged(V: np.ndarray, offsets: np.ndarray, d: np.ndarray, uniform: bo
     renderer insets a few hundred small polygons an image (issue 14: 1.3 ms in numpy)."""
     out = np.empty_like(V)
     valid = np.empty(offsets.shape[0] - 1, np.bool_)
+    scratch = np.empty((4, _longest(offsets)))
+    for i in range(offsets.shape[0] - 1):
+        valid[i] = _inset_one(V, offsets[i], offsets[i + 1] - offsets[i], d, uniform, out,
+                              scratch)
+    return out, valid
+
+
+@njit(cache=True, inline="always")
+def _longest(offsets: np.ndarray) -> int:
     longest = 0
     for i in range(offsets.shape[0] - 1):
         longest = max(longest, offsets[i + 1] - offsets[i])
-    nx, ny = np.empty(longest), np.empty(longest)
-    ex, ey = np.empty(longest), np.empty(longest)
-    for i in range(offsets.shape[0] - 1):
-        o, k = offsets[i], offsets[i + 1] - offsets[i]
-        sign = 1.0 if _area2(V, o, k) >= 0 else -1.0
-        ok = True
-        for j in range(k):
-            a = (j + 1) % k
-            ex[j], ey[j] = V[o + a, 0] - V[o + j, 0], V[o + a, 1] - V[o + j, 1]
-            length = np.hypot(ex[j], ey[j])
-            ok = ok and length > 1e-9
-            inverse = sign / length
-            nx[j], ny[j] = -ey[j] * inverse, ex[j] * inverse  # inward unit normals
-        for j in range(k):
-            b = (j - 1) % k
-            px, py = nx[b], ny[b]  # of the vertex's edge before
-            c = nx[j] * px + ny[j] * py
-            x, y = V[o + j, 0], V[o + j, 1]
-            if uniform:
-                scale = d[o + j] / (1.0 + c)
-                mx, my = x + scale * (nx[j] + px), y + scale * (ny[j] + py)
+    return longest
+
+
+@njit(cache=True, inline="always")
+def _inset_one(V: np.ndarray, o: int, k: int, d: np.ndarray, uniform: bool, out: np.ndarray,
+               scratch: np.ndarray) -> bool:
+    """Insets the polygon V[o:o + k] into out[o:o + k] (`_inset_ragged`); whether it is still
+    one. scratch: (4, >= k)."""
+    nx, ny, ex, ey = scratch[0], scratch[1], scratch[2], scratch[3]
+    sign = 1.0 if _area2(V, o, k) >= 0 else -1.0
+    ok = True
+    for j in range(k):
+        a = (j + 1) % k
+        ex[j], ey[j] = V[o + a, 0] - V[o + j, 0], V[o + a, 1] - V[o + j, 1]
+        length = np.hypot(ex[j], ey[j])
+        ok = ok and length > 1e-9
+        inverse = sign / length
+        nx[j], ny[j] = -ey[j] * inverse, ex[j] * inverse  # inward unit normals
+    for j in range(k):
+        b = (j - 1) % k
+        px, py = nx[b], ny[b]  # of the vertex's edge before
+        c = nx[j] * px + ny[j] * py
+        x, y = V[o + j, 0], V[o + j, 1]
+        if uniform:
+            scale = d[o + j] / (1.0 + c)
+            mx, my = x + scale * (nx[j] + px), y + scale * (ny[j] + py)
+        else:
+            dj, dp = d[o + j], d[o + b]
+            s2 = 1.0 - c * c
+            # Nearly parallel edges: the general form is ill-conditioned; their mean inset.
+            if s2 > 1e-9:
+                a_, b_ = (dp - dj * c) / s2, (dj - dp * c) / s2
             else:
-                dj, dp = d[o + j], d[o + b]
-                s2 = 1.0 - c * c
-                # Nearly parallel edges: the general form is ill-conditioned; their mean inset.
-                if s2 > 1e-9:
-                    a_, b_ = (dp - dj * c) / s2, (dj - dp * c) / s2
-                else:
-                    a_ = b_ = 0.5 * (dj + dp) / (1.0 + c)
-                mx, my = x + a_ * px + b_ * nx[j], y + a_ * py + b_ * ny[j]
-            ok = ok and np.isfinite(mx) and np.isfinite(my)
-            out[o + j, 0], out[o + j, 1] = mx, my
-        for j in range(k):
-            a = (j + 1) % k
-            ok = ok and ((out[o + a, 0] - out[o + j, 0]) * ex[j]
-                         + (out[o + a, 1] - out[o + j, 1]) * ey[j]) > 0
-        valid[i] = ok
-    return out, valid
+                a_ = b_ = 0.5 * (dj + dp) / (1.0 + c)
+            mx, my = x + a_ * px + b_ * nx[j], y + a_ * py + b_ * ny[j]
+        ok = ok and np.isfinite(mx) and np.isfinite(my)
+        out[o + j, 0], out[o + j, 1] = mx, my
+    for j in range(k):
+        a = (j + 1) % k
+        ok = ok and ((out[o + a, 0] - out[o + j, 0]) * ex[j]
+                     + (out[o + a, 1] - out[o + j, 1]) * ey[j]) > 0
+    return ok
 
 
 @njit(cache=True, inline="always")
@@ -536,10 +550,119 @@ def _area2(V: np.ndarray, o: int, k: int) -> float:
     return total
 
 
+@njit(cache=True)
+def _pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's float sum of a[lo:lo + n] (pairwise_sum in numpy's loops_utils.h), bit for bit
+    up to the sign of a zero sum, so that compiled code reproduces np.sum: up to 128 terms in
+    8 partial sums, more halved (each half's length a multiple of 8) and the halves' sums added.
+    The halving runs on explicit stacks, left half first (numba 0.68 crashed loading a cached
+    kernel that called a recursive one)."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    lows, sizes, joins = np.empty(256, np.int64), np.empty(256, np.int64), np.empty(256, np.bool_)
+    sums = np.empty(128)
+    lows[0], sizes[0], joins[0] = lo, n, False
+    top, done = 1, 0
+    while top:
+        top -= 1
+        low, size = lows[top], sizes[top]
+        if joins[top]:  # both halves summed: add them
+            done -= 1
+            sums[done - 1] += sums[done]
+        elif size > 128:
+            half = size // 2
+            half -= half % 8
+            lows[top:top + 3] = low
+            lows[top + 1] += half
+            sizes[top], sizes[top + 1], sizes[top + 2] = size, size - half, half
+            joins[top], joins[top + 1], joins[top + 2] = True, False, False
+            top += 3
+        else:
+            sums[done] = _block_sum(a, low, size)
+            done += 1
+    return sums[0]
+
+
+@njit(cache=True, inline="always")
+def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's pairwise_sum of a[lo:lo + n] for n <= 128."""
+    if n < 8:
+        total = -0.0
+        for i in range(n):
+            total += a[lo + i]
+        return total
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[lo:lo + 8]
+    for i in range(lo + 8, lo + n - n % 8, 8):
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(n - n % 8, n):
+        total += a[lo + i]
+    return total
+
+
+@njit(cache=True, inline="always")
+def _to_fixed(x: float) -> np.int32:
+    """_fixed of one coordinate; out of int32's range (or NaN) numpy's astype gives INT32_MIN on
+    x86, so does this."""
+    r = np.rint(x * (1 << SHIFT))
+    return np.int32(r) if -2147483648.0 <= r <= 2147483647.0 else np.int32(-2147483648)
+
+
+@njit(cache=True, error_model="numpy")
+def _stroke_polygons(V: np.ndarray, offsets: np.ndarray, outline: np.ndarray, hulls: np.ndarray,
+                     hull_offsets: np.ndarray, starts: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`strokes`' polygons in one compiled pass (a few hundred small ones an image, where
+    numpy's per-call overhead dominated): the fixed-point vertices end to end in painting
+    order, where each stroke starts, its colour's row (body i's silhouette i, face j
+    bodies + j) and each face's image area (as strokes took it with np.sum)."""
+    faces, bodies = offsets.shape[0] - 1, hull_offsets.shape[0] - 1
+    scratch = np.empty((4, max(_longest(offsets), _longest(hull_offsets))))
+    terms = np.empty(scratch.shape[1])
+    d = np.where(outline, SAMPLE_GROWTH_PX + 0.5, SAMPLE_GROWTH_PX)
+    uniform = np.full(V.shape[0], SAMPLE_GROWTH_PX)
+    moved, valid, area = np.empty_like(V), np.empty(faces, np.bool_), np.empty(faces)
+    for i in range(faces):
+        o, k = offsets[i], offsets[i + 1] - offsets[i]
+        for j in range(k):
+            a = o + (j + 1) % k
+            terms[j] = V[o + j, 0] * V[a, 1] - V[a, 0] * V[o + j, 1]
+        area[i] = 0.5 * np.abs(_pairwise_sum(terms, 0, k))
+        valid[i] = (_inset_one(V, o, k, d, False, moved, scratch)
+                    or _inset_one(V, o, k, uniform, True, moved, scratch))
+    silhouette = np.empty_like(hulls)
+    aa = np.full(hulls.shape[0], AA_GROWTH_PX)
+    fixed = np.empty((V.shape[0] + hulls.shape[0], 2), np.int32)
+    where = np.empty(faces + bodies + 1, np.int64)
+    row = np.empty(faces + bodies, np.int64)
+    n = s = 0
+    for i in range(bodies):
+        o, k = hull_offsets[i], hull_offsets[i + 1] - hull_offsets[i]
+        source = silhouette if _inset_one(hulls, o, k, aa, True, silhouette, scratch) else hulls
+        where[s], row[s] = n, i
+        s += 1
+        for j in range(k):
+            fixed[n, 0], fixed[n, 1] = _to_fixed(source[o + j, 0]), _to_fixed(source[o + j, 1])
+            n += 1
+        for f in range(starts[i], starts[i + 1] if i + 1 < bodies else faces):
+            if valid[f]:
+                where[s], row[s] = n, bodies + f
+                s += 1
+                for j in range(offsets[f], offsets[f + 1]):
+                    fixed[n, 0], fixed[n, 1] = _to_fixed(moved[j, 0]), _to_fixed(moved[j, 1])
+                    n += 1
+    where[s] = n
+    return fixed[:n], where[:s + 1], row[:s], area
+
+
 def warm_up() -> None:
-    """Compiles (or loads from numba's cache) the inset kernel: 1.6 s of CPU once per checkout,
-    which a first image would otherwise pay."""
-    _inset_each([np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]])], AA_GROWTH_PX)
+    """Compiles (or loads from numba's cache) the inset and stroke kernels: seconds of CPU once
+    per checkout, which a first image would otherwise pay."""
+    triangle = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]])
+    _inset_each([triangle], AA_GROWTH_PX)
+    ends, body = np.array([0, 3]), np.array([0])
+    _stroke_polygons(triangle, ends, np.ones(3, bool), triangle, ends, body)
 
 
 def _fixed(P: np.ndarray) -> np.ndarray:
@@ -566,43 +689,31 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
     `AA_GROWTH_PX`, so that its edge pixels get their area coverage, in the mean colour of its
     faces; then each face point-sampled and moved in by `SAMPLE_GROWTH_PX` + 1/2 px, so that it
     sets only the pixels it covers whole (module docstring). Each stroke is (fixed-point
-    polygon, RGBA, cv2 line type)."""
-    if not faces.polygons:
+    polygon, RGBA, cv2 line type).
+
+    A face's outline edges move in by the fill's growth + 1/2 px (whole pixels only, the
+    silhouette stroke has the rest), its edges between two front faces by the growth alone (the
+    faces meet there as point-sampled faces do, without a seam). A face too narrow for that (a
+    bar's side seen edge-on) is point-sampled as it is: its own shade then reaches the outline,
+    instead of the body's mean colour; one narrower still is left out. A silhouette too narrow
+    to move in is filled as it is."""
+    if not len(faces.index):
         return []
-    # Outline edges in by the fill's growth + 1/2 px (whole pixels only, the silhouette stroke
-    # has the rest); edges between two front faces by the growth alone (the faces meet there as
-    # point-sampled faces do, without a seam).
-    inner: list[np.ndarray | None] = [None] * len(faces.polygons)
-    area = np.zeros(len(faces.polygons))
-    for pos, P, outline in faces.groups:
-        Q = np.concatenate((P[:, 1:], P[:, :1]), axis=1)  # each vertex's next
-        area[pos] = 0.5 * np.abs(np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], axis=1))
-        moved, valid = inset_polygons(P, np.where(outline, SAMPLE_GROWTH_PX + 0.5,
-                                                  SAMPLE_GROWTH_PX))
-        if not valid.all():
-            # A face too narrow for that (a bar's side seen edge-on) is point-sampled as it is:
-            # its own shade then reaches the outline, instead of the body's mean colour.
-            thin = ~valid
-            moved[thin], valid[thin] = inset_polygons(P[thin], SAMPLE_GROWTH_PX)
-        fixed, where = list(_fixed(moved)), pos.tolist()
-        for j in np.flatnonzero(valid).tolist():
-            inner[where[j]] = fixed[j]
-    silhouettes = _inset_each(faces.hulls, AA_GROWTH_PX)
-    counts = np.diff(np.r_[faces.starts, len(faces.polygons)])
+    fixed, where, row, area = _stroke_polygons(faces.vertices, faces.offsets, faces.outline,
+                                               faces.hulls, faces.hull_offsets, faces.starts)
     # The outline's colour: the faces' mean weighted by their image areas (+ a little, so an
     # edge-on body still has one).
     w = area[:, None] + 1e-3
-    mean = (np.add.reduceat(faces.rgb * w, faces.starts, axis=0)
-            / np.add.reduceat(w, faces.starts, axis=0)).tolist()
-    face_strokes = [None if polygon is None else (polygon, (r, g, b, 255.0), cv2.LINE_8)
-                    for polygon, (r, g, b) in zip(inner, faces.rgb.tolist(), strict=True)]
-    out = []
-    for i, (start, count) in enumerate(zip(faces.starts.tolist(), counts.tolist(),
-                                            strict=True)):
-        hull = silhouettes[i] if silhouettes[i] is not None else _fixed(faces.hulls[i])
-        out.append((hull, (*mean[i], 255.0), cv2.LINE_AA))
-        out.extend(stroke for stroke in face_strokes[start:start + count] if stroke is not None)
-    return out
+    bodies = len(faces.starts)
+    colours = np.empty((bodies + len(area), 4))
+    colours[:bodies, :3] = (np.add.reduceat(faces.rgb * w, faces.starts, axis=0)
+                            / np.add.reduceat(w, faces.starts, axis=0))
+    colours[bodies:, :3] = faces.rgb
+    colours[:, 3] = 255.0
+    where = where.tolist()
+    return list(zip([fixed[a:b] for a, b in zip(where[:-1], where[1:], strict=True)],
+                    map(tuple, colours[row].tolist()),
+                    np.where(row < bodies, cv2.LINE_AA, cv2.LINE_8).tolist(), strict=True))
 
 
 def _intrinsics(camera_core: RenderCameraCore) -> tuple[np.ndarray, tuple[int, int], float, float]:
@@ -745,7 +856,7 @@ def paint(image: np.ndarray, faces: FrontFaces, clear: tuple[int, int, int, int]
 def face_index_image(faces: FrontFaces, size: tuple[int, int]) -> np.ndarray:
     """Each pixel's front face (its position in `faces`); len(faces) for the background."""
     width, height = size
-    index = np.full((height, width), len(faces.polygons), np.int32)
+    index = np.full((height, width), len(faces.index), np.int32)
     # Each pixel whose centre a face covers (point sampling, as VTK's).
     sampled = _inset_each(faces.polygons, SAMPLE_GROWTH_PX)
     for k, polygon in enumerate(sampled):
