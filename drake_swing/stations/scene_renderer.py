@@ -375,6 +375,7 @@ class FrontFaces:
 
     @property
     def polygons(self) -> list[np.ndarray]:
+        """Each face's pixel polygon (views of `vertices`; the depth and label images')."""
         return np.split(self.vertices, self.offsets[1:-1]) if len(self.index) else []
 
 
@@ -389,43 +390,20 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     n = np.einsum("nij,nj->ni", R[scene.face_body], scene.normals)
     c = np.einsum("nij,nj->ni", R[scene.face_body], scene.centroids) + p[scene.face_body]
     front = np.einsum("ij,ij->i", n, c) < 0
-    z = v[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (v[:, :2] / z[:, None]) * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
-    # Points at or behind the optical centre only occur in faces clipped below.
-    np.clip(np.nan_to_num(uv, copy=False), -1e6, 1e6, out=uv)
-    width, height = size
-    # Culling by convex body: behind the near plane, beyond the far one, or off the image.
-    first = scene.polytope_vertices[:, 0]
-    zmin, zmax = np.minimum.reduceat(z, first), np.maximum.reduceat(z, first)
-    lo, hi = np.minimum.reduceat(uv, first), np.maximum.reduceat(uv, first)
-    cut = zmin < near  # the near plane cuts the body: its faces are checked one by one
-    on_image = ((hi[:, 0] >= -1) & (hi[:, 1] >= -1) & (lo[:, 0] <= width) & (lo[:, 1] <= height))
-    seen = (zmax >= near) & (zmin <= far) & (on_image | cut)
-    kept = np.flatnonzero(front & seen[scene.face_polytope])
-    crossing = np.zeros(len(scene.faces), bool)
-    for f in kept[cut[scene.face_polytope[kept]]]:
-        crossing[f] = z[scene.faces[f]].min() < near
-    behind = np.zeros(len(kept), bool)
-    for i in np.flatnonzero(crossing[kept]).tolist():
-        behind[i] = z[scene.faces[kept[i]]].max() < near
-    kept = kept[~behind]
+    uv, cut, kept, crossing = _cull(v, K, near, far, *size, front, scene.polytope_vertices,
+                                    scene.face_polytope, scene.face_start, scene.face_size,
+                                    scene.face_vertices)
     # Painter's order by convex body: its centre's distance from the optical centre (taken per
     # body, the same value for each of its faces).
     P = scene.polytope_body
     centre = np.einsum("nij,nj->ni", R[P], scene.polytope_centre) + p[P]
     distance = np.linalg.norm(centre, axis=1)
-    kept = kept[np.argsort(-distance[scene.face_polytope[kept]], kind="stable")]
-    # The faces' pixel polygons end to end, gathered at once. An edge is on the outline when
-    # the face across it faces away (or there is none).
-    sizes = scene.face_size[kept]
-    offsets = np.zeros(len(kept) + 1, int)
-    np.cumsum(sizes, out=offsets[1:])
-    at = np.repeat(scene.face_start[kept] - offsets[:-1], sizes) + np.arange(offsets[-1])
-    vertices = uv[scene.face_vertices[at]]
-    neighbour = scene.edge_neighbour[at]
-    outline = (neighbour < 0) | ~front[np.maximum(neighbour, 0)]
-    clipped = np.flatnonzero(crossing[kept]).tolist()
+    order = np.argsort(-distance[scene.face_polytope[kept]], kind="stable")
+    kept, crossing = kept[order], crossing[order]
+    vertices, offsets, outline, poly, starts = _gather(
+        kept, uv, front, scene.face_start, scene.face_size, scene.face_vertices,
+        scene.edge_neighbour, scene.face_polytope)
+    clipped = np.flatnonzero(crossing).tolist()
     if clipped:  # faces through the near plane: their clipped polygons, all edges outline
         polygons = np.split(vertices, offsets[1:-1])
         edges = np.split(outline, offsets[1:-1])
@@ -437,10 +415,6 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
         vertices, outline = np.concatenate(polygons), np.concatenate(edges)
     lambert = np.clip(-n[kept, 2], 0.0, 1.0)
     rgb = 255.0 * scene.diffuse[kept] * (ambient + (1.0 - ambient) * lambert)[:, None]
-    poly = scene.face_polytope[kept]
-    change = np.ones(len(kept), bool)
-    np.not_equal(poly[1:], poly[:-1], out=change[1:])
-    starts = np.flatnonzero(change)
     # A convex body's silhouette is the hull of all its projected vertices, unless the near
     # plane cuts it: then of its clipped front faces.
     uv32 = uv.astype(np.float32)
@@ -455,6 +429,98 @@ def front_faces(scene: _Scene, X_CG: np.ndarray, K: np.ndarray, near: float, far
     np.cumsum(list(map(len, hulls)), out=hull_offsets[1:])
     hull = np.concatenate(hulls).reshape(-1, 2).astype(float) if hulls else np.zeros((0, 2))
     return FrontFaces(vertices, offsets, outline, rgb, kept, poly, starts, hull, hull_offsets)
+
+
+@njit(cache=True, error_model="numpy")
+def _cull(v: np.ndarray, K: np.ndarray, near: float, far: float, width: int, height: int,
+          front: np.ndarray, polytope_vertices: np.ndarray, face_polytope: np.ndarray,
+          face_start: np.ndarray, face_size: np.ndarray, face_vertices: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`front_faces`' projection and culling, compiled (numpy's dozen calls on small arrays
+    cost more than the work): the vertices' pixel coordinates u = fx x / z + cx, v likewise;
+    per convex body whether the near plane cuts it; the front faces of the bodies seen, less
+    those wholly behind the near plane, and whether the near plane cuts each. Culled: a body
+    behind the near plane, beyond the far one, or off the image (unless the near plane cuts
+    it: its faces are then checked one by one)."""
+    uv = np.empty((v.shape[0], 2))
+    for i in range(v.shape[0]):
+        z = v[i, 2]
+        # Points at or behind the optical centre only occur in faces clipped later.
+        uv[i, 0] = _finite(v[i, 0] / z * K[0, 0] + K[0, 2])
+        uv[i, 1] = _finite(v[i, 1] / z * K[1, 1] + K[1, 2])
+    bodies = polytope_vertices.shape[0]
+    cut, seen = np.empty(bodies, np.bool_), np.empty(bodies, np.bool_)
+    for j in range(bodies):
+        a, b = polytope_vertices[j, 0], polytope_vertices[j, 1]
+        span = np.arange(a, b)
+        zmin, zmax = _extent(v[:, 2], span)
+        umin, umax = _extent(uv[:, 0], span)
+        vmin, vmax = _extent(uv[:, 1], span)
+        cut[j] = zmin < near
+        on_image = umax >= -1 and vmax >= -1 and umin <= width and vmin <= height
+        seen[j] = zmax >= near and zmin <= far and (on_image or cut[j])
+    kept = np.empty(face_polytope.shape[0], np.int64)
+    crossing = np.empty(face_polytope.shape[0], np.bool_)
+    m = 0
+    for f in range(face_polytope.shape[0]):
+        j = face_polytope[f]
+        if front[f] and seen[j]:
+            through = False
+            if cut[j]:
+                zmin, zmax = _extent(v[:, 2], face_vertices[face_start[f]:face_start[f]
+                                                            + face_size[f]])
+                through = zmin < near
+                if through and zmax < near:  # wholly behind
+                    continue
+            kept[m], crossing[m] = f, through
+            m += 1
+    return uv, cut, kept[:m], crossing[:m]
+
+
+@njit(cache=True)
+def _gather(kept: np.ndarray, uv: np.ndarray, front: np.ndarray, face_start: np.ndarray,
+            face_size: np.ndarray, face_vertices: np.ndarray, edge_neighbour: np.ndarray,
+            face_polytope: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The faces `kept`'s pixel polygons end to end and where each starts; per edge whether it
+    is on its body's outline (the face across it faces away, or there is none); each face's
+    convex body, and where each body's run of faces starts."""
+    offsets = np.zeros(kept.shape[0] + 1, np.int64)
+    for i in range(kept.shape[0]):
+        offsets[i + 1] = offsets[i] + face_size[kept[i]]
+    vertices = np.empty((offsets[-1], 2))
+    outline = np.empty(offsets[-1], np.bool_)
+    poly, starts = np.empty(kept.shape[0], np.int64), np.empty(kept.shape[0], np.int64)
+    bodies = 0
+    for i in range(kept.shape[0]):
+        o, poly[i] = face_start[kept[i]], face_polytope[kept[i]]
+        for j in range(face_size[kept[i]]):
+            at = face_vertices[o + j]
+            vertices[offsets[i] + j, 0], vertices[offsets[i] + j, 1] = uv[at, 0], uv[at, 1]
+            across = edge_neighbour[o + j]
+            outline[offsets[i] + j] = across < 0 or not front[across]
+        if i == 0 or poly[i] != poly[i - 1]:
+            starts[bodies] = i
+            bodies += 1
+    return vertices, offsets, outline, poly, starts[:bodies]
+
+
+@njit(cache=True)
+def _finite(x: float) -> float:
+    """np.clip(np.nan_to_num(x), -1e6, 1e6)."""
+    return 0.0 if np.isnan(x) else min(max(x, -1e6), 1e6)
+
+
+@njit(cache=True)
+def _extent(x: np.ndarray, at: np.ndarray) -> tuple[float, float]:
+    """x[at].min(), x[at].max() (NaN if any is)."""
+    lo = hi = x[at[0]]
+    for i in at[1:]:
+        if x[i] < lo or np.isnan(x[i]):
+            lo = x[i]
+        if x[i] > hi or np.isnan(x[i]):
+            hi = x[i]
+    return lo, hi
 
 
 def inset_polygons(P: np.ndarray, d: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -481,7 +547,8 @@ def _inset_ragged(V: np.ndarray, offsets: np.ndarray, d: np.ndarray, uniform: bo
                   ) -> tuple[np.ndarray, np.ndarray]:
     """inset_polygons over polygons of any sizes, V[offsets[i]:offsets[i + 1]] each, d per
     vertex (its edge after); uniform: every d is the same (the shorter form). Compiled: the
-    renderer insets a few hundred small polygons an image (issue 14: 1.3 ms in numpy)."""
+    renderer insets a few hundred small polygons an image (issue 14: 1.3 ms in numpy); the
+    colour image's strokes do it in `_stroke_polygons`, with the same `_inset_one`."""
     out = np.empty_like(V)
     valid = np.empty(offsets.shape[0] - 1, np.bool_)
     scratch = np.empty((4, _longest(offsets)))
@@ -491,7 +558,7 @@ def _inset_ragged(V: np.ndarray, offsets: np.ndarray, d: np.ndarray, uniform: bo
     return out, valid
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _longest(offsets: np.ndarray) -> int:
     longest = 0
     for i in range(offsets.shape[0] - 1):
@@ -499,7 +566,7 @@ def _longest(offsets: np.ndarray) -> int:
     return longest
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _inset_one(V: np.ndarray, o: int, k: int, d: np.ndarray, uniform: bool, out: np.ndarray,
                scratch: np.ndarray) -> bool:
     """Insets the polygon V[o:o + k] into out[o:o + k] (`_inset_ragged`); whether it is still
@@ -572,8 +639,7 @@ def _pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
         elif size > 128:
             half = size // 2
             half -= half % 8
-            lows[top:top + 3] = low
-            lows[top + 1] += half
+            lows[top], lows[top + 1], lows[top + 2] = low, low + half, low
             sizes[top], sizes[top + 1], sizes[top + 2] = size, size - half, half
             joins[top], joins[top + 1], joins[top + 2] = True, False, False
             top += 3
@@ -583,7 +649,7 @@ def _pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
     return sums[0]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
     """numpy's pairwise_sum of a[lo:lo + n] for n <= 128."""
     if n < 8:
@@ -591,7 +657,8 @@ def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
         for i in range(n):
             total += a[lo + i]
         return total
-    r0, r1, r2, r3, r4, r5, r6, r7 = a[lo:lo + 8]
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
     for i in range(lo + 8, lo + n - n % 8, 8):
         r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
         r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
@@ -601,7 +668,7 @@ def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
     return total
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _to_fixed(x: float) -> np.int32:
     """_fixed of one coordinate; out of int32's range (or NaN) numpy's astype gives INT32_MIN on
     x86, so does this."""
@@ -611,35 +678,40 @@ def _to_fixed(x: float) -> np.int32:
 
 @njit(cache=True, error_model="numpy")
 def _stroke_polygons(V: np.ndarray, offsets: np.ndarray, outline: np.ndarray, hulls: np.ndarray,
-                     hull_offsets: np.ndarray, starts: np.ndarray
+                     hull_offsets: np.ndarray, starts: np.ndarray, general: bool, uniform: bool
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """`strokes`' polygons in one compiled pass (a few hundred small ones an image, where
     numpy's per-call overhead dominated): the fixed-point vertices end to end in painting
     order, where each stroke starts, its colour's row (body i's silhouette i, face j
-    bodies + j) and each face's image area (as strokes took it with np.sum)."""
+    bodies + j) and each face's image area (as strokes took it with np.sum).
+
+    general, uniform: False, True, `_inset_one`'s two forms, passed in rather than written
+    here, where numba would compile _inset_one once more for each constant (0.7 s each)."""
     faces, bodies = offsets.shape[0] - 1, hull_offsets.shape[0] - 1
     scratch = np.empty((4, max(_longest(offsets), _longest(hull_offsets))))
-    terms = np.empty(scratch.shape[1])
-    d = np.where(outline, SAMPLE_GROWTH_PX + 0.5, SAMPLE_GROWTH_PX)
-    uniform = np.full(V.shape[0], SAMPLE_GROWTH_PX)
+    d, sample, terms = np.empty(V.shape[0]), np.empty(V.shape[0]), np.empty(V.shape[0])
+    for j in range(V.shape[0]):
+        d[j] = SAMPLE_GROWTH_PX + 0.5 if outline[j] else SAMPLE_GROWTH_PX
+        sample[j] = SAMPLE_GROWTH_PX
     moved, valid, area = np.empty_like(V), np.empty(faces, np.bool_), np.empty(faces)
     for i in range(faces):
         o, k = offsets[i], offsets[i + 1] - offsets[i]
         for j in range(k):
             a = o + (j + 1) % k
-            terms[j] = V[o + j, 0] * V[a, 1] - V[a, 0] * V[o + j, 1]
-        area[i] = 0.5 * np.abs(_pairwise_sum(terms, 0, k))
-        valid[i] = (_inset_one(V, o, k, d, False, moved, scratch)
-                    or _inset_one(V, o, k, uniform, True, moved, scratch))
+            terms[o + j] = V[o + j, 0] * V[a, 1] - V[a, 0] * V[o + j, 1]
+        area[i] = 0.5 * np.abs(_pairwise_sum(terms, o, k))
+        valid[i] = (_inset_one(V, o, k, d, general, moved, scratch)
+                    or _inset_one(V, o, k, sample, uniform, moved, scratch))
     silhouette = np.empty_like(hulls)
-    aa = np.full(hulls.shape[0], AA_GROWTH_PX)
+    aa = np.empty(hulls.shape[0])
+    aa[:] = AA_GROWTH_PX
     fixed = np.empty((V.shape[0] + hulls.shape[0], 2), np.int32)
     where = np.empty(faces + bodies + 1, np.int64)
     row = np.empty(faces + bodies, np.int64)
     n = s = 0
     for i in range(bodies):
         o, k = hull_offsets[i], hull_offsets[i + 1] - hull_offsets[i]
-        source = silhouette if _inset_one(hulls, o, k, aa, True, silhouette, scratch) else hulls
+        source = silhouette if _inset_one(hulls, o, k, aa, uniform, silhouette, scratch) else hulls
         where[s], row[s] = n, i
         s += 1
         for j in range(k):
@@ -657,12 +729,14 @@ def _stroke_polygons(V: np.ndarray, offsets: np.ndarray, outline: np.ndarray, hu
 
 
 def warm_up() -> None:
-    """Compiles (or loads from numba's cache) the inset and stroke kernels: seconds of CPU once
-    per checkout, which a first image would otherwise pay."""
-    triangle = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]])
-    _inset_each([triangle], AA_GROWTH_PX)
-    ends, body = np.array([0, 3]), np.array([0])
-    _stroke_polygons(triangle, ends, np.ones(3, bool), triangle, ends, body)
+    """Compiles (or loads from numba's cache) the renderer's kernels by drawing a box: seconds
+    of CPU once per checkout, which a first image would otherwise pay."""
+    scene = _stack({0: _Visual((box_polytope([1.0, 1.0, 1.0]),), DEFAULT_DIFFUSE, 0, 0)})
+    X_CB = np.hstack([np.eye(3), [[0.0], [0.0], [3.0]]])[None]
+    faces = front_faces(scene, X_CB, np.array([[10.0, 0, 4], [0, 10, 4], [0, 0, 1]]), 0.1, 10.0,
+                        (8, 8))
+    strokes(faces)
+    _inset_each(faces.polygons, SAMPLE_GROWTH_PX)
 
 
 def _fixed(P: np.ndarray) -> np.ndarray:
@@ -700,7 +774,8 @@ def strokes(faces: FrontFaces) -> list[tuple[np.ndarray, tuple, int]]:
     if not len(faces.index):
         return []
     fixed, where, row, area = _stroke_polygons(faces.vertices, faces.offsets, faces.outline,
-                                               faces.hulls, faces.hull_offsets, faces.starts)
+                                               faces.hulls, faces.hull_offsets, faces.starts,
+                                               False, True)
     # The outline's colour: the faces' mean weighted by their image areas (+ a little, so an
     # edge-on body still has one).
     w = area[:, None] + 1e-3
