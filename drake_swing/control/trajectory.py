@@ -42,7 +42,7 @@ def logistic(z: np.ndarray) -> np.ndarray:
 
 @functools.cache
 def _beta_constants(k: float) -> tuple[np.float64, np.float64]:
-    """a and b of eq. 34 for steepness k (the trajectory source asks for them at 500 Hz)."""
+    """a and b of eq. 34 for steepness k (the trajectory source needs them 500 times a second)."""
     a = 1.0 / (logistic(k / 2) - logistic(-k / 2))
     return a, a * logistic(-k / 2)
 
