@@ -43,7 +43,9 @@ import rtde_control, rtde_receive
 HOST = "127.0.0.1"
 
 def emit(event, **data):
-    print(json.dumps({"event": event, **data}), flush=True)
+    # One write per line: ur_rtde's threads print to the same stdout.
+    sys.stdout.write(json.dumps({"event": event, **data}) + "\\n")
+    sys.stdout.flush()
 
 def wait_go():
     sys.stdin.readline()
@@ -73,9 +75,17 @@ class ClientProcess:
 
     def _read_stdout(self) -> None:
         assert self._proc.stdout is not None
+        decoder = json.JSONDecoder()
         for line in self._proc.stdout:
-            if line.startswith("{"):  # ur_rtde prints its own messages to stdout as well
-                self._events.put(json.loads(line))
+            # ur_rtde prints its own messages to stdout as well, from its own threads, so an
+            # event can share its line with some of theirs (a CI run lost an "exit" once): the
+            # event is read from where it starts to where its object ends.
+            start = line.find('{"event"')
+            if start >= 0:
+                try:
+                    self._events.put(decoder.raw_decode(line, start)[0])
+                except json.JSONDecodeError:
+                    self._stderr.append(f"(unreadable event line {line!r})\n")
         self._events.put(None)
 
     def _read_stderr(self) -> None:
