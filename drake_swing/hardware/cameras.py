@@ -53,7 +53,6 @@ import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (
-    AbstractStateIndex,
     BasicVector,
     Context,
     EventStatus,
@@ -62,7 +61,7 @@ from pydrake.systems.framework import (
 )
 
 from drake_swing.systems.camera_source import CameraFrame
-from drake_swing.systems.context_value import ContextValue
+from drake_swing.systems.context_value import ContextValue, write_if_changed
 
 RECORDING_FORMAT = "drake-swing recording"
 RECORDING_VERSION = 1
@@ -88,14 +87,9 @@ def _read_only(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def _write(state: State, index: AbstractStateIndex, before: ContextValue, s: ContextValue,
-           captured: int) -> EventStatus:
-    """A camera poll's end: `s` with its `captured` count, written only if it changed, so that
-    on the ticks between frames the frame output stays cached."""
-    if s is before and captured == before.captured:
-        return EventStatus.DidNothing()
-    state.get_mutable_abstract_state(index).set_value(replace(s, captured=captured))
-    return EventStatus.Succeeded()
+def _with_captured(s: ContextValue, captured: int) -> ContextValue:
+    """A camera poll's state with its `captured` count (itself when the count is the same)."""
+    return s if captured == s.captured else replace(s, captured=captured)
 
 
 def grey(image: np.ndarray) -> np.ndarray:
@@ -319,7 +313,7 @@ class OpenCvCameraSource(LeafSystem):
                 frame = CameraFrame(s.delivered, t_acquired, t, self._names, tuple(images))
                 s = replace(s, seen=seen, latest=frame, delivered=s.delivered + 1,
                             dropped=s.dropped + sum(image is None for image in images))
-        return _write(state, self._state, before, s, captured)
+        return write_if_changed(state, self._state, before, _with_captured(s, captured))
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._state).get_value().latest)
@@ -664,7 +658,7 @@ class ReplayCameraSource(LeafSystem):
             s = replace(s, next_index=end, latest=self._load(arrived[-1]),
                         delivered=s.delivered + len(arrived),
                         dropped=s.dropped + sum(f.images.count(None) for f in arrived))
-        return _write(state, self._state, before, s, captured)
+        return write_if_changed(state, self._state, before, _with_captured(s, captured))
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._state).get_value().latest)

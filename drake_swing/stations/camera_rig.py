@@ -67,7 +67,7 @@ from drake_swing.hardware.child_process import how_it_ended, start_module
 from drake_swing.hardware.ur_client_process import set_realtime_priority
 from drake_swing.scenario import Scenario
 from drake_swing.systems.camera_source import CameraFrame
-from drake_swing.systems.context_value import ContextValue
+from drake_swing.systems.context_value import ContextValue, write_if_changed
 
 READY_TIMEOUT_S = 120.0  # building the world and its first render (VTK: a few seconds)
 STOP_TIMEOUT_S = 2.0
@@ -419,10 +419,7 @@ class SimulatedCameraRig(LeafSystem):
                 s = replace(s, latest=frame, captured=newest.seq + 1,
                             delivered=s.delivered + 1, dropped=s.dropped + lost + sum(
                                 image is None for image in images))
-        if s is before:  # no frame: not written back, the frame output stays cached
-            return EventStatus.DidNothing()
-        state.get_mutable_abstract_state(self._state).set_value(s)
-        return EventStatus.Succeeded()
+        return write_if_changed(state, self._state, before, s)  # no frame: unchanged
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._state).get_value().latest)

@@ -30,7 +30,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, EventStatus, LeafSystem, State
 from pydrake.systems.sensors import ImageRgba8U
 
-from drake_swing.systems.context_value import ContextValue
+from drake_swing.systems.context_value import ContextValue, write_if_changed
 
 _STREAM = 0xCA5E  # keeps this source's random stream apart from others fed by random_seed
 
@@ -229,15 +229,10 @@ class CameraSource(LeafSystem):
         return images, latency, tuple(kept)
 
     def _poll(self, context: Context, state: State) -> EventStatus:
-        s = self._source_state(context)
+        s = before = self._source_state(context)
         t = context.get_time()
         half_tick = 0.5 * self._tick
-        due = t >= s.next_acquisition - half_tick
-        if not due and not (s.in_flight and s.in_flight[0].t_delivered <= t + half_tick):
-            # Most ticks: nothing to take or deliver. Unchanged, the state is not written back,
-            # so the frame output and what reads it stay cached (issue 14).
-            return EventStatus.DidNothing()
-        if due:
+        if t >= s.next_acquisition - half_tick:
             last = s.in_flight[-1].t_delivered if s.in_flight else (
                 s.latest.t_delivered if s.latest else -np.inf)
             frame, interval, dropped, kept = self._acquire(context, s.next_seq, t, last,
@@ -249,8 +244,7 @@ class CameraSource(LeafSystem):
         if arrived:
             s = replace(s, in_flight=s.in_flight[len(arrived):], latest=arrived[-1],
                         delivered=s.delivered + len(arrived))
-        state.get_mutable_abstract_state(self._state).set_value(s)
-        return EventStatus.Succeeded()
+        return write_if_changed(state, self._state, before, s)  # most ticks: unchanged
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._source_state(context).latest)

@@ -89,7 +89,7 @@ from drake_swing.estimation.transition import PendulumTransition, TrolleyModel
 from drake_swing.math.pinhole import PinholeCamera
 from drake_swing.math.trolley import MassProperties
 from drake_swing.systems.camera_source import CameraFrame
-from drake_swing.systems.context_value import ContextValue
+from drake_swing.systems.context_value import ContextValue, write_if_changed
 
 NOMINAL_FRAME_S = 1.0 / 35.0  # the interval over which rate_noise_deg_s is specified
 LOAD_MARGIN_M = 0.1  # a load's centre may lie this far outside the trolley's bars (its size)
@@ -558,22 +558,15 @@ class ParticleFilterEstimator(LeafSystem):
 
     def _poll(self, context: Context, state: State) -> EventStatus:
         frame = self.get_input_port(0).Eval(context)
-        current = self.estimator_state(context)
-        changed = False
+        current = before = self.estimator_state(context)
         if self._background is not None:
-            finished = self._background.result(context, current)
-            if finished is not None:
-                current, changed = finished, True
-                state.get_mutable_abstract_state(self._state).set_value(finished)
+            current = self._background.result(context, current) or current
         if frame is not None and frame.seq != current.last_seq:
             if self._background is None:
-                current, changed = estimator_step(self._setup, current, frame), True
-                state.get_mutable_abstract_state(self._state).set_value(current)
+                current = estimator_step(self._setup, current, frame)
             else:
                 self._background.start(context, self._setup, current, frame)
-        # Unchanged (most polls: no new frame), the state is not written back, so the outputs
-        # and what reads them stay cached (issue 14).
-        return EventStatus.Succeeded() if changed else EventStatus.DidNothing()
+        return write_if_changed(state, self._state, before, current)  # most polls: unchanged
 
 
 BACKGROUND_PRIORITY_BELOW = 5  # the worker's real-time priority under its poll thread's

@@ -87,7 +87,7 @@ from drake_swing.estimation.dynamics import PORT_SIZE
 from drake_swing.math.euler import rotation_xyz
 from drake_swing.math.so3 import geodesic, so3_log
 from drake_swing.math.trolley import Bar, MassProperties, TrolleyReach
-from drake_swing.systems.context_value import ContextValue
+from drake_swing.systems.context_value import ContextValue, write_if_changed
 from drake_swing.systems.estimate_monitor import HEALTH_SIZE
 from drake_swing.systems.predictor import derivatives
 
@@ -312,10 +312,7 @@ class TrajectorySource(LeafSystem):
             new = replace(s, mode=ABORTED)
         elif s.mode == ABORTED and self._may_retry(s, t):
             new = self._retry(context, s, t)
-        if new is s:
-            return EventStatus.DidNothing()  # not written back: nothing that reads it is stale
-        state.get_mutable_abstract_state(self._state).set_value(new)
-        return EventStatus.Succeeded()
+        return write_if_changed(state, self._state, s, new)
 
     def _leave_for_home(self, context: Context, s: ProgramState, t: float) -> ProgramState:
         """Back at X_BE_start: the blend home starts once the way home is open (module
