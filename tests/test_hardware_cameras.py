@@ -11,6 +11,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from drake_swing.apps.run import CONTROL_RT_PRIORITY
 from drake_swing.hardware.cameras import (
     CameraSpecError,
     FrameRecorder,
@@ -20,9 +21,11 @@ from drake_swing.hardware.cameras import (
     split_capture_specs,
 )
 from drake_swing.scenario import SimulationConfig, load_scenario
+from drake_swing.stations.camera_rig import RIG_DEFAULT_PRIORITY
 from drake_swing.stations.hardware_world import build_hardware_world, parse_camera_spec
 from drake_swing.stations.simulated_world import build_world
 from drake_swing.systems.camera_source import CameraFrame
+from drake_swing.systems.estimator import BACKGROUND_PRIORITY_BELOW
 from drake_swing.testing.support import small_cameras
 
 SMALL = small_cameras(128, 96) + "camera_timing: {drop_probability: 0.1}\n"
@@ -326,10 +329,22 @@ def test_bad_camera_spec_names_it(spec) -> None:
 def test_the_camera_rigs_priority_stays_below_the_control_loops() -> None:
     assert parse_camera_spec("sim") == ("sim", "")
     assert parse_camera_spec("sim:60") == ("sim", "60")
-    for spec in ("sim:70", "sim:0", "sim:high", "sim:"):
+    assert parse_camera_spec("sim:0") == ("sim", "0")  # normal scheduling
+    for spec in ("sim:70", "sim:-1", "sim:high", "sim:"):
         with pytest.raises(CameraSpecError, match=f"camera spec '{spec}': the camera rig's "
                                                   "SCHED_FIFO priority must be an integer 1-69"):
             parse_camera_spec(spec)
+
+
+def test_the_camera_rig_runs_between_the_background_step_and_the_control_loop() -> None:
+    # The dry run's cameras stand for hardware: the filter step that waits for their frames
+    # must not hold them up, and they must not hold up the cycle (README "Live run").
+    worker = CONTROL_RT_PRIORITY - BACKGROUND_PRIORITY_BELOW
+    assert worker < RIG_DEFAULT_PRIORITY < CONTROL_RT_PRIORITY
+    rig = build_hardware_world(load_scenario(None, SMALL), "127.0.0.1", "sim").camera_rig
+    assert rig is not None and rig.rt_priority == RIG_DEFAULT_PRIORITY
+    assert build_hardware_world(load_scenario(None, SMALL), "127.0.0.1",
+                                "sim:0").camera_rig.rt_priority == 0
 
 
 def test_hardware_world_rejects_a_bad_spec_before_connecting() -> None:

@@ -78,8 +78,8 @@ def make_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--robot-ip", required=True, help="the UR controller's address")
     p.add_argument("--camera", required=True, metavar="SPEC",
-                   help="sim[:PRIORITY] (the simulated cameras, their process at normal "
-                        "scheduling or SCHED_FIFO PRIORITY 1-69) | replay:DIR | "
+                   help="sim[:PRIORITY] (the simulated cameras, their process at SCHED_FIFO "
+                        "66 or PRIORITY 1-69, 0 for normal scheduling) | replay:DIR | "
                         "opencv:SPEC[,SPEC] (device index, video file or GStreamer pipeline "
                         "per scenario camera)")
     p.add_argument("--duration", type=float, required=True,

@@ -255,9 +255,9 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
                                   record_dir=record_dir)
         if output is not None:
             hw.driver.client_log = Path(output) / "ur_rtde.log"
-        # Live cameras only: a replay stays deterministic, a dry run's rig needs the core.
+        # Cameras in real time (live or the dry run's rig): a replay stays deterministic.
         station = build_loading_station(scenario, hw.diagram, hw.cameras, hw.geometry,
-                                        background_estimator=hw.live_cameras)
+                                        background_estimator=hw.real_time_cameras)
         simulator = Simulator(station.diagram)
         context = simulator.get_mutable_context()
         station.set_initial_conditions(context, scenario)
@@ -275,8 +275,9 @@ def _run(scenario: Scenario, robot_ip: str, camera_spec: str, duration_s: float,
         summary.scheduling = (f"control loop {scheduling}, ur_rtde client "
                               f"{hw.driver.client_scheduling}")
         if hw.camera_rig is not None:
-            summary.scheduling += (f", camera rig {hw.camera_rig.scheduling}, estimator on "
-                                   f"{threads} numba thread{'s' if threads > 1 else ''}")
+            summary.scheduling += (f", camera rig {hw.camera_rig.scheduling}, estimator in "
+                                   f"the background on {threads} numba "
+                                   f"thread{'s' if threads > 1 else ''}")
         info = hw.driver.controller
         if info is not None:
             summary.controller_version = ".".join(str(v) for v in info.version)

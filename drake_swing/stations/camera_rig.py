@@ -19,9 +19,9 @@ acquisition (t = 0 plus its t_acquired). Pacing at each frame, not at each plant
 Drake's realtime rate does, saves the rig a tenth of a core. The camera timing, drops, noise and
 `camera_faults` are the CameraSource's, seeded by the scenario's random_seed as in `simulate`.
 OpenCV runs on one thread there: its pool cost a sixth more CPU for the same images. The
-child runs at normal scheduling, below the run's real-time threads, or at SCHED_FIFO
-`rt_priority` when given (``--camera sim:PRIORITY``; `_scheduling` says why it is not the
-default).
+child runs at SCHED_FIFO `rt_priority` (``--camera sim`` gives RIG_DEFAULT_PRIORITY, above the
+run's background filter step and below its control loop; ``sim:PRIORITY`` another, ``sim:0``
+normal scheduling; `_scheduling` says why).
 
 The parent maps the stamps to its simulated time as OpenCvCameraSource does (the offset
 t_sim - t_monotonic taken at the first poll): a frame is delivered at the first poll after it
@@ -68,10 +68,15 @@ from drake_swing.hardware.ur_client_process import set_realtime_priority
 from drake_swing.scenario import Scenario
 from drake_swing.systems.camera_source import CameraFrame
 from drake_swing.systems.context_value import ContextValue, write_if_changed
+from drake_swing.systems.estimator import BACKGROUND_PRIORITY_BELOW
 
 READY_TIMEOUT_S = 120.0  # building the world and its first render (VTK: a few seconds)
 STOP_TIMEOUT_S = 2.0
 RIG_MAX_PRIORITY = 69  # below the control loop's SCHED_FIFO 70 (apps.run.CONTROL_RT_PRIORITY)
+# `--camera sim`: above the filter step's worker, which runs BACKGROUND_PRIORITY_BELOW under the
+# control loop (65), so that the cameras, hardware in a live run, are not held up by the step
+# that waits for them (README "Live run").
+RIG_DEFAULT_PRIORITY = RIG_MAX_PRIORITY + 2 - BACKGROUND_PRIORITY_BELOW
 RING_SLOTS = 16  # frames in shared memory: 0.45 s at 35 Hz
 # The child looks for the parent's stop every 10 plant steps (its poll costs as much as a step).
 STOP_POLL_STEPS = 10
@@ -171,10 +176,11 @@ def _child_main(fd: int, ring_fd: int, rt_priority: int) -> None:
 
 
 def _scheduling(rt_priority: int) -> str:
-    """Normal scheduling unless `rt_priority` (module docstring), below every real-time
-    thread of the run: at SCHED_FIFO 60 the rig takes a core from the driver's path, and the
-    fault matrix, with one core kept busy, saw one servoJ more after a fault than its bounds
-    allow (README "Live run"); without it a paper-resolution rig starves on two cores."""
+    """SCHED_FIFO `rt_priority`, or normal scheduling for 0 (module docstring). Measured at
+    the paper's resolution on two cores (README "Live run"): at normal scheduling, below the
+    run's real-time threads, the rig starves once the filter step runs in the background (its
+    frames up to 0.4 s late, the estimate stale); at SCHED_FIFO 60, below that step, it caught
+    up in bursts that held a core for up to a second; just above the step it keeps time."""
     if rt_priority > 0:
         return set_realtime_priority(rt_priority, all_threads=True)
     try:
@@ -281,6 +287,11 @@ class SimulatedCameraRig(LeafSystem):
         self.DeclareAbstractOutputPort("frame", lambda: AbstractValue.Make(None),
                                        self._calc_frame, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("stats", 3, self._calc_stats, prerequisites_of_calc=deps)
+
+    @property
+    def rt_priority(self) -> int:
+        """The child's SCHED_FIFO priority (0: normal scheduling), as asked for."""
+        return self._rt_priority
 
     @property
     def pid(self) -> int | None:

@@ -15,9 +15,9 @@ around it unchanged. `camera_spec` picks the cameras:
   of their own (drake_swing.stations.camera_rig.SimulatedCameraRig), on another core, and
   deliver their frames as live cameras would; the real robot comes from UrDriver. The simulated
   robot holds its home pose (it does not follow the real one, so the simulated trolley never
-  feels the real tool). The rig runs at normal scheduling, below the run's real-time threads;
-  ``sim:PRIORITY`` gives it SCHED_FIFO PRIORITY (1-69, below the control loop's 70) for a
-  dry run at the paper's resolution on a machine with no core to spare (README "Live run").
+  feels the real tool). The rig runs at SCHED_FIFO RIG_DEFAULT_PRIORITY (66), above the run's
+  background filter step and below its control loop's 70; ``sim:PRIORITY`` gives it another
+  (1-69), ``sim:0`` normal scheduling (README "Live run").
 * ``replay:DIR``: the frames of a FrameRecorder directory at their recorded times.
 * ``opencv:SPEC[,SPEC]``: one OpenCV capture per scenario camera, in order (device index,
   video file or GStreamer pipeline; separate with ';' when a pipeline contains commas).
@@ -46,7 +46,11 @@ from drake_swing.hardware.ur_driver import UrDriver, UrDriverConfig
 from drake_swing.math.pinhole import PinholeCamera
 from drake_swing.math.trolley import TrolleyGeometry, load_geometry
 from drake_swing.scenario import Scenario
-from drake_swing.stations.camera_rig import RIG_MAX_PRIORITY, SimulatedCameraRig
+from drake_swing.stations.camera_rig import (
+    RIG_DEFAULT_PRIORITY,
+    RIG_MAX_PRIORITY,
+    SimulatedCameraRig,
+)
 from drake_swing.stations.cameras import camera_model, estimator_cameras
 from drake_swing.stations.ur5 import command_limits
 
@@ -55,16 +59,17 @@ CAMERA_SPEC_FORMS = "sim, sim:PRIORITY, replay:DIR or opencv:SPEC[,SPEC]"
 
 def parse_camera_spec(text: str) -> tuple[str, str]:
     """("sim", "" or PRIORITY), ("replay", DIR) or ("opencv", SPECS); CameraSpecError
-    otherwise (a sim PRIORITY must be 1 .. RIG_MAX_PRIORITY)."""
+    otherwise (a sim PRIORITY must be 0 .. RIG_MAX_PRIORITY)."""
     kind, _, argument = text.partition(":")
     if text == "sim":
         return "sim", ""
     if kind == "sim":
-        if not (argument.isdigit() and 1 <= int(argument) <= RIG_MAX_PRIORITY):
+        if not (argument.isdigit() and 0 <= int(argument) <= RIG_MAX_PRIORITY):
             raise CameraSpecError(
                 f"camera spec {text!r}: the camera rig's SCHED_FIFO priority must be an integer "
                 f"1-{RIG_MAX_PRIORITY}, below the control loop's "
-                f"{RIG_MAX_PRIORITY + 1}; or give sim for normal scheduling")
+                f"{RIG_MAX_PRIORITY + 1}, or 0 for normal scheduling; or give sim for "
+                f"{RIG_DEFAULT_PRIORITY}")
         return kind, argument
     if kind in ("replay", "opencv") and argument.strip():
         return kind, argument
@@ -99,9 +104,10 @@ class HardwareWorld:
         return source if isinstance(source, SimulatedCameraRig) else None
 
     @property
-    def live_cameras(self) -> bool:
-        """Real cameras (camera spec ``opencv:``), neither simulated nor replayed."""
-        return isinstance(self.camera_source, OpenCvCameraSource)
+    def real_time_cameras(self) -> bool:
+        """Cameras whose frames come in real time, as hardware's do (``sim``, ``opencv:``); a
+        replay's come when the run asks for them."""
+        return not isinstance(self.camera_source, ReplayCameraSource)
 
     def start_cameras(self) -> None:
         """Starts the simulated camera rig and waits until it is ready (others start at their
@@ -135,7 +141,8 @@ def build_hardware_world(scenario: Scenario, robot_ip: str, camera_spec: str,
     config = driver_config or make_driver_config(scenario)
     driver = builder.AddNamedSystem("ur_driver", UrDriver(robot_ip, config, q_home))
     if kind == "sim":
-        source: LeafSystem = SimulatedCameraRig(scenario, tick, int(argument or 0))
+        priority = int(argument) if argument else RIG_DEFAULT_PRIORITY
+        source: LeafSystem = SimulatedCameraRig(scenario, tick, priority)
     elif kind == "replay":
         source = ReplayCameraSource(Path(argument), names, tick, sizes)
     else:

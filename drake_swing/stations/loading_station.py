@@ -90,8 +90,8 @@ def build_loading_station(scenario: Scenario, world: Diagram, cameras: list[Pinh
     """Wires Figure 3 around `world` (module docstring). `cameras` is the calibration.
 
     `background_estimator` runs each filter step in a worker thread, for a live run's control
-    cycle (drake_swing.systems.estimator, "In the background"); a simulation keeps it off, so
-    that its estimates take no simulated time and the run is reproducible."""
+    cycle (drake_swing.systems.estimator, "In the background"); a simulation and a replay keep
+    it off, so that their estimates take no simulated time and the run is reproducible."""
     builder = DiagramBuilder()
     builder.AddNamedSystem("world", world)
     period = scenario.robot.servo.period_s

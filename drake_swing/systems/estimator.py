@@ -58,7 +58,8 @@ back into the tracking. 0 s is the paper's.
 Randomness: step k draws from a generator seeded with (random_seed, stream, k), so the Context
 holds no random-number state and a run is reproducible.
 
-In the background (`background=True`, a live run with real cameras: drake_swing.apps.run). A
+In the background (`background=True`: drake_swing.apps.run with cameras in real time, live or
+the dry run's simulated rig; a replay polls, so that it stays deterministic). A
 filter step takes 6-20 ms at 1024 x 768; in the poll it delays the 125 Hz control cycle that
 takes the frame (one late cycle per frame, README "Live run"). In the background the poll hands
 the step to a worker thread and goes on; a later poll puts its result into the Context. The
