@@ -37,6 +37,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, EventStatus
 from tqdm import tqdm
 
+from drake_swing.math.trolley import TROLLEY_BODY
 from drake_swing.resources import scenario_file
 from drake_swing.scenario import Scenario, ScenarioError, load_scenario
 from drake_swing.stations.loading_station import LoadingStation, simulated_station
@@ -140,13 +141,14 @@ class _Contacts:
                         for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))}
         self.robot = {g for b in plant.GetBodyIndices(world.robot)
                       for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))}
+        # The cylinder-trolley pairs in either order: one lookup a pair of the query.
+        self._pairs = {p for a in self.cylinder for b in self.trolley for p in ((a, b), (b, a))}
 
     def clearance(self, query) -> float:
         """Smallest signed distance between cylinder and trolley (m), +inf beyond 0.1 m."""
         best = np.inf
         for pair in query.ComputeSignedDistancePairwiseClosestPoints(0.1):
-            ids = {pair.id_A, pair.id_B}
-            if ids & self.cylinder and ids & self.trolley:
+            if (pair.id_A, pair.id_B) in self._pairs:
                 best = min(best, pair.distance)
         return best
 
@@ -186,6 +188,11 @@ class _ContactLog:
         self.events: list[dict] = []
         self.count = 0
         self._current: dict | None = None  # the event of the steps in contact now
+
+    @property
+    def in_contact(self) -> bool:
+        """Whether the last step added was in contact (an event is open)."""
+        return self._current is not None
 
     def add(self, t: float, deepest: tuple[float, str, str] | None) -> None:
         """The deepest penetration in the configuration at t (None: no contact)."""
@@ -304,16 +311,22 @@ class LoadingRecorder:
         self._tool = world.plant.GetFrameByName(TOOL_FRAME)
         self._contacts = _Contacts(world)
         # The ports it reads, looked up once: the monitor runs after every plant step and
-        # samples at the robot rate, 5000 times a run (issue 14).
-        w, s = station.world, station
-        self._ports = {name: w.GetOutputPort(name) for name in
-                       ("trolley_state", "X_WB", "query_object")}
-        self._contact_results = world.plant.get_contact_results_output_port()
-        self._plant_step = world.plant.time_step()
+        # samples at the robot rate, 5000 times a run (issue 14). The truth from the plant
+        # itself: the world's X_WB port would convert the poses of all bodies first.
+        plant, s = world.plant, station
+        self._query = station.world.GetOutputPort("query_object")
+        self._trolley_state = plant.get_state_output_port(world.trolley)
+        self._trolley_body = plant.GetBodyByName(TROLLEY_BODY, world.trolley)
+        self._contact_results = plant.get_contact_results_output_port()
+        self._plant_step = plant.time_step()
         self._x_now = s.predictor.GetOutputPort("x_now")
         self._health = s.monitor.GetOutputPort("health")
-        self._stopped = [(system, system.GetOutputPort("stopped"))
-                         for system in (world.servo, station.limiter)]
+        self._stopped = [(name, system.GetOutputPort("stopped"))
+                         for name, system in (("servo", world.servo), ("limiter", s.limiter))]
+        # The subsystems whose Contexts a sample reads (`_subcontexts`).
+        self._systems = {"world": s.world, "estimator": s.estimator, "predictor": s.predictor,
+                         "trajectory": s.trajectory, "monitor": s.monitor,
+                         "servo": world.servo, "limiter": s.limiter}
         self._rows: list[np.ndarray] = []
         self._robot_rows: list[np.ndarray] = []  # program mode, measured joints
         self._frames: list[np.ndarray] = []
@@ -335,19 +348,30 @@ class LoadingRecorder:
         # (envelope trial 22 of seed 0: the trolley's yaw rate went from -5 to +48 deg/s
         # between two samples that both saw no contact). The plant's (sampled) contact results
         # after the step to t are those of the configuration it stepped from, at t - dt.
-        wc = self._station.world.GetMyContextFromRoot(root_context)
-        self._contact_log.add(t - self._plant_step, self._contacts.deepest_penetration(
-            self._contact_results.Eval(self._world.plant.GetMyContextFromRoot(root_context)),
-            lambda: self._ports["query_object"].Eval(wc).inspector()))
+        plant_context = self._world.plant.GetMyContextFromRoot(root_context)
+        results = self._contact_results.Eval(plant_context)
+        # Nearly every step has no point pair at all: then there is nothing to look for, and
+        # nothing to end unless an event is open.
+        if results.num_point_pair_contacts() or self._contact_log.in_contact:
+            self._contact_log.add(t - self._plant_step, self._contacts.deepest_penetration(
+                results, lambda: self._query.Eval(
+                    self._station.world.GetMyContextFromRoot(root_context)).inspector()))
         if t < self._due:
             return EventStatus.DidNothing()
         self._next += self._period
         self._due = self._next - 1e-9
-        self._sample(t, root_context)
+        contexts = self._subcontexts(root_context)
+        contexts["plant"] = plant_context
+        self._sample(t, contexts)
         self.on_sample()
-        return self._end_of_run(t, root_context)
+        return self._end_of_run(t, contexts)
 
-    def _end_of_run(self, t: float, root_context: Context) -> EventStatus:
+    def _subcontexts(self, root_context: Context) -> dict[str, Context]:
+        """The Contexts of `_systems` in `root_context`, each looked up once a sample."""
+        return {name: system.GetMyContextFromRoot(root_context)
+                for name, system in self._systems.items()}
+
+    def _end_of_run(self, t: float, contexts: dict[str, Context]) -> EventStatus:
         """Ends the run PROGRAM_TAIL_S after the program's end, END_AFTER_S after it aborted
         for good (home reached, no retry left) or after a protective stop.
 
@@ -355,9 +379,8 @@ class LoadingRecorder:
         (and has made Drake's SAP solver diverge with the arm at rest, once several seconds
         after an abort).
         """
-        trajectory = self._station.trajectory
-        tc = trajectory.GetMyContextFromRoot(root_context)
-        t_stop = _stop_time(self._world, self._station, root_context, self._stopped)
+        trajectory, tc = self._station.trajectory, contexts["trajectory"]
+        t_stop = _earliest([port.Eval(contexts[name])[0] for name, port in self._stopped])
         end = trajectory.finished(tc)
         aborted = trajectory.program_state(tc).mode == ABORTED
         ends = [t_stop + END_AFTER_S, end + (END_AFTER_S if aborted else PROGRAM_TAIL_S)]
@@ -365,25 +388,22 @@ class LoadingRecorder:
             return EventStatus.ReachedTermination(trajectory, "the program ended")
         return EventStatus.DidNothing()
 
-    def _sample(self, t: float, root_context: Context) -> None:
-        station, program, ports = self._station, self._station.program, self._ports
-        wc = station.world.GetMyContextFromRoot(root_context)
-        truth = ports["trolley_state"].Eval(wc)
-        X_WB = ports["X_WB"].Eval(wc)
-        plant_context = self._world.plant.GetMyContextFromRoot(root_context)
+    def _sample(self, t: float, contexts: dict[str, Context]) -> None:
+        station, program, plant_context = self._station, self._station.program, contexts["plant"]
+        truth = self._trolley_state.Eval(plant_context)
+        X_WB = self._world.plant.EvalBodyPoseInWorld(plant_context, self._trolley_body)
         p_WE = self._tool.CalcPoseInWorld(plant_context).translation()
-        est = station.estimator.estimator_state(
-            station.estimator.GetMyContextFromRoot(root_context))
-        x_pred = self._x_now.Eval(station.predictor.GetMyContextFromRoot(root_context))
-        tc = station.trajectory.GetMyContextFromRoot(root_context)
+        est = station.estimator.estimator_state(contexts["estimator"])
+        x_pred = self._x_now.Eval(contexts["predictor"])
+        tc = contexts["trajectory"]
         X_WE_des = station.trajectory.reference_X_WE(tc, t, lambda: X_WB)
         X_BW = X_WB.inverse()
         in4 = station.trajectory.in_step4(tc, t)
-        health = self._health.Eval(station.monitor.GetMyContextFromRoot(root_context))
+        health = self._health.Eval(contexts["monitor"])
         state = station.trajectory.program_state(tc)
         retreating = state.mode == RETREAT
         if in4 or retreating:
-            distance = self._contacts.clearance(ports["query_object"].Eval(wc))
+            distance = self._contacts.clearance(self._query.Eval(contexts["world"]))
             (self._clearance if in4 else self._retreat_clearance).append(distance)
         if self._in_go_window(t):
             X_BE_home = X_BW @ program.X_WE_home
@@ -473,14 +493,14 @@ class LoadingRecorder:
         return f"abort and retreat: {why}"
 
 
-def _stop_time(world: World, station: LoadingStation, root_context: Context,
-               ports: list | None = None) -> float:
-    """When the robot was stopped, by its controller or by the joint limiter (NaN: not);
-    `ports`: their (system, ``stopped`` port) pairs, when looked up already."""
-    if ports is None:
-        ports = [(system, system.GetOutputPort("stopped"))
-                 for system in (world.servo, station.limiter)]
-    times = [port.Eval(system.GetMyContextFromRoot(root_context))[0] for system, port in ports]
+def _stop_time(world: World, station: LoadingStation, root_context: Context) -> float:
+    """When the robot was stopped, by its controller or by the joint limiter (NaN: not)."""
+    return _earliest([system.GetOutputPort("stopped").Eval(
+        system.GetMyContextFromRoot(root_context))[0] for system in (world.servo, station.limiter)])
+
+
+def _earliest(times: list[float]) -> float:
+    """The earliest of the finite times (NaN: none is)."""
     finite = [t for t in times if np.isfinite(t)]
     return min(finite) if finite else float("nan")
 
