@@ -22,6 +22,7 @@ from drake_swing.systems.estimator import (
     EstimatorState,
     ParticleFilterEstimator,
     _freeze_theta,
+    _same_image,
     estimator_step,
 )
 from drake_swing.testing.estimator_run import run_estimator
@@ -175,6 +176,43 @@ def test_an_image_that_repeats_the_previous_one_is_not_fused():
         first, seq=1, t_acquired=0.0286, images=(fresh, None)))
     assert moved.camera_repeats[0] == 0
     assert not np.array_equal(moved.filter.log_weights, without.filter.log_weights)
+
+
+def test_step_ks_generator_is_seeded_with_the_list_seed_stream_k():
+    _, setup = _synthetic()
+    for k in (0, 1, 2**32 - 1, 2**32, 2**40 + 7):
+        expected = np.random.default_rng([setup.random_seed, 0xE57, k])
+        assert setup.rng(k).bit_generator.state == expected.bit_generator.state
+        assert np.array_equal(setup.rng(k).standard_normal(8), expected.standard_normal(8))
+
+
+def test_a_repeat_is_told_on_every_61st_pixel_the_first_of_them_first():
+    image = np.random.default_rng(5).integers(0, 255, (768, 1024), dtype=np.uint8)
+    assert _same_image(image, image.copy())
+    for at, same in ((0, False), (61 * 500, False), (61 * 500 + 1, True)):  # 61 k: compared
+        other = image.copy()
+        other.reshape(-1)[at] ^= 1
+        assert _same_image(image, other) == same
+    assert not _same_image(image, image[:, :-1].copy())
+
+
+def test_the_camera_health_is_each_image_alone_scoring_the_estimate_and_a_subsample():
+    """camera_health takes the subsample's per-camera contrast from the step's own scoring
+    (estimator._Observe): the same numbers as scoring x_hat and every 2nd particle (300 // 128)
+    with each camera's image alone, as it did before."""
+    scenario = load_scenario(EXPERIMENTS["moving"], "estimator: {num_particles: 300}")
+    setup = _setup(scenario, build_world(scenario))
+    run = run_estimator(scenario, 0.2, setup)
+    temperature = setup.observation.config.temperature
+    assert len(run.states) >= 5
+    for s in run.states:
+        prepared = setup.observation.prepare(s.camera_images)
+        candidates = np.vstack([s.x_hat[None, :3], s.filter.particles[::2, :3]])
+        for c in range(2):
+            alone = tuple(image if i == c else None for i, image in enumerate(prepared))
+            score, seen = setup.observation.contrast(candidates, alone)
+            assert seen[0] > 0 and s.camera_score[c] == score[0]
+            assert s.camera_disagreement[c] == (np.max(score) - score[0]) / temperature
 
 
 @pytest.mark.parametrize("model, average_s", [("point_mass", 0.0), ("point_mass", 0.3),

@@ -193,6 +193,33 @@ def test_kernel_is_bitwise_the_plain_computation(station, parallel):
         assert np.array_equal(score, ref_score), np.abs(score - ref_score).max()
 
 
+@pytest.mark.parametrize("parallel", [False, True])
+def test_each_cameras_own_contrast_is_the_contrast_of_its_image_alone_to_the_bit(station,
+                                                                                  parallel):
+    """contrast_by_camera's rows, made in the pass over all images, are what a call with one
+    image gives (the estimator's camera health reuses them), at any position in a block."""
+    cameras, segments_B, _, p_WP = station
+    rng = np.random.default_rng(12)
+    phi_true = np.radians([3.0, -2.0, 4.0])
+    drawn = [_draw(station, phi_true, rng, c) for c in range(2)]
+    phi = np.concatenate([phi_true + rng.normal(0.0, 0.01, (150, 3)),
+                          phi_true + rng.normal(0.0, 0.5, (30, 3))])
+    for config in (ObservationConfig(parallel=parallel), ObservationConfig(sides=1,
+                                                                           parallel=parallel)):
+        model = ObservationModel(segments_B, p_WP, cameras, config)
+        for images in (drawn, [drawn[0], None], [None, drawn[1]], [None, None]):
+            score, n, own, seen = model.contrast_by_camera(phi, images)
+            expected = model.contrast(phi, images)
+            assert np.array_equal(score, expected[0]) and np.array_equal(n, expected[1])
+            for c in range(2):
+                alone = [image if i == c else None for i, image in enumerate(images)]
+                for rows in (slice(None), slice(7, 8), slice(3, None, 7)):  # blocks shifted
+                    ref_score, ref_n = model.contrast(phi[rows], alone)
+                    assert np.array_equal(own[c, rows], ref_score)
+                    assert np.array_equal(seen[c, rows], ref_n)
+                assert (images[c] is None) == (seen[c].max() == 0)
+
+
 def test_samples_outside_the_image_or_behind_the_camera_are_skipped(station):
     cameras, segments_B, points_B, p_WP = station
     images = [np.full((c.height, c.width), 100, np.uint8) for c in cameras]

@@ -8,6 +8,8 @@ finite difference of the exact Kalman log-likelihood; the exact online gradient 
 is the Kalman filter with its tangent (sensitivity) recursion.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -587,3 +589,21 @@ def test_ascent_on_free_components_holds_the_others_and_uses_their_information_b
         smc.OnlineGradient(gain, free=np.array([1, 0, 1]))
     with pytest.raises(ValueError, match="free"):
         smc.OnlineGradient(gain, free=np.array([True, False]))
+
+
+def test_the_ascents_made_once_parts_follow_its_fields():
+    """OnlineGradient keeps gain^-1 and the free block (not remade at every step): a copy with
+    other free components, or a decaying gain, steps as the computation spelled out."""
+    gain = np.array([[0.5, 0.1, 0.0], [0.1, 2.0, 0.2], [0.0, 0.2, 1.0]])
+    F = np.array([[1e4, 3e3, 1e2], [3e3, 2e3, 5e2], [1e2, 5e2, 3e3]])
+    dS, theta = np.array([1.0, 0.5, -0.3]), np.array([0.1, 0.2, 0.3])
+    free = np.array([True, False, True])
+    block = np.ix_(free, free)
+    ascent = smc.OnlineGradient(gain, preconditioned=True, forgetting=0.9)
+    for held, k, decay in ((ascent, 3, 0.0), (dataclasses.replace(ascent, free=free), 3, 0.0),
+                           (dataclasses.replace(ascent, free=free, decay=0.5), 4, 0.5)):
+        step = np.zeros(3)
+        mask = free if held.free is not None else np.ones(3, bool)
+        A = np.linalg.inv(gain * float(k) ** -decay) + (0.9 * F + np.outer(dS, dS))
+        step[mask] = np.linalg.solve(A[block] if held.free is not None else A, dS[mask])
+        assert np.array_equal(smc._ascend(theta, dS, held, k, F)[0], theta + step)

@@ -242,7 +242,8 @@ _NU, _NV = 0, 1  # lambda n per particle of the current segment
 _ULO, _UHI, _VLO, _VHI = 2, 3, 4, 5  # offsets from (u, v) to the extreme evaluation points
 _K, _FX, _FY = 6, 9, 12  # cell index and weights of p, p + lambda n, p - lambda n (3 rows each)
 _TOTAL = 15  # the sum of the terms
-_ROWS = 16
+_CAMERA = 16  # the sum of the current camera's terms alone
+_ROWS = 17
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -298,8 +299,11 @@ def _load(image, k, W):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, score, visible):
-    """Scores particles i0 .. i0 + _BLOCK - 1 (fewer at the end) into score and visible."""
+def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, score, visible,
+           camera_score, camera_visible):
+    """Scores particles i0 .. i0 + _BLOCK - 1 (fewer at the end) into score and visible, and
+    with each camera's image alone into camera_score and camera_visible (C, N): a sum of its
+    own from zero, the same terms in the same order as a call with only that image."""
     n = min(_BLOCK, phi.shape[0] - i0)
     m = min(_BLOCK, (n + 7) // 8 * 8)  # lanes computed: whole vectors, beyond n they are masked
     G, S = points_B.shape[0], points_B.shape[1]
@@ -311,6 +315,7 @@ def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, 
     # first loop and unpacking in the last.
     ok = np.zeros(_BLOCK, np.int64)
     count = np.zeros(_BLOCK, np.int64)
+    before = np.zeros(_BLOCK, np.int64)  # count at the current camera's start
     symmetric = sides == 2  # with sides = 1, p - lambda n is neither checked nor loaded
     two = 1.0 if symmetric else 0.0
     for i in range(n):  # R_WB = Rx Ry Rz (drake_swing.math.euler)
@@ -325,6 +330,9 @@ def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, 
         W = sizes[c, 1]
         umax, vmax = W - 1.0, sizes[c, 0] - 1.0
         b0, b1, b2 = b[c, 0], b[c, 1], b[c, 2]
+        for i in range(m):
+            F[_CAMERA, i] = 0.0
+            before[i] = count[i]
         for r in range(3):  # A = (K R_CW) R_WB
             m0, m1, m2 = M[c, r, 0], M[c, r, 1], M[c, r, 2]
             for k in range(3):
@@ -380,7 +388,13 @@ def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, 
                     d1 = centre - _interpolate(cells[1, i], F[_FX + 1, i], F[_FY + 1, i])
                     d2 = centre - _interpolate(cells[2, i], F[_FX + 2, i], F[_FY + 2, i])
                     term = min(d1 * d1, cap) + two * min(d2 * d2, cap)
-                    F[_TOTAL, i] += term if ok[i] != 0 else 0.0  # masked lanes may hold NaN
+                    term = term if ok[i] != 0 else 0.0  # masked lanes may hold NaN
+                    F[_TOTAL, i] += term
+                    F[_CAMERA, i] += term
+        for i in range(n):
+            seen = count[i] - before[i]
+            camera_score[c, i0 + i] = F[_CAMERA, i] / (sides * seen) if seen > 0 else 0.0
+            camera_visible[c, i0 + i] = seen
     for i in range(n):
         score[i0 + i] = F[_TOTAL, i] / (sides * count[i]) if count[i] > 0 else 0.0
         visible[i0 + i] = count[i]
@@ -388,18 +402,18 @@ def _block(phi, i0, points_B, segments_B, M, b, images, sizes, lam, sides, cap, 
 
 @njit(cache=True, fastmath=False, parallel=True, nogil=True)
 def _contrast_parallel(phi, points_B, segments_B, M, b, images, sizes, lam, sides, cap, score,
-                       visible):
+                       visible, camera_score, camera_visible):
     for blk in prange((phi.shape[0] + _BLOCK - 1) // _BLOCK):
         _block(phi, blk * _BLOCK, points_B, segments_B, M, b, images, sizes, lam, sides, cap,
-               score, visible)
+               score, visible, camera_score, camera_visible)
 
 
 @njit(cache=True, fastmath=False, nogil=True)
 def _contrast_serial(phi, points_B, segments_B, M, b, images, sizes, lam, sides, cap, score,
-                     visible):
+                     visible, camera_score, camera_visible):
     for blk in range((phi.shape[0] + _BLOCK - 1) // _BLOCK):
         _block(phi, blk * _BLOCK, points_B, segments_B, M, b, images, sizes, lam, sides, cap,
-               score, visible)
+               score, visible, camera_score, camera_visible)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -481,17 +495,20 @@ def contrast(phi: np.ndarray, p_WP: np.ndarray, points_B: np.ndarray, segments_B
     points_B = _array(points_B, "points_B", (segments_B.shape[0], None, 3))
     M, b = _camera_matrices(cameras, p_WP)
     present, views = _check_images(cameras, images)
-    return _run(phi, points_B, segments_B, M[present], b[present], views, config)
+    return _run(phi, points_B, segments_B, M[present], b[present], views, config)[:2]
 
 
 def _run(phi: np.ndarray, points_B: np.ndarray, segments_B: np.ndarray, M: np.ndarray,
          b: np.ndarray, images: list[np.ndarray], config: ObservationConfig
-         ) -> tuple[np.ndarray, np.ndarray]:
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(score, visible) of `contrast` and each given image's alone, (len(images), N) each."""
     N = phi.shape[0]
     score = np.zeros(N)
     visible = np.zeros(N, np.int64)
+    camera_score = np.zeros((len(images), N))
+    camera_visible = np.zeros((len(images), N), np.int64)
     if not images or N == 0:  # numba cannot type an empty tuple; nothing to score anyway
-        return score, visible
+        return score, visible, camera_score, camera_visible
     sizes = np.array([image.shape for image in images], np.int64)
     views = []
     for image in images:
@@ -503,8 +520,9 @@ def _run(phi: np.ndarray, points_B: np.ndarray, segments_B: np.ndarray, M: np.nd
                 else config.parallel)
     kernel = _contrast_parallel if parallel else _contrast_serial
     kernel(phi, points_B, segments_B, M, b, tuple(views), sizes, float(config.lambda_px),
-           int(config.sides), float(config.contrast_cap), score, visible)
-    return score, visible
+           int(config.sides), float(config.contrast_cap), score, visible, camera_score,
+           camera_visible)
+    return score, visible, camera_score, camera_visible
 
 
 def log_likelihood(score: np.ndarray, n_visible: np.ndarray,
@@ -553,9 +571,23 @@ class ObservationModel:
     def contrast(self, phi: np.ndarray, images: Sequence[np.ndarray | None]
                  ) -> tuple[np.ndarray, np.ndarray]:
         """(score, n_visible) of particles phi (N, 3); see `contrast`."""
+        return self.contrast_by_camera(phi, images)[:2]
+
+    def contrast_by_camera(self, phi: np.ndarray, images: Sequence[np.ndarray | None]
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`contrast` and, in one pass, each camera's: (score, n_visible, camera_score (C, N),
+        camera_visible (C, N)), row c to the bit `contrast` with camera c's image alone (zeros
+        for a camera without one)."""
         present, views = _check_images(self.cameras, images)
-        return _run(_array(phi, "phi", (None, 3)), self.points_B, self.segments_B,
-                    self._M[present], self._b[present], views, self.config)
+        score, visible, own, seen = _run(_array(phi, "phi", (None, 3)), self.points_B,
+                                         self.segments_B, self._M[present], self._b[present],
+                                         views, self.config)
+        if len(present) == len(self.cameras):
+            return score, visible, own, seen
+        camera_score = np.zeros((len(self.cameras), score.shape[0]))
+        camera_visible = np.zeros(camera_score.shape, np.int64)
+        camera_score[present], camera_visible[present] = own, seen
+        return score, visible, camera_score, camera_visible
 
     def prepare(self, images: Sequence[np.ndarray | None]) -> tuple[np.ndarray | None, ...]:
         """The frame's images as the model scores them (blurred by `blur_px`); once per frame."""

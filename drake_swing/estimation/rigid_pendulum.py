@@ -125,11 +125,17 @@ def _as_theta(theta: np.ndarray) -> np.ndarray:
     return theta
 
 
+def _com_direction(theta: np.ndarray) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """p_BCm / theta3 of R1 (3,), and (sin, cos) of theta1 and theta2."""
+    t1, t2 = theta[0], theta[1]
+    s1, c1, s2, c2 = math.sin(t1), math.cos(t1), math.sin(t2), math.cos(t2)
+    return np.array([-s2 * c1, s1, -c1 * c2]), (s1, c1, s2, c2)
+
+
 def com_position(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """p_BCm (3,) of R1 and its derivative (3, 4) with respect to theta."""
-    t1, t2, t3 = theta[0], theta[1], theta[2]
-    s1, c1, s2, c2 = math.sin(t1), math.cos(t1), math.sin(t2), math.cos(t2)
-    u = np.array([-s2 * c1, s1, -c1 * c2])
+    t3 = theta[2]
+    u, (s1, c1, s2, c2) = _com_direction(theta)
     du = np.zeros((3, NUM_PARAMETERS))
     du[:, 0] = [s2 * s1, c1, s1 * c2]
     du[:, 1] = [-c2 * c1, 0.0, c1 * s2]
@@ -174,7 +180,7 @@ def min_load_fraction(theta: np.ndarray, p_BTcm: np.ndarray, box_min: np.ndarray
     away (theta4 -> 0, I_BBo -> infinity: a trolley too slow to move), which at rest is the
     ascent's easiest way out (tests/test_rigid_pendulum.py). p_BTcm must lie in the box.
     """
-    c, _ = com_position(np.r_[theta[:3], 0.5])
+    c = theta[2] * _com_direction(theta)[0]  # p_BCm (com_position's, without the derivative)
     d = c - np.asarray(p_BTcm, dtype=float)
     s_max = np.inf  # largest 1 / theta4 with p_BTcm + s d in the box
     for i in range(3):
@@ -201,7 +207,9 @@ def physical_duals(J: np.ndarray, p_BCm: np.ndarray, dJ: np.ndarray | None = Non
     """`parameter_duals` from a unit inertia J = I_BBo / m and p_BCm directly (any rigid body),
     with optional derivatives dJ (3, 3, 4), dc (3, 4) (default zero)."""
     J = np.asarray(J, dtype=float)
-    if J.shape != (3, 3) or not np.allclose(J, J.T) or np.linalg.eigvalsh(J).min() <= 0:
+    # (array_equal first: R2's J is symmetric to the bit, and allclose costs ten times more)
+    if J.shape != (3, 3) or not (np.array_equal(J, J.T) or np.allclose(J, J.T)) \
+            or np.linalg.eigvalsh(J).min() <= 0:
         raise ValueError(f"J (I_BBo / m) must be a symmetric positive definite 3 x 3, got {J}")
     dJ = np.zeros((3, 3, NUM_PARAMETERS)) if dJ is None else dJ
     dc = np.zeros((3, NUM_PARAMETERS)) if dc is None else dc
@@ -510,8 +518,11 @@ def step_with_sensitivity(x: np.ndarray, S: np.ndarray, P: np.ndarray, dt: float
     shape = xs.shape + (NUM_PARAMETERS,)
     # A scalar (`step`'s 0.0) is filled, not broadcast and copied: a third of a one-state step's
     # time (the predictor integrates one state a few hundred times a second).
-    S = (np.full(shape, float(S)) if np.ndim(S) == 0
-         else kernel_array(np.broadcast_to(np.asarray(S, dtype=np.float64), shape)))
+    if np.ndim(S) == 0:
+        S = np.full(shape, float(S))
+    else:  # read only: an S of the full shape is taken as it is, not broadcast and copied
+        S = np.asarray(S, dtype=np.float64)
+        S = kernel_array(S if S.shape == shape else np.broadcast_to(S, shape))
     P = _check_P(P)
     x_out, S_out = np.empty(xs.shape), np.empty(S.shape)
     n = int(substeps)

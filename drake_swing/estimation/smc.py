@@ -299,6 +299,12 @@ class OnlineGradient:
     forgetting: float = 1.0
     project: Any = None  # Callable[[np.ndarray], np.ndarray] | None
     free: np.ndarray | None = None
+    # Made once here, not at every step: the free components as booleans and their block, and
+    # (a constant preconditioned gain) gain^-1.
+    _free: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    _block: tuple[np.ndarray, np.ndarray] = dataclasses.field(init=False, repr=False,
+                                                              compare=False)
+    _gain_inverse: np.ndarray | None = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         gain = np.asarray(self.gain, dtype=np.float64)
@@ -333,6 +339,11 @@ class OnlineGradient:
         if self.preconditioned and not np.all(np.linalg.eigvalsh(0.5 * (gain + gain.T)) > 0):
             raise ValueError("OnlineGradient.gain must be positive definite when preconditioned "
                              "(its inverse is the prior information)")
+        free = np.ones(p, bool) if self.free is None else self.free
+        object.__setattr__(self, "_free", free)
+        object.__setattr__(self, "_block", np.ix_(free, free))
+        object.__setattr__(self, "_gain_inverse", np.linalg.inv(gain)
+                           if self.preconditioned and not self.decay else None)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -366,6 +377,10 @@ class StepInfo:
 def logsumexp(a: np.ndarray, axis: int | None = None, keepdims: bool = False) -> np.ndarray:
     """log sum exp(a) along `axis`, stable; rows that are all -inf give -inf."""
     a = np.asarray(a, dtype=np.float64)
+    if axis is None and not keepdims and a.ndim == 1 and a.size:
+        top = a.max()
+        if np.isfinite(top):  # the filter's case, its operations without the all -inf guard
+            return np.log(np.sum(np.exp(a - top))) + top
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)  # all -inf rows: avoid -inf - -inf
     with np.errstate(divide="ignore"):
@@ -634,14 +649,13 @@ def _ascend(theta: np.ndarray, score_increment: np.ndarray, ascent: OnlineGradie
     if ascent is None or (ascent.stop_after is not None and k > ascent.stop_after):
         return theta, False, False, information
     gain = ascent.gain * float(k) ** (-ascent.decay) if ascent.decay else ascent.gain
-    free = np.ones(theta.size, bool) if ascent.free is None else ascent.free
-    block = np.ix_(free, free)
+    free, block = ascent._free, ascent._block
     step = np.zeros(theta.size)
     if ascent.preconditioned:
         previous = 0.0 if information is None else ascent.forgetting * information
         information = previous + np.outer(score_increment, score_increment)
-        step[free] = np.linalg.solve((np.linalg.inv(gain) + information)[block],
-                                     score_increment[free])
+        prior = np.linalg.inv(gain) if ascent._gain_inverse is None else ascent._gain_inverse
+        step[free] = np.linalg.solve((prior + information)[block], score_increment[free])
     else:
         step[free] = gain[block] @ score_increment[free]
     proposed = theta + step

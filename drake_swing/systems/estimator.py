@@ -84,7 +84,7 @@ from pydrake.systems.framework import BasicVector, Context, EventStatus, LeafSys
 
 from drake_swing.estimation import rest_tilt, rigid_pendulum, score_kernels, smc
 from drake_swing.estimation.dynamics import PORT_SIZE, TrolleyDynamics, default_trolley
-from drake_swing.estimation.observation import ObservationConfig, ObservationModel
+from drake_swing.estimation.observation import ObservationConfig, ObservationModel, log_likelihood
 from drake_swing.estimation.transition import PendulumTransition, TrolleyModel
 from drake_swing.math.pinhole import PinholeCamera
 from drake_swing.math.trolley import MassProperties
@@ -257,12 +257,18 @@ class EstimatorSetup:
         return np.r_[g, self.config.load_fraction_gain] if self.rigid else g
 
     def rng(self, k: int) -> np.random.Generator:
-        return np.random.default_rng([self.random_seed, _STREAM, k])
+        words = (self.random_seed, _STREAM, k)
+        if all(0 <= w < 2**32 for w in words):
+            # numpy takes each int of the list below 2^32 as one uint32 word: the same seed as
+            # the list's, without coercing its ints one by one (a tenth of a step's Python)
+            return np.random.default_rng(np.array(words, np.uint32))
+        return np.random.default_rng(list(words))
 
     def model(self, dt: float, acquiring: bool = False) -> TrolleyModel:
+        """One step's model; its `observe` keeps what it scored (`_Observe`)."""
         substeps = self.config.rk4_substeps or self.dynamics.default_substeps
         return TrolleyModel(PendulumTransition(dt, self.q(acquiring), substeps, self.dynamics),
-                            lambda x, images: self.observation.log_likelihood(x[:, :3], images))
+                            _Observe(self.observation))
 
     @functools.cached_property
     def ascent(self) -> smc.OnlineGradient:
@@ -295,6 +301,23 @@ class EstimatorSetup:
         if theta[3] >= low:
             return theta
         return np.r_[theta[:3], min(low, self.config.load_fraction_max)]
+
+
+class _Observe:
+    """log g of eq. 29 for one step's model, keeping each camera's own contrast of the particles
+    it scored: camera_health takes a subsample's from there instead of scoring it again one
+    camera at a time (the same numbers, observation.ObservationModel.contrast_by_camera). A
+    model is made per step, so what it keeps is that step's."""
+
+    def __init__(self, observation: ObservationModel) -> None:
+        self._observation = observation
+        # (particles, images, camera_score (C, N), camera_visible (C, N)) of the last call
+        self.scored: tuple[np.ndarray, tuple, np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, x: np.ndarray, images: tuple[np.ndarray | None, ...]) -> np.ndarray:
+        score, visible, own, seen = self._observation.contrast_by_camera(x[:, :3], images)
+        self.scored = (x, images, own, seen)
+        return log_likelihood(score, visible, self._observation.config)
 
 
 @dataclass(frozen=True)
@@ -361,6 +384,7 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
     images = setup.observation.prepare(tuple(None if same else image for image, same
                                              in zip(frame.images, repeated, strict=True)))
     acquiring = state.acquiring
+    scored = None  # each camera's contrast of the new particles, if the step has it
     if state.filter is None:
         filt = initialise(setup, images)
         info_mean, info_cov, ess = (np.mean(filt.particles, 0), np.cov(filt.particles.T),
@@ -376,9 +400,10 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
             state = _freeze_theta(setup, state)
         cfg = smc.FilterConfig(resample_threshold=setup.config.resample_threshold,
                                score=setup.config.score)
-        filt, info = smc.filter_step(state.filter, images, setup.model(dt, acquiring),
-                                     setup.rng(frame.seq + 1), cfg,
+        model = setup.model(dt, acquiring)
+        filt, info = smc.filter_step(state.filter, images, model, setup.rng(frame.seq + 1), cfg,
                                      _ascent(setup, acquiring, learning, frame.t_acquired))
+        scored = model.observe.scored
         info_mean, info_cov, ess = info.mean, info.covariance, info.ess_updated
         if learning and frame.t_acquired > setup.config.cutoff_s - setup.config.theta_average_s:
             state = replace(state, theta_sum=state.theta_sum + filt.theta[:2],
@@ -387,7 +412,7 @@ def estimator_step(setup: EstimatorSetup, state: EstimatorState, frame: CameraFr
     if acquiring:
         filt, rest, acquiring = _acquire(setup, filt, rest, frame.t_acquired, info_mean)
     score, repeats, disagreement = camera_health(setup, state, frame, images, repeated,
-                                                 info_mean, filt.particles)
+                                                 info_mean, filt.particles, scored)
     return replace(state, filter=filt, rest=rest, acquiring=acquiring, last_seq=frame.seq,
                    t_frame=frame.t_acquired,
                    x_hat=info_mean, spread=np.sqrt(np.diag(info_cov)), ess=ess,
@@ -435,12 +460,18 @@ def _acquire(setup: EstimatorSetup, filt: smc.FilterState, rest: rest_tilt.RestW
 
 _AGREEMENT_PARTICLES = 128  # the subsample each camera's own best fit is sought in
 _REPEAT_STRIDE = 61  # pixels compared to tell a repeated image: sensor noise differs in each
+_REPEAT_HEAD = 64  # compared first: a fresh image almost always differs there already
 
 
 def _same_image(a: np.ndarray, b: np.ndarray) -> bool:
     """Whether b repeats a, judged on every 61st pixel (noise makes any fresh image differ)."""
-    return a.shape == b.shape and np.array_equal(a.reshape(-1)[::_REPEAT_STRIDE],
-                                                   b.reshape(-1)[::_REPEAT_STRIDE])
+    if a.shape != b.shape:
+        return False
+    a, b = a.reshape(-1)[::_REPEAT_STRIDE], b.reshape(-1)[::_REPEAT_STRIDE]
+    # A fresh image differs within its first pixels compared: those first (a strided
+    # comparison of all of them is ~50 us an image)
+    head = slice(0, _REPEAT_HEAD)
+    return np.array_equal(a[head], b[head]) and np.array_equal(a, b)
 
 
 def _repeated(state: EstimatorState, images: tuple[np.ndarray | None, ...]) -> tuple[bool, ...]:
@@ -453,15 +484,23 @@ def _repeated(state: EstimatorState, images: tuple[np.ndarray | None, ...]) -> t
 
 def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFrame,
                   prepared: tuple[np.ndarray | None, ...], repeated: tuple[bool, ...],
-                  x_hat: np.ndarray, particles: np.ndarray
+                  x_hat: np.ndarray, particles: np.ndarray,
+                  scored: tuple[np.ndarray, tuple, np.ndarray, np.ndarray] | None = None
                   ) -> tuple[tuple[float, ...], tuple[int, ...], tuple[float, ...]]:
     """Each camera's score of the estimate, its count of repeated images and its disagreement
-    with the estimate (EstimatorState); `repeated` from `_repeated`."""
+    with the estimate (EstimatorState); `repeated` from `_repeated`, `prepared` the images
+    fused (None for a repeated one). `scored`: `_Observe.scored`, used if it is of `particles`
+    and `prepared`."""
     n = len(frame.images)
     repeats = state.camera_repeats or (0,) * n
     every = max(1, particles.shape[0] // _AGREEMENT_PARTICLES)
-    candidates = np.vstack([x_hat[None, :3], particles[::every, :3]])
-    temperature = setup.observation.config.temperature
+    observation = setup.observation
+    if scored is not None and scored[0] is particles and scored[1] is prepared:
+        own, seen = scored[2][:, ::every], scored[3][:, ::every]
+    else:
+        own, seen = observation.contrast_by_camera(particles[::every, :3], prepared)[2:]
+    own_x, seen_x = observation.contrast_by_camera(x_hat[None, :3], prepared)[2:]
+    temperature = observation.config.temperature
     scores, counts, disagreement = [], [], []
     for c, image in enumerate(frame.images):
         if image is None or repeated[c]:  # nothing fused from this camera: nothing to score
@@ -469,10 +508,10 @@ def camera_health(setup: EstimatorSetup, state: EstimatorState, frame: CameraFra
             counts.append(repeats[c] + 1 if repeated[c] else repeats[c])
             disagreement.append(np.nan)
             continue
-        alone = tuple(prepared[i] if i == c else None for i in range(n))
-        score, seen = setup.observation.contrast(candidates, alone)
-        scores.append(float(score[0]) if seen[0] > 0 else np.nan)
-        disagreement.append(float(np.max(score) - score[0]) / temperature if seen[0] > 0
+        # Camera c's own score of x_hat, then of the subsample (its best fit among them)
+        score, seen_c = np.r_[own_x[c], own[c]], np.r_[seen_x[c], seen[c]]
+        scores.append(float(score[0]) if seen_c[0] > 0 else np.nan)
+        disagreement.append(float(np.max(score) - score[0]) / temperature if seen_c[0] > 0
                             else np.nan)
         counts.append(0)
     return tuple(scores), tuple(counts), tuple(disagreement)
@@ -515,7 +554,7 @@ class ParticleFilterEstimator(LeafSystem):
         setup.observation.warm_up()
         setup.dynamics.warm_up()
         score_kernels.warm_up()
-        self.DeclareAbstractInputPort("camera_frame", AbstractValue.Make(None))
+        self._frame = self.DeclareAbstractInputPort("camera_frame", AbstractValue.Make(None))
         self._state = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)
         ticket = {self.abstract_state_ticket(self._state)}
@@ -557,8 +596,9 @@ class ParticleFilterEstimator(LeafSystem):
             self._background.close()
 
     def _poll(self, context: Context, state: State) -> EventStatus:
-        frame = self.get_input_port(0).Eval(context)
-        current = before = self.estimator_state(context)
+        # Most of the ~500 polls a second see no new frame: the port and state at first hand.
+        frame = self._frame.Eval(context)
+        current = before = context.get_abstract_state(self._state).get_value()
         if self._background is not None:
             current = self._background.result(context, current) or current
         if frame is not None and frame.seq != current.last_seq:
