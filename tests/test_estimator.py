@@ -178,14 +178,6 @@ def test_an_image_that_repeats_the_previous_one_is_not_fused():
     assert not np.array_equal(moved.filter.log_weights, without.filter.log_weights)
 
 
-def test_step_ks_generator_is_seeded_with_the_list_seed_stream_k():
-    _, setup = _synthetic()
-    for k in (0, 1, 2**32 - 1, 2**32, 2**40 + 7):
-        expected = np.random.default_rng([setup.random_seed, 0xE57, k])
-        assert setup.rng(k).bit_generator.state == expected.bit_generator.state
-        assert np.array_equal(setup.rng(k).standard_normal(8), expected.standard_normal(8))
-
-
 def test_a_repeat_is_told_on_every_61st_pixel_the_first_of_them_first():
     image = np.random.default_rng(5).integers(0, 255, (768, 1024), dtype=np.uint8)
     assert _same_image(image, image.copy())

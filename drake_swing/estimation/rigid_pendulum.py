@@ -207,7 +207,7 @@ def physical_duals(J: np.ndarray, p_BCm: np.ndarray, dJ: np.ndarray | None = Non
     """`parameter_duals` from a unit inertia J = I_BBo / m and p_BCm directly (any rigid body),
     with optional derivatives dJ (3, 3, 4), dc (3, 4) (default zero)."""
     J = np.asarray(J, dtype=float)
-    # (array_equal first: R2's J is symmetric to the bit, and allclose costs ten times more)
+    # (array_equal first: R2's J is symmetric to the bit; allclose costs ~29 us, it ~4 us)
     if J.shape != (3, 3) or not (np.array_equal(J, J.T) or np.allclose(J, J.T)) \
             or np.linalg.eigvalsh(J).min() <= 0:
         raise ValueError(f"J (I_BBo / m) must be a symmetric positive definite 3 x 3, got {J}")

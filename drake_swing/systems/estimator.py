@@ -257,12 +257,7 @@ class EstimatorSetup:
         return np.r_[g, self.config.load_fraction_gain] if self.rigid else g
 
     def rng(self, k: int) -> np.random.Generator:
-        words = (self.random_seed, _STREAM, k)
-        if all(0 <= w < 2**32 for w in words):
-            # numpy takes each int of the list below 2^32 as one uint32 word: the same seed as
-            # the list's, without coercing its ints one by one (a tenth of a step's Python)
-            return np.random.default_rng(np.array(words, np.uint32))
-        return np.random.default_rng(list(words))
+        return np.random.default_rng([self.random_seed, _STREAM, k])
 
     def model(self, dt: float, acquiring: bool = False) -> TrolleyModel:
         """One step's model; its `observe` keeps what it scored (`_Observe`)."""
@@ -468,8 +463,8 @@ def _same_image(a: np.ndarray, b: np.ndarray) -> bool:
     if a.shape != b.shape:
         return False
     a, b = a.reshape(-1)[::_REPEAT_STRIDE], b.reshape(-1)[::_REPEAT_STRIDE]
-    # A fresh image differs within its first pixels compared: those first (a strided
-    # comparison of all of them is ~50 us an image)
+    # A fresh image differs within its first pixels compared: those first (comparing all
+    # 12.9k strided pixels of a 1024 x 768 image took ~30 us, the first 64 ~5 us)
     head = slice(0, _REPEAT_HEAD)
     return np.array_equal(a[head], b[head]) and np.array_equal(a, b)
 
