@@ -6,8 +6,10 @@ can be the value itself: a frozen dataclass that derives from `ContextValue` is 
 copied (its arrays are read-only or never written).
 
 An update event whose new value is the old one itself returns `EventStatus.DidNothing()`
-(`write_if_changed`): Drake then leaves the state unwritten, so the outputs and caches that
-depend on it stay valid. Most of the plant-rate polls change nothing (issue 14).
+(`write_if_changed`). Drake leaves the state unwritten, and the outputs and caches that depend on
+it valid, only when every unrestricted update of that time did nothing: in the simulated station
+MultibodyPlant's own step is one, and succeeds every step, so there the caches are recomputed
+anyway (README "Rendering", session 17). The status still says what the poll did.
 """
 
 from pydrake.systems.framework import AbstractStateIndex, EventStatus, State
