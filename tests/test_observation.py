@@ -167,16 +167,21 @@ def _contrast_in_kernel_order(phi, p_WP, points_B, segments_B, cameras, images, 
     return np.where(count > 0, total / (sides * np.maximum(count, 1)), 0.0), count
 
 
+def _near_and_far(station, rng, near: int, far: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Particles near the truth (as the filter's cloud) and far off (samples leave the image),
+    and both cameras' images of the truth."""
+    phi_true = np.radians([3.0, -2.0, 4.0])
+    drawn = [_draw(station, phi_true, rng, c) for c in range(2)]
+    return np.concatenate([phi_true + rng.normal(0.0, 0.01, (near, 3)),
+                           phi_true + rng.normal(0.0, 0.5, (far, 3))]), drawn
+
+
 @pytest.mark.parametrize("parallel", [False, True])
 def test_kernel_is_bitwise_the_plain_computation(station, parallel):
     """The kernel's blocks, scratch rows and packed cells change nothing, to the bit."""
     cameras, segments_B, points_B, p_WP = station
     rng = np.random.default_rng(11)
-    phi_true = np.radians([3.0, -2.0, 4.0])
-    drawn = [_draw(station, phi_true, rng, c) for c in range(2)]
-    # Near the truth (as the filter's cloud), and far off: samples leave the image.
-    phi = np.concatenate([phi_true + rng.normal(0.0, 0.01, (70, 3)),
-                          phi_true + rng.normal(0.0, 0.5, (70, 3))])
+    phi, drawn = _near_and_far(station, rng, 70, 70)
     small = [PinholeCamera(intrinsics(300.0, 280.0, 40.0, 30.0), cameras[c].R_CW,
                            cameras[c].t_CW, 81, 61) for c in range(2)]
     tiny = [rng.integers(0, 256, (61, 81), dtype=np.uint8) for _ in range(2)]
@@ -199,11 +204,7 @@ def test_each_cameras_own_contrast_is_the_contrast_of_its_image_alone_to_the_bit
     """contrast_by_camera's rows, made in the pass over all images, are what a call with one
     image gives (the estimator's camera health reuses them), at any position in a block."""
     cameras, segments_B, _, p_WP = station
-    rng = np.random.default_rng(12)
-    phi_true = np.radians([3.0, -2.0, 4.0])
-    drawn = [_draw(station, phi_true, rng, c) for c in range(2)]
-    phi = np.concatenate([phi_true + rng.normal(0.0, 0.01, (150, 3)),
-                          phi_true + rng.normal(0.0, 0.5, (30, 3))])
+    phi, drawn = _near_and_far(station, np.random.default_rng(12), 150, 30)
     for config in (ObservationConfig(parallel=parallel), ObservationConfig(sides=1,
                                                                            parallel=parallel)):
         model = ObservationModel(segments_B, p_WP, cameras, config)

@@ -177,10 +177,11 @@ def _child_main(fd: int, ring_fd: int, rt_priority: int) -> None:
 
 def _scheduling(rt_priority: int) -> str:
     """SCHED_FIFO `rt_priority`, or normal scheduling for 0 (module docstring). Measured at
-    the paper's resolution on two cores (README "Live run"): at normal scheduling, below the
-    run's real-time threads, the rig starves once the filter step runs in the background (its
-    frames up to 0.4 s late, the estimate stale); at SCHED_FIFO 60, below that step, it caught
-    up in bursts that held a core for up to a second; just above the step it keeps time."""
+    the paper's resolution on two cores (README "Live run"): at normal scheduling the rig
+    starves once the run's filter step works in the background at SCHED_FIFO 65 (its frames up
+    to 0.4 s late, the estimate stale); just above that step it kept time in 6 of 6 runs. (In
+    session 15, with a costlier rig, one at 60 over a step at normal scheduling, catching up,
+    held a core for up to a second.)"""
     if rt_priority > 0:
         return set_realtime_priority(rt_priority, all_threads=True)
     try:
