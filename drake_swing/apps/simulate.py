@@ -321,12 +321,9 @@ class LoadingRecorder:
         self._plant_step = plant.time_step()
         self._x_now = s.predictor.GetOutputPort("x_now")
         self._health = s.monitor.GetOutputPort("health")
-        self._stopped = [(name, system.GetOutputPort("stopped"))
-                         for name, system in (("servo", world.servo), ("limiter", s.limiter))]
         # The subsystems whose Contexts a sample reads (`_subcontexts`).
         self._systems = {"world": s.world, "estimator": s.estimator, "predictor": s.predictor,
-                         "trajectory": s.trajectory, "monitor": s.monitor,
-                         "servo": world.servo, "limiter": s.limiter}
+                         "trajectory": s.trajectory, "monitor": s.monitor}
         self._rows: list[np.ndarray] = []
         self._robot_rows: list[np.ndarray] = []  # program mode, measured joints
         self._frames: list[np.ndarray] = []
@@ -364,14 +361,14 @@ class LoadingRecorder:
         contexts["plant"] = plant_context
         self._sample(t, contexts)
         self.on_sample()
-        return self._end_of_run(t, contexts)
+        return self._end_of_run(t, root_context, contexts["trajectory"])
 
     def _subcontexts(self, root_context: Context) -> dict[str, Context]:
         """The Contexts of `_systems` in `root_context`, each looked up once a sample."""
         return {name: system.GetMyContextFromRoot(root_context)
                 for name, system in self._systems.items()}
 
-    def _end_of_run(self, t: float, contexts: dict[str, Context]) -> EventStatus:
+    def _end_of_run(self, t: float, root_context: Context, tc: Context) -> EventStatus:
         """Ends the run PROGRAM_TAIL_S after the program's end, END_AFTER_S after it aborted
         for good (home reached, no retry left) or after a protective stop.
 
@@ -379,8 +376,8 @@ class LoadingRecorder:
         (and has made Drake's SAP solver diverge with the arm at rest, once several seconds
         after an abort).
         """
-        trajectory, tc = self._station.trajectory, contexts["trajectory"]
-        t_stop = _earliest([port.Eval(contexts[name])[0] for name, port in self._stopped])
+        trajectory = self._station.trajectory
+        t_stop = _stop_time(self._world, self._station, root_context)
         end = trajectory.finished(tc)
         aborted = trajectory.program_state(tc).mode == ABORTED
         ends = [t_stop + END_AFTER_S, end + (END_AFTER_S if aborted else PROGRAM_TAIL_S)]
