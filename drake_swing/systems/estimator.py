@@ -114,10 +114,7 @@ class CameraErrorConfig:
 class EstimatorConfig:
     """The particle-filter state and parameter estimator (module docstring); product defaults."""
 
-    # 500 since session 18 (issue 14): half the step of 1000 (4.5 against 9.0 ms a frame at
-    # 1024 x 768, one numba thread: benchmarks/bench_estimator.py), the same outcome in each of
-    # the 30 envelope trials, the tool error max 0.17 mm larger at the median (README "Sweep").
-    num_particles: int = 500
+    num_particles: int = 1000
     # The trolley model (drake_swing.estimation.dynamics): "rigid_body" (the trolley's own
     # inertia plus an unknown load, theta4 = the load's mass fraction;
     # drake_swing.estimation.rigid_pendulum) or "point_mass" (the paper's eq. 13, theta = CoM

@@ -1,7 +1,7 @@
 # The paper's envelope (section 1), for `drake-swing sweep --space envelope.yaml`: the swings,
 # loads and sensing a cell must handle. Read by drake_swing.sweeps.space; the base scenario is
 # the product's defaults, Scenario() (rigid-body model, loading onto hook_ur, full-size cameras,
-# 500 particles).
+# 1000 particles).
 # The fault sweeps (faults/*.yaml) extend this file and draw their fault last, so trial K of a
 # fault sweep is trial K of this one (same seed) with the fault added.
 scenarios: []
