@@ -38,6 +38,11 @@ def peaked_problem(rng, n, N, spread=30.0, p=3):
     return x, mean, dmean, L, log_w, alpha_prev, ancestors
 
 
+# A cutoff under float64 resolution of a row sum (e^-40 = 4e-18): the pruned kernel is then the
+# dense sum to rounding, which tests the pruning itself (the default's bound: below).
+EXACT = 40.0
+
+
 @pytest.mark.parametrize("n", [6, 2, 3])  # 6 takes the fused pass, others the generic one
 def test_pruned_kernel_equals_the_dense_sum(n):
     rng = np.random.default_rng(n)
@@ -45,13 +50,41 @@ def test_pruned_kernel_equals_the_dense_sum(n):
     expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)
     for hint in (ancestors, None, rng.integers(0, 600, 600)):  # good, none, useless hints
         alpha, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=hint,
-                                                return_window=True)
+                                                return_window=True, cutoff=EXACT)
         np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
         assert window.shape == (600,) and np.all(window >= 1)
     if n == 6:  # the pruning is effective on a peaked 6-D cloud with the ancestor hint
         _, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors,
-                                            return_window=True)
+                                            return_window=True, cutoff=EXACT)
         assert window.mean() < 0.5 * 600
+
+
+def dense_terms(x, mean, dmean, L, log_w, alpha_prev):
+    """Each row's relative term weights exp(l_ij - top_i) (N, M) and values alpha_j + grad_ij
+    (N, M, p), every ancestor in the mixture."""
+    Q_inv = np.linalg.inv(L @ L.T)
+    r = x[:, None, :] - mean[None, :, :]
+    logits = log_w[None, :] - 0.5 * np.einsum("ija,ab,ijb->ij", r, Q_inv, r)
+    return (np.exp(logits - logits.max(axis=1, keepdims=True)),
+            alpha_prev[None, :, :] + np.einsum("ija,ab,jbp->ijp", r, Q_inv, dmean))
+
+
+@pytest.mark.parametrize("spread", [30.0, 3.0])
+def test_the_default_cutoff_stays_within_its_bound(spread):
+    """The default leaves out terms below e^-cutoff of a row's largest (module docstring):
+    alpha_i moves from the dense sum by at most the weight left out (< M e^-cutoff of the
+    row's) times the farthest value from alpha_i, and it does leave terms out."""
+    rng = np.random.default_rng(21)
+    x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 600, spread)
+    expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)
+    alpha = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors)
+    weight, value = dense_terms(x, mean, dmean, L, log_w, alpha_prev)
+    cut = np.exp(-score_kernels.DEFAULT_CUTOFF)
+    left_out = np.where(weight < cut, weight, 0.0).sum(axis=1) / weight.sum(axis=1)
+    assert np.all(left_out < 600 * cut) and np.any(left_out > 0)
+    farthest = np.abs(value - expected[:, None, :]).max(axis=1)
+    bound = left_out[:, None] * farthest + 1e-9 * np.abs(expected).max()
+    assert np.all(np.abs(alpha - expected) <= bound)
 
 
 def dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev, cutoff):
@@ -160,7 +193,7 @@ def test_a_cloud_far_from_the_origin_loses_no_accuracy():
     offset = L @ np.full(6, 1e7)
     expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)  # r = x - m: no offset in it
     alpha = marginal_alpha_gaussian(x + offset, mean + offset, dmean, L, log_w, alpha_prev,
-                                    hint=ancestors)
+                                    hint=ancestors, cutoff=EXACT)
     # x + offset itself is rounded to 1e7 * eps ~ 2e-9 of a noise std, so 1e-9 of the tests
     # above is below what the input carries (5.8e-9 seen on one element on some CPUs); a kernel
     # working from the origin would lose every digit (exp of 1e14).
@@ -172,7 +205,7 @@ def test_a_flat_transition_uses_every_ancestor():
     rng = np.random.default_rng(8)
     x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 200, spread=0.3)
     alpha, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev,
-                                            hint=ancestors, return_window=True)
+                                            hint=ancestors, return_window=True, cutoff=EXACT)
     np.testing.assert_array_equal(window, 200)
     np.testing.assert_allclose(alpha, dense_alpha(x, mean, dmean, L, log_w, alpha_prev),
                                rtol=1e-9, atol=1e-12)

@@ -318,7 +318,9 @@ def test_additive_gaussian_path_equals_the_generic_eq10(mixture, threshold):
     state = smc.initial_state(rng.standard_normal((n, 1)), THETA_EVAL,
                               log_weights=log_w - smc.logsumexp(log_w),
                               alpha=rng.standard_normal((n, 2)))
-    cfg = smc.FilterConfig(resample_threshold=threshold, mixture=mixture)
+    # At a cutoff under float64 resolution (the default leaves out terms within its bound:
+    # test_score_kernels), the fast path is the generic sum to rounding.
+    cfg = smc.FilterConfig(resample_threshold=threshold, mixture=mixture, score_cutoff=40.0)
     for _ in range(3):
         new, info = smc.filter_step(state, 0.3, model, rng, cfg)
         assert info.resampled == (threshold == 1.0)
@@ -393,6 +395,9 @@ def test_a_score_collector_plugs_in():
     np.testing.assert_array_equal(plugged.alpha, builtin.alpha)
     with pytest.raises(ValueError, match="ScoreCollector"):
         smc.FilterConfig(score="fast")
+    for bad in (-1.0, np.inf, np.nan):
+        with pytest.raises(ValueError, match="FilterConfig.score_cutoff must be finite and >= 0"):
+            smc.FilterConfig(score_cutoff=bad)
 
 
 # O(N^2) kernel: blocking and numerical safety.

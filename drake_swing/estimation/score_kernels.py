@@ -15,8 +15,15 @@ grad_theta log f = (u_i - w_j)^T G_j. The O(N^2) recursion of eq. 10 becomes
     P_ij = exp(l_ij) / sum_j' exp(l_ij'),        l_ij = log w_{k-1}^j - |u_i - w_j|^2 / 2.
 
 Each row is evaluated with its own maximum logit top_i = max_j l_ij, and the terms with
-l_ij < top_i - cutoff are left out (default cutoff 40: a relative weight below 4e-18, under the
-float64 resolution of the row sum), so the result equals the full sum to rounding.
+l_ij < top_i - cutoff are left out. The default cutoff, 20, leaves out terms below e^-20 = 2.1e-9
+of the row's largest, so together below N 2.1e-9 of its sum (2e-6 at N = 1000; in practice far
+less: on the paper's experiments the closed loop's angles moved by at most 1.2e-10 rad and
+every metric stayed the same, README "Rendering", session 18). Until session 18 it was 40
+(4e-18: under the float64 resolution of the row sum, so the full sum to rounding), which on
+the rigid body's frames evaluated 69 % of the ancestors in a row's window against 55 % at 20,
+and took 4.4-4.7 against 2.7-2.9 ms a step at N = 1000 (`benchmarks/bench_estimator.py
+--parts --model rigid_body`): few terms fall below e^-40 when the transition is as wide as the
+rigid body's.
 
 Exact pruning by a sorted projection
 ------------------------------------
@@ -39,8 +46,9 @@ With the ancestors sorted by s that is one contiguous window, found by two binar
 kernel evaluates every logit in the window, takes its maximum (which is top_i, because the
 window contains every j that could reach it) and sums the terms within the cutoff: the same
 terms as the full O(N^2) sum. e is the principal axis of {w'_j} (estimated from a subsample),
-along which the window is narrowest relative to N: on the benchmark frames it holds 8-10 % of
-the ancestors on average from N = 1000 on (`benchmarks/bench_estimator.py --parts`). The bound
+along which the window is narrowest relative to N: on the benchmark frames it held 8-10 % of
+the ancestors on average from N = 1000 on for the point mass at cutoff 40 (`benchmarks/
+bench_estimator.py --parts`), the rigid body's 55 % at 20 (above). The bound
 holds for any e, so a poor axis only costs time. A small margin on the window radius covers the
 rounding of s, t and z.
 
@@ -57,7 +65,7 @@ from numba import njit, prange
 
 from drake_swing.estimation.kernels import kernel_array
 
-DEFAULT_CUTOFF = 40.0
+DEFAULT_CUTOFF = 20.0  # module docstring
 _ROW_BLOCK = 64  # rows per parallel task; the rows are processed in the order of t
 _NEIGHBOURS = 8  # without a hint, the bound is the best of 2 x 8 neighbours in s
 _AXIS_SAMPLES = 512  # the principal axis is estimated from about this many ancestors

@@ -99,7 +99,11 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from drake_swing.estimation.score_kernels import marginal_alpha_gaussian, path_grad_gaussian
+from drake_swing.estimation.score_kernels import (
+    DEFAULT_CUTOFF,
+    marginal_alpha_gaussian,
+    path_grad_gaussian,
+)
 
 __all__ = [
     "AdditiveGaussianTransition",
@@ -241,12 +245,16 @@ class FilterConfig:
     mixture: ancestor set used by eq. 10 after a resampling, "weighted" (pre-resampling, default)
         or "resampled" (equally weighted resampled particles with their alphas).
     max_block_bytes: memory bound of one (rows, N, p) gradient block in the O(N^2) kernel.
+    score_cutoff: the additive-Gaussian eq. 10 kernel leaves out the terms below
+        e^-score_cutoff of a row's largest (drake_swing.estimation.score_kernels: the default's
+        bound; 40 is the dense sum to rounding).
     """
 
     resample_threshold: float = 0.5
     score: Literal['marginal', 'path'] | ScoreCollector = "marginal"
     mixture: Literal["weighted", "resampled"] = "weighted"
     max_block_bytes: int = 64 * 2**20
+    score_cutoff: float = DEFAULT_CUTOFF
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.resample_threshold) or self.resample_threshold < 0:
@@ -260,6 +268,9 @@ class FilterConfig:
                              f"{self.mixture!r}")
         if self.max_block_bytes <= 0:
             raise ValueError("FilterConfig.max_block_bytes must be positive")
+        if not (np.isfinite(self.score_cutoff) and self.score_cutoff >= 0):
+            raise ValueError(f"FilterConfig.score_cutoff must be finite and >= 0, got "
+                             f"{self.score_cutoff}")
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -506,7 +517,8 @@ class MarginalScore:
             hint = np.arange(proposal.x.shape[0]) if resampled_mixture else proposal.ancestors
             return marginal_alpha_gaussian(proposal.x, proposal.mean_prev[mix],
                                            proposal.dmean_prev[mix], proposal.chol, mix_logw,
-                                           state.alpha[mix], hint=hint)
+                                           state.alpha[mix], cutoff=config.score_cutoff,
+                                           hint=hint)
         return marginal_alpha(proposal.x, state.particles[mix], mix_logw, state.alpha[mix],
                               state.theta, model, config.max_block_bytes)
 
