@@ -10,17 +10,22 @@ from drake_swing.estimation import score_kernels
 from drake_swing.estimation.score_kernels import marginal_alpha_gaussian, path_grad_gaussian
 
 
-def dense_alpha(x, mean, dmean, L, log_w, alpha_prev):
-    """eq. 10 without grad log g, every term, in plain numpy (the definition)."""
+def dense_terms(x, mean, dmean, L, log_w, alpha_prev):
+    """Each row's term weights relative to its largest, exp(l_ij - top_i) (N, M), and values
+    alpha_j + grad_ij (N, M, p), over the ancestors with a finite log-weight."""
     Q_inv = np.linalg.inv(L @ L.T)
     keep = np.isfinite(log_w)
     mean, dmean, log_w, alpha_prev = mean[keep], dmean[keep], log_w[keep], alpha_prev[keep]
     r = x[:, None, :] - mean[None, :, :]  # (N, M, n)
     logits = log_w[None, :] - 0.5 * np.einsum("ija,ab,ijb->ij", r, Q_inv, r)
-    P = np.exp(logits - logits.max(axis=1, keepdims=True))
-    P /= P.sum(axis=1, keepdims=True)
     grad = np.einsum("ija,ab,jbp->ijp", r, Q_inv, dmean)  # eq. 19
-    return np.einsum("ij,ijp->ip", P, alpha_prev[None, :, :] + grad)
+    return np.exp(logits - logits.max(axis=1, keepdims=True)), alpha_prev[None, :, :] + grad
+
+
+def dense_alpha(x, mean, dmean, L, log_w, alpha_prev):
+    """eq. 10 without grad log g, every term, in plain numpy (the definition)."""
+    weight, value = dense_terms(x, mean, dmean, L, log_w, alpha_prev)
+    return np.einsum("ij,ijp->ip", weight / weight.sum(axis=1, keepdims=True), value)
 
 
 def peaked_problem(rng, n, N, spread=30.0, p=3):
@@ -59,21 +64,12 @@ def test_pruned_kernel_equals_the_dense_sum(n):
         assert window.mean() < 0.5 * 600
 
 
-def dense_terms(x, mean, dmean, L, log_w, alpha_prev):
-    """Each row's relative term weights exp(l_ij - top_i) (N, M) and values alpha_j + grad_ij
-    (N, M, p), every ancestor in the mixture."""
-    Q_inv = np.linalg.inv(L @ L.T)
-    r = x[:, None, :] - mean[None, :, :]
-    logits = log_w[None, :] - 0.5 * np.einsum("ija,ab,ijb->ij", r, Q_inv, r)
-    return (np.exp(logits - logits.max(axis=1, keepdims=True)),
-            alpha_prev[None, :, :] + np.einsum("ija,ab,jbp->ijp", r, Q_inv, dmean))
-
-
 @pytest.mark.parametrize("spread", [30.0, 3.0])
 def test_the_default_cutoff_stays_within_its_bound(spread):
     """The default leaves out terms below e^-cutoff of a row's largest (module docstring):
-    alpha_i moves from the dense sum by at most the weight left out (< M e^-cutoff of the
-    row's) times the farthest value from alpha_i, and it does leave terms out."""
+    with d the share of the row's weight left out (< M e^-cutoff), alpha_i moves from the
+    dense sum by at most d / (1 - d) times the farthest value from it; and it does leave
+    terms out."""
     rng = np.random.default_rng(21)
     x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 600, spread)
     expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)
@@ -83,7 +79,7 @@ def test_the_default_cutoff_stays_within_its_bound(spread):
     left_out = np.where(weight < cut, weight, 0.0).sum(axis=1) / weight.sum(axis=1)
     assert np.all(left_out < 600 * cut) and np.any(left_out > 0)
     farthest = np.abs(value - expected[:, None, :]).max(axis=1)
-    bound = left_out[:, None] * farthest + 1e-9 * np.abs(expected).max()
+    bound = (left_out / (1 - left_out))[:, None] * farthest + 1e-9 * np.abs(expected).max()
     assert np.all(np.abs(alpha - expected) <= bound)
 
 
