@@ -64,23 +64,28 @@ def test_pruned_kernel_equals_the_dense_sum(n):
         assert window.mean() < 0.5 * 600
 
 
-@pytest.mark.parametrize("spread", [30.0, 3.0])
-def test_the_default_cutoff_stays_within_its_bound(spread):
-    """The default leaves out terms below e^-cutoff of a row's largest (module docstring):
-    with d the share of the row's weight left out (< M e^-cutoff), alpha_i moves from the
-    dense sum by at most d / (1 - d) times the farthest value from it; and it does leave
-    terms out."""
+@pytest.mark.parametrize("spread, leaves_out", [(30.0, False), (3.0, True)])
+def test_the_default_cutoff_stays_within_its_bound(spread, leaves_out):
+    """The default sums exactly the terms within e^-cutoff of a row's largest, so alpha_i is
+    off the full sum by at most d / (1 - d) times the farthest value from it, d the share of
+    the row's weight left out (module docstring); on a cloud about as wide as the transition
+    (spread 3) by more than rounding, on a peaked one (30) not."""
     rng = np.random.default_rng(21)
     x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 600, spread)
     expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)
+    scale = np.abs(expected).max()
+    cutoff = score_kernels.DEFAULT_CUTOFF
     alpha = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors)
+    np.testing.assert_allclose(alpha, dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev,
+                                                      cutoff), rtol=1e-9, atol=1e-9 * scale)
     weight, value = dense_terms(x, mean, dmean, L, log_w, alpha_prev)
-    cut = np.exp(-score_kernels.DEFAULT_CUTOFF)
-    left_out = np.where(weight < cut, weight, 0.0).sum(axis=1) / weight.sum(axis=1)
-    assert np.all(left_out < 600 * cut) and np.any(left_out > 0)
+    left_out = np.where(weight < np.exp(-cutoff), weight, 0.0).sum(axis=1) / weight.sum(axis=1)
     farthest = np.abs(value - expected[:, None, :]).max(axis=1)
-    bound = (left_out / (1 - left_out))[:, None] * farthest + 1e-9 * np.abs(expected).max()
+    bound = (left_out / (1 - left_out))[:, None] * farthest + 1e-9 * scale
     assert np.all(np.abs(alpha - expected) <= bound)
+    exact = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors,
+                                    cutoff=EXACT)
+    assert (np.abs(alpha - exact).max() > 1e-9 * scale) == leaves_out
 
 
 def dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev, cutoff):

@@ -16,7 +16,9 @@ grad_theta log f = (u_i - w_j)^T G_j. The O(N^2) recursion of eq. 10 becomes
 
 Each row is evaluated with its own maximum logit top_i = max_j l_ij, and the terms with
 l_ij < top_i - cutoff are left out. The default cutoff, 20, leaves out terms below e^-20 = 2.1e-9
-of the row's largest, so together below N 2.1e-9 of its sum (2e-6 at N = 1000; in practice far
+of the row's largest, so together a share d below N 2.1e-9 of its sum (2e-6 at N = 1000), and
+alpha_i moves from the full sum by at most d / (1 - d) times the farthest of the row's values
+beta_j + G_j^T u_i from it (`tests/test_score_kernels.py`; in practice far
 less: on the paper's experiments the closed loop's angles moved by at most 1.2e-10 rad and
 every metric stayed the same, README "Rendering", session 18). Until session 18 it was 40
 (4e-18: under the float64 resolution of the row sum, so the full sum to rounding), which on

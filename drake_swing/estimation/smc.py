@@ -65,9 +65,10 @@ Cost O(N^2) per step; a model may provide the optional `ExpectedTransitionGradie
 to avoid forming the (rows, N, p) gradient at all. A model with an additive-Gaussian transition
 (`AdditiveGaussianTransition`) takes the compiled kernel of drake_swing.estimation.score_kernels
 instead: it
-evaluates the same sum, but finds each row's non-negligible terms in a sorted window, exactly,
-so its cost grows far slower than N^2 for a peaked transition (the filter passes each row's
-ancestor to it as the starting bound).
+evaluates the same sum over each row's terms within e^-`FilterConfig.score_cutoff` of its
+largest (at 40 the full sum to rounding; the default's bound in the kernel's docstring), found
+exactly in a sorted window, so its cost grows far slower than N^2 for a peaked transition (the
+filter passes each row's ancestor to it as the starting bound).
 
 ``score="path"`` selects the O(N) path-space estimate alpha_k^i = alpha_{k-1}^{a_i}
 + grad log f(x_k^i | x_{k-1}^{a_i}) + grad log g(y_k | x_k^i), i.e. the score of the
@@ -202,7 +203,8 @@ class AdditiveGaussianTransition(Protocol):
     every previous particle, propagates with them, and evaluates eq. 10 with the compiled
     whitened kernel of drake_swing.estimation.score_kernels instead of
     `log_transition`/`grad_log_transition`
-    (which the model must still provide; both paths give the same alpha to rounding).
+    (which the model must still provide; both paths give the same alpha to rounding at
+    `FilterConfig.score_cutoff` 40, within the kernel's bound at the default).
     """
 
     def transition_mean(self, x_prev: np.ndarray, theta: np.ndarray
@@ -504,8 +506,9 @@ class ScoreCollector(Protocol):
 
 
 class MarginalScore:
-    """The O(N^2) marginal score of Poyiadjis et al., eq. 10 (pruned exact kernel for an
-    additive-Gaussian transition, drake_swing.estimation.score_kernels)."""
+    """The O(N^2) marginal score of Poyiadjis et al., eq. 10 (for an additive-Gaussian
+    transition the pruned kernel of drake_swing.estimation.score_kernels, its terms within
+    e^-`FilterConfig.score_cutoff` of each row's largest)."""
 
     def alpha(self, state: FilterState, proposal: Proposal, model: StateSpaceModel,
               config: FilterConfig) -> np.ndarray:
