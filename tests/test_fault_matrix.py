@@ -170,9 +170,14 @@ def test_link_drop(emulators, tmp_path) -> None:
     # Listeners stay open: ur_rtde's own reconnect could succeed, so nothing may be resent.
     outcome = _run_with_fault(emulators, tmp_path, lambda emu, proc: emu.drop_connections())
     assert outcome.code == 1
-    _one_line(outcome, "(link): connection lost")
+    line = _one_line(outcome, "connection lost")
+    # The cycle's request times out on the lost link, unless ur_rtde's own reconnect threads
+    # crash the client first (drake_swing.hardware.ur_client_process; CI of 4a5f867: killed by
+    # signal 11): the same stop either way, its cause named as it was seen.
+    link = "(link): connection lost" in line
+    assert link or "(client): connection lost: the ur_rtde client process died" in line, line
     _common(outcome, "link_drop")
-    assert outcome.summary["stop_kind"] == "link"
+    assert outcome.summary["stop_kind"] == ("link" if link else "client")
 
 
 def test_frozen_clock(emulators, tmp_path) -> None:
