@@ -171,9 +171,9 @@ def test_link_drop(emulators, tmp_path) -> None:
     outcome = _run_with_fault(emulators, tmp_path, lambda emu, proc: emu.drop_connections())
     assert outcome.code == 1
     line = _one_line(outcome, "connection lost")
-    # The cycle's request times out on the lost link, unless ur_rtde's own reconnect threads
-    # crash the client first (drake_swing.hardware.ur_client_process; CI of 4a5f867: killed by
-    # signal 11): the same stop either way, its cause named as it was seen.
+    # The cycle's request times out on the lost link, unless the client crashes first (ur_rtde's
+    # reconnect threads can segfault, drake_swing.hardware.ur_client_process; CI of 4a5f867:
+    # killed by signal 11): the same stop either way, its cause named as it was seen.
     link = "(link): connection lost" in line
     assert link or "(client): connection lost: the ur_rtde client process died" in line, line
     _common(outcome, "link_drop")
