@@ -11,20 +11,22 @@ from drake_swing.estimation.score_kernels import marginal_alpha_gaussian, path_g
 
 
 def dense_terms(x, mean, dmean, L, log_w, alpha_prev):
-    """Each row's term weights relative to its largest, exp(l_ij - top_i) (N, M), and values
-    alpha_j + grad_ij (N, M, p), over the ancestors with a finite log-weight."""
+    """Each row's logits below its largest, l_ij - top_i (N, M), and values alpha_j + grad_ij
+    (N, M, p), over the ancestors with a finite log-weight."""
     Q_inv = np.linalg.inv(L @ L.T)
     keep = np.isfinite(log_w)
     mean, dmean, log_w, alpha_prev = mean[keep], dmean[keep], log_w[keep], alpha_prev[keep]
     r = x[:, None, :] - mean[None, :, :]  # (N, M, n)
     logits = log_w[None, :] - 0.5 * np.einsum("ija,ab,ijb->ij", r, Q_inv, r)
     grad = np.einsum("ija,ab,jbp->ijp", r, Q_inv, dmean)  # eq. 19
-    return np.exp(logits - logits.max(axis=1, keepdims=True)), alpha_prev[None, :, :] + grad
+    return logits - logits.max(axis=1, keepdims=True), alpha_prev[None, :, :] + grad
 
 
-def dense_alpha(x, mean, dmean, L, log_w, alpha_prev):
-    """eq. 10 without grad log g, every term, in plain numpy (the definition)."""
-    weight, value = dense_terms(x, mean, dmean, L, log_w, alpha_prev)
+def dense_alpha(x, mean, dmean, L, log_w, alpha_prev, cutoff=np.inf):
+    """eq. 10 without grad log g in plain numpy: every term (the definition), or exactly the
+    terms within `cutoff` of each row's largest."""
+    below, value = dense_terms(x, mean, dmean, L, log_w, alpha_prev)
+    weight = np.where(below >= -cutoff, np.exp(below), 0.0)
     return np.einsum("ij,ijp->ip", weight / weight.sum(axis=1, keepdims=True), value)
 
 
@@ -76,28 +78,17 @@ def test_the_default_cutoff_stays_within_its_bound(spread, leaves_out):
     scale = np.abs(expected).max()
     cutoff = score_kernels.DEFAULT_CUTOFF
     alpha = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors)
-    np.testing.assert_allclose(alpha, dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev,
+    np.testing.assert_allclose(alpha, dense_alpha(x, mean, dmean, L, log_w, alpha_prev,
                                                       cutoff), rtol=1e-9, atol=1e-9 * scale)
-    weight, value = dense_terms(x, mean, dmean, L, log_w, alpha_prev)
-    left_out = np.where(weight < np.exp(-cutoff), weight, 0.0).sum(axis=1) / weight.sum(axis=1)
+    below, value = dense_terms(x, mean, dmean, L, log_w, alpha_prev)
+    weight = np.exp(below)
+    left_out = np.where(below < -cutoff, weight, 0.0).sum(axis=1) / weight.sum(axis=1)
     farthest = np.abs(value - expected[:, None, :]).max(axis=1)
     bound = (left_out / (1 - left_out))[:, None] * farthest + 1e-9 * scale
     assert np.all(np.abs(alpha - expected) <= bound)
     exact = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors,
                                     cutoff=EXACT)
     assert (np.abs(alpha - exact).max() > 1e-9 * scale) == leaves_out
-
-
-def dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev, cutoff):
-    """eq. 10 over exactly the terms within `cutoff` of each row's largest, in numpy."""
-    Q_inv = np.linalg.inv(L @ L.T)
-    r = x[:, None, :] - mean[None, :, :]
-    logits = log_w[None, :] - 0.5 * np.einsum("ija,ab,ijb->ij", r, Q_inv, r)
-    e = logits - logits.max(axis=1, keepdims=True)
-    P = np.where(e >= -cutoff, np.exp(e), 0.0)
-    P /= P.sum(axis=1, keepdims=True)
-    grad = np.einsum("ija,ab,jbp->ijp", r, Q_inv, dmean)
-    return np.einsum("ij,ijp->ip", P, alpha_prev[None, :, :] + grad)
 
 
 @pytest.mark.parametrize("n, spread, log_w_std", [(1, 30.0, 0.0), (2, 30.0, 0.0),
@@ -111,7 +102,7 @@ def test_small_cutoffs_keep_exactly_the_terms_of_the_dense_sum(n, spread, log_w_
     x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, n, 500, spread=spread)
     log_w = rng.normal(0.0, log_w_std, 500) if log_w_std else np.zeros(500)
     log_w -= np.log(np.sum(np.exp(log_w)))
-    expected = dense_alpha_cut(x, mean, dmean, L, log_w, alpha_prev, cutoff)
+    expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev, cutoff)
     for hint in (ancestors, None):
         alpha = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, cutoff=cutoff,
                                         hint=hint)

@@ -492,12 +492,8 @@ class LoadingRecorder:
 
 def _stop_time(world: World, station: LoadingStation, root_context: Context) -> float:
     """When the robot was stopped, by its controller or by the joint limiter (NaN: not)."""
-    return _earliest([system.GetOutputPort("stopped").Eval(
-        system.GetMyContextFromRoot(root_context))[0] for system in (world.servo, station.limiter)])
-
-
-def _earliest(times: list[float]) -> float:
-    """The earliest of the finite times (NaN: none is)."""
+    times = [system.GetOutputPort("stopped").Eval(system.GetMyContextFromRoot(root_context))[0]
+             for system in (world.servo, station.limiter)]
     finite = [t for t in times if np.isfinite(t)]
     return min(finite) if finite else float("nan")
 
