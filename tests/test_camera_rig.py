@@ -27,7 +27,7 @@ from drake_swing.stations.camera_rig import (
 from drake_swing.stations.simulated_world import build_world
 from drake_swing.testing.support import hard_timeout, small_cameras
 
-SCENARIO = small_cameras(128, 96) + "simulation: {renderer: raster}\n"
+SCENARIO = small_cameras(128, 96)  # rendered by the raster, the default
 TICK = SimulationConfig().time_step_s  # the rig's poll period (the scenario's default)
 
 

@@ -28,9 +28,8 @@ from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmul
 
 pytestmark = pytest.mark.slow  # drives the emulator in real time
 
-# The raster renders the simulated cameras, as a dry run at the paper's resolution should.
-SMALL = small_cameras(128, 96) + ("estimator: {num_particles: 200}\n"
-                                  "simulation: {renderer: raster}\n")
+# The raster (the default renderer) renders the simulated cameras.
+SMALL = small_cameras(128, 96) + "estimator: {num_particles: 200}\n"
 NAMES = ["camera_left", "camera_right"]
 SIZES = [(128, 96), (128, 96)]
 RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included; each case ends

@@ -28,9 +28,8 @@ from drake_swing.testing.ur_emulator_process import UrEmulatorProcess
 
 pytestmark = pytest.mark.slow  # drives the emulator in real time
 
-# The raster renders the simulated cameras, as a dry run at the paper's resolution should.
-SMALL = small_cameras(128, 96) + ("estimator: {num_particles: 200}\n"
-                                  "simulation: {renderer: raster}\n")
+# The raster (the default renderer) renders the simulated cameras.
+SMALL = small_cameras(128, 96) + "estimator: {num_particles: 200}\n"
 
 
 def cli(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:

@@ -60,11 +60,12 @@ def test_world_exports_the_hardware_ports():
     assert d.GetOutputPort("trolley_state").size() == 6
 
 
-def _render_offsets(phi_true_deg, phi_model_deg) -> dict[str, np.ndarray]:
+def _render_offsets(phi_true_deg, phi_model_deg, renderer) -> dict[str, np.ndarray]:
     """Renders the trolley at phi_true and measures, per camera, how far each bar's silhouette
     centre lies from the projection of the segment model posed at phi_model (px, along n)."""
     # Robot far away so nothing occludes the trolley; no image noise.
     scenario = load_scenario(scenario_text=f"""
+simulation: {{renderer: {renderer}}}
 robot: {{p_WR: [4.0, 4.0, 0.5]}}
 camera_timing: {{noise_std: 0.0}}
 trolley: {{initial_angles_deg: {list(phi_true_deg)}}}
@@ -85,9 +86,14 @@ trolley: {{initial_angles_deg: {list(phi_true_deg)}}}
     return result
 
 
-def test_rendered_bars_lie_where_the_segment_model_projects_them():
+# Both engines the world can render with: each has its own pixel convention to account for.
+RENDERERS = pytest.mark.parametrize("renderer", ["raster", "vtk"])
+
+
+@RENDERERS
+def test_rendered_bars_lie_where_the_segment_model_projects_them(renderer):
     phi = [3.0, -2.0, 4.0]
-    for name, offsets in _render_offsets(phi, phi).items():
+    for name, offsets in _render_offsets(phi, phi, renderer).items():
         assert offsets.size >= 40, f"{name}: too few bar samples ({offsets.size})"
         assert np.max(np.abs(offsets)) <= 1.0, f"{name}: {np.abs(offsets).max():.2f} px"
         # No systematic offset either: the renderer's pixel convention is accounted for.
@@ -96,9 +102,10 @@ def test_rendered_bars_lie_where_the_segment_model_projects_them():
               f"mean {offsets.mean():+.3f} px")
 
 
-def test_the_render_check_detects_a_half_degree_error():
+@RENDERERS
+def test_the_render_check_detects_a_half_degree_error(renderer):
     # The same measurement must see a model posed 0.5 deg off about x.
-    for name, offsets in _render_offsets([3.0, -2.0, 4.0], [3.5, -2.0, 4.0]).items():
+    for name, offsets in _render_offsets([3.0, -2.0, 4.0], [3.5, -2.0, 4.0], renderer).items():
         assert np.max(np.abs(offsets)) > 1.5, f"{name}: {np.abs(offsets).max():.2f} px"
 
 

@@ -5,7 +5,3 @@ trolley:
   load: {mass_kg: 3.0, p_BL: [0.20, 0.0, -0.55]}
   initial_angles_deg: [0.131, 9.667, 0.0]
   initial_rates_deg_s: [0.0, 0.0, 0.0]
-# Rendered by the raster camera (README "Rendering"), as the sweeps are: 16x cheaper than VTK
-# per image, so `make demo` takes 82 s instead of 4 min 11 s here; VTK, the reference, with
-# --scenario_text "{simulation: {renderer: vtk}}".
-simulation: {renderer: raster}

@@ -1,13 +1,10 @@
 # The paper's envelope (section 1), for `drake-swing sweep --space envelope.yaml`: the swings,
 # loads and sensing a cell must handle. Read by drake_swing.sweeps.space; the base scenario is
-# the product's defaults, Scenario() (rigid-body model, loading onto hook_ur, full-size cameras,
-# 1000 particles).
+# the product's defaults, Scenario() (rigid-body model, loading onto hook_ur, full-size cameras
+# rendered by the raster, 1000 particles).
 # The fault sweeps (faults/*.yaml) extend this file and draw their fault last, so trial K of a
 # fault sweep is trial K of this one (same seed) with the fault added.
 scenarios: []
-# Rendered by the raster camera (README "Rendering"): 16x cheaper than VTK per image, its bars
-# within 0.1 px of VTK's and of the pinhole model; VTK stays the reference of `simulate`.
-scenario_text: "simulation: {renderer: raster}"
 
 # Swing up to 10 deg away from the rest tilt (which the load sets), in any direction of the
 # (phi_x, phi_y) plane, with a yaw twist of up to 10 deg and initial rates up to 10 deg/s about

@@ -2,6 +2,4 @@
 # (estimator.model; the product's default is the rigid body): trial K is the same swing, load
 # and sensing as envelope.yaml's trial K at the same seed.
 extends: envelope.yaml
-scenario_text: |
-  simulation: {renderer: raster}
-  estimator: {model: point_mass}
+scenario_text: "estimator: {model: point_mass}"
