@@ -23,11 +23,13 @@ from drake_swing.stations.simulated_world import build_world
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--renderer", choices=RENDERERS, default="raster")
+    parser.add_argument("--renderer", choices=RENDERERS, default=None,
+                        help="simulation.renderer (default: the scenario's)")
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--busy", action="store_true", help="spin on the other core meanwhile")
     args = parser.parse_args()
-    scenario = load_scenario(scenario_text=f"{{simulation: {{renderer: {args.renderer}}}}}")
+    text = f"{{simulation: {{renderer: {args.renderer}}}}}" if args.renderer else None
+    scenario = load_scenario(scenario_text=text)
     world = build_world(scenario, hold_home=True)
     simulator = Simulator(world.diagram)
     world.set_initial_conditions(simulator.get_mutable_context(), scenario)

@@ -4,8 +4,9 @@
 image, most of a closed-loop run's wall time. The scene is a few dozen convex primitives (boxes,
 cylinders, spheres; drake_swing/models), so `RasterCamera` draws it the way a pinhole camera
 sees it, with OpenCV's polygon fill, in about 3 ms (`benchmarks/bench_render.py`).
-`simulation.renderer: vtk | raster` chooses per scenario; VTK stays the reference
-(tests/test_scene_renderer.py holds this one to it).
+`simulation.renderer: raster | vtk` chooses per scenario; this one is the default (the one that
+keeps a dry run in real time), VTK the reference (tests/test_scene_renderer.py holds this one to
+it).
 
 **Why a camera system and not a RenderEngine.** A Python `pydrake.geometry.RenderEngine`
 subclass cannot be given shapes in Drake 1.51: SceneGraph's call of `DoRegisterVisual` copies

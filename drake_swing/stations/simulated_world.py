@@ -15,9 +15,10 @@
 
 Inside: a discrete MultibodyPlant (point contact, SAP) with the UR5 (gravity compensated, stiff
 joint PD drives fed by the `UrServo` model of servoJ), the trolley hanging from its pivot through
-the x -> y -> z revolute joints, an optional steel-sphere load welded to the trolley, and one
-`RgbdSensor` per camera rendering with the engine `simulation.renderer` names (`RenderEngineVtk`,
-or drake_swing.stations.scene_renderer's), polled by the `CameraSource`.
+the x -> y -> z revolute joints, an optional steel-sphere load welded to the trolley, and a
+sensor per camera rendering with the engine `simulation.renderer` names
+(drake_swing.stations.scene_renderer's `RasterCamera`, the default, or an `RgbdSensor` with
+`RenderEngineVtk`), polled by the `CameraSource`.
 """
 
 from dataclasses import dataclass
