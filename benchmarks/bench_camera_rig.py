@@ -46,7 +46,8 @@ def main() -> None:
         if spinner is not None:
             spinner.kill()
     c = scenario.cameras[0]
-    print(f"renderer {args.renderer}, {len(scenario.cameras)} cameras {c.width} x {c.height}, "
+    print(f"renderer {scenario.simulation.renderer}, {len(scenario.cameras)} cameras "
+          f"{c.width} x {c.height}, "
           f"{args.duration:.1f} s simulated{', the other core busy' if args.busy else ''}: "
           f"{cpu / args.duration:.3f} CPU s and {wall / args.duration:.3f} wall s per "
           f"simulated second")

@@ -49,7 +49,7 @@ class SimulationConfig:
     duration_s: float = 10.0  # of `drake-swing world`
     realtime_rate: float = 0.0  # 0 = as fast as possible
     # The cameras' render engine (drake_swing.stations.scene_renderer): raster, the
-    # projection-and-fill engine made for the scene, 16x cheaper an image, is the default: the
+    # projection-and-fill engine made for the scene, 16-35x cheaper an image, is the default: the
     # only one that keeps a dry run's two 1024 x 768 cameras in real time on 2 cores, and the
     # one the experiments and sweeps are measured with; vtk, Drake's RenderEngineVtk, is the
     # reference tests/test_scene_renderer.py holds it to (README "Rendering").

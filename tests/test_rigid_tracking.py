@@ -50,9 +50,10 @@ def _case(seed: int) -> str:
                     "initial_rates_deg_s": rates.tolist()}}, default_flow_style=True)
 
 
-def _frames_and_truth(scenario_text: str, tmp_path) -> tuple[object, object, list, object]:
+def _frames_and_truth(scenario_text: str, tmp_path, renderer: str = "raster"
+                      ) -> tuple[object, object, list, object]:
     cameras = tmp_path / "cameras.yaml"
-    cameras.write_text(small_cameras(256, 192))
+    cameras.write_text(small_cameras(256, 192) + f"simulation: {{renderer: {renderer}}}\n")
     scenario = load_scenario([cameras], scenario_text)
     world = build_world(scenario)
     builder = DiagramBuilder()
@@ -93,16 +94,18 @@ def _filter(scenario, world, frames, truth_log, model: str, **config_keys
         state.filter.theta
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_rigid_body_tracks_a_twisted_two_axis_swing_with_a_load(seed, tmp_path):
+# Six cases on the raster (the default renderer); one on VTK, the reference, so the estimator
+# runs end to end on VTK's images in `make test` too.
+@pytest.mark.parametrize(("seed", "renderer"), [(s, "raster") for s in range(6)] + [(0, "vtk")])
+def test_rigid_body_tracks_a_twisted_two_axis_swing_with_a_load(seed, renderer, tmp_path):
     text = _case(seed)
-    scenario, world, frames, truth = _frames_and_truth(text, tmp_path)
+    scenario, world, frames, truth = _frames_and_truth(text, tmp_path, renderer)
     yaw = np.degrees(truth.data()[2])
     rigid, _ = _filter(scenario, world, frames, truth, "rigid_body")
     point, _ = _filter(scenario, world, frames, truth, "point_mass")
-    print(f"\ncase {seed}: {text.strip()}; yaw turns {yaw.min():.1f}..{yaw.max():.1f} deg; "
-          f"angle RMSE after {AFTER_S} s: rigid body {rigid.round(3)} deg, point mass "
-          f"{point.round(3)} deg")
+    print(f"\ncase {seed} ({renderer}): {text.strip()}; yaw turns {yaw.min():.1f}.."
+          f"{yaw.max():.1f} deg; angle RMSE after {AFTER_S} s: rigid body {rigid.round(3)} "
+          f"deg, point mass {point.round(3)} deg")
     # At 256 x 192 px a pixel is ~0.3 deg of the swing: sub-pixel tracking of every axis.
     assert np.all(rigid[:2] < 0.3) and rigid[2] < 1.0
 

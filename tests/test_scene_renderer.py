@@ -365,8 +365,9 @@ estimator: {{model: point_mass, cutoff_s: {ESTIMATOR_DURATION_S}}}""")
     "measured (3 seeds, 6 s, phi_x / phi_y RMSE after 2 s; eq. 10 cutoff 20, session 18): "
     "moving VTK 0.043-0.049 / 0.028-0.032 deg, raster 0.054-0.057 / 0.019-0.022 deg (gap "
     "0.009 / 0.009 > seed spread 0.006 / 0.005); stationary gap 0.004 / 0.009 > spread 0.002 / "
-    "0.008: a gap a tenth of the estimator's 0.1 deg goals, which the raster, the default "
-    "since session 19, carries (README: Session 19)."))
+    "0.008. The raster is the default nonetheless since session 19: the gap is a tenth of the "
+    "estimator's 0.1 deg goals, and VTK supersampled 4 x 4 closes most of it (README: Session "
+    "19)."))
 @pytest.mark.parametrize("experiment", ["moving", "stationary"])
 def test_estimator_is_as_accurate_on_both_renderers(experiment):
     # The run-to-run spread is that of the seeds (image noise, frame timing, the filter's

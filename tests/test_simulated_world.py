@@ -11,7 +11,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine
 
 from drake_swing.math.euler import rotation_xyz
 from drake_swing.math.pinhole import segments_in_world
-from drake_swing.scenario import load_scenario
+from drake_swing.scenario import RENDERERS, load_scenario
 from drake_swing.stations.simulated_world import build_world
 from drake_swing.stations.ur5 import TOOL_FRAME
 from drake_swing.systems.camera_source import to_grey
@@ -86,11 +86,12 @@ trolley: {{initial_angles_deg: {list(phi_true_deg)}}}
     return result
 
 
-# Both engines the world can render with: each has its own pixel convention to account for.
-RENDERERS = pytest.mark.parametrize("renderer", ["raster", "vtk"])
+# Every engine the world can render with: each gets the station's CameraInfo (cx + 0.5, VTK's
+# pixel corners) and must read it the same way.
+ON_EVERY_RENDERER = pytest.mark.parametrize("renderer", RENDERERS)
 
 
-@RENDERERS
+@ON_EVERY_RENDERER
 def test_rendered_bars_lie_where_the_segment_model_projects_them(renderer):
     phi = [3.0, -2.0, 4.0]
     for name, offsets in _render_offsets(phi, phi, renderer).items():
@@ -102,7 +103,7 @@ def test_rendered_bars_lie_where_the_segment_model_projects_them(renderer):
               f"mean {offsets.mean():+.3f} px")
 
 
-@RENDERERS
+@ON_EVERY_RENDERER
 def test_the_render_check_detects_a_half_degree_error(renderer):
     # The same measurement must see a model posed 0.5 deg off about x.
     for name, offsets in _render_offsets([3.0, -2.0, 4.0], [3.5, -2.0, 4.0], renderer).items():

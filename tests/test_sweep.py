@@ -84,6 +84,24 @@ def test_output_checks_before_any_work(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["sweep.json", "trials"]
 
 
+def test_resume_refuses_trials_that_ran_another_scenario(tmp_path, capsys):
+    # Same space file and seed, but trial 0 ran another scenario (as when the product's
+    # defaults changed since): a resume would mix the two in one table.
+    out = tmp_path / "out"
+    trial = out / "trials" / "0"
+    trial.mkdir(parents=True)
+    (trial / "result.json").write_text(json.dumps({"trial": 0, "outcome": "loaded"}))
+    (trial / "scenario.yaml").write_text("simulation: {renderer: vtk}\n")
+    (out / "sweep.json").write_text(json.dumps(
+        {"space": str(TINY), "space_values": yaml_dump_typed(load_space(TINY)), "seed": 0}))
+    before = {p: p.read_text() for p in out.rglob("*") if p.is_file()}
+    assert main(["sweep", "--space", str(TINY), "--trials", "2", "--output", str(out),
+                 "--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "trial 0" in err and "another scenario" in err and len(err.strip().splitlines()) == 1
+    assert {p: p.read_text() for p in out.rglob("*") if p.is_file()} == before  # nothing ran
+
+
 def test_simulate_scenario_needs_the_file(capsys):
     assert main(["simulate", "--experiment", "scenario", "--no-progress"]) == 2
     assert "--scenario FILE" in capsys.readouterr().err

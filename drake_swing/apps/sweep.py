@@ -1,7 +1,8 @@
 """`drake-swing sweep`: randomized closed-loop trials over a space file, locally or on Ray.
 
 Order of work: every check that can fail (space file, base scenario and overlays, output
-directory, --resume consistency, Ray installed) runs before the first trial, so a mistake costs
+directory, --resume consistency: seed, space values and each finished trial's scenario, Ray
+installed) runs before the first trial, so a mistake costs
 one line, not an hour. Then the trials still missing from DIR are sampled (drake_swing.sweeps.
 sampling), run by the executor, and each is written as its result arrives; the table and the
 summary are refreshed after every trial, and the plots at the end. Ctrl-C (or SIGTERM) stops
@@ -21,11 +22,11 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_dump_typed
 from tqdm import tqdm
 
-from drake_swing.scenario import ScenarioError, load_scenario
+from drake_swing.scenario import Scenario, ScenarioError, load_scenario
 from drake_swing.sweeps import results
 from drake_swing.sweeps.executors import Executor, LocalExecutor, TrialTask
 from drake_swing.sweeps.sampling import sample_trial
-from drake_swing.sweeps.space import load_space, scenario_path
+from drake_swing.sweeps.space import SweepSpace, load_space, scenario_path
 
 
 def _fail(message: str) -> ScenarioError:
@@ -49,6 +50,19 @@ def _check_output(output: Path, resume: bool, record: dict) -> None:
                 raise _fail(f"--resume: {what} differ from the sweep in {output} (it used "
                             f"seed {previous.get('seed')} and space {previous.get('space')}): "
                             "use the same, or a new --output")
+
+
+def _check_finished_trials(output: Path, done: set[int], space: SweepSpace, base: Scenario,
+                           seed: int) -> None:
+    """Refuses a resume whose trials would differ from the finished ones: the space file and
+    seed can be the same while the product's defaults (`Scenario()`) or an overlaid scenario
+    file changed, and a table must not mix the two."""
+    for k in sorted(done):
+        text = yaml_dump_typed(sample_trial(space, base, seed, k).scenario)
+        if text != (results.trial_dir(output, k) / "scenario.yaml").read_text():
+            raise _fail(f"--resume: trial {k} in {output} ran another scenario than this space "
+                        "and seed give now (the defaults or a scenario file changed since): "
+                        "use a new --output")
 
 
 def _executor(args: argparse.Namespace) -> Executor:
@@ -95,6 +109,7 @@ def main(args: argparse.Namespace) -> int:
     record = {"space": str(args.space), "space_values": yaml_dump_typed(space), "seed": args.seed}
     _check_output(output, args.resume, record)
     done = results.finished(output)
+    _check_finished_trials(output, done, space, base, args.seed)
     trials = {}
     for k in range(args.trials):  # sampling can still fail on the space: before any output
         if k not in done:

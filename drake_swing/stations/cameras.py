@@ -20,7 +20,7 @@ from drake_swing.stations.scene_renderer import RENDERER_NAME as RASTER
 from drake_swing.stations.scene_renderer import RasterCamera
 from drake_swing.systems.estimator import CameraErrorConfig
 
-RENDERER = "vtk"
+VTK_RENDERER = "vtk"
 BACKGROUND_RGB = (0.82, 0.84, 0.86)
 RENDER_PIXEL_OFFSET = 0.5  # OpenCV principal point + this = Drake CameraInfo's (see add_camera)
 
@@ -33,10 +33,11 @@ def camera_model(config: StationCameraConfig) -> PinholeCamera:
 
 
 def add_camera(builder: DiagramBuilder, scene_graph, config: StationCameraConfig,
-               renderer: str = RENDERER) -> RgbdSensor | RasterCamera:
-    """A scenario camera: an RgbdSensor rendering with the scene graph's VTK renderer, or with
-    `renderer` = "raster" drake_swing.stations.scene_renderer's RasterCamera (same ports, same
-    camera description, and it reads CameraInfo as VTK does)."""
+               renderer: str) -> RgbdSensor | RasterCamera:
+    """A scenario camera: with `renderer` = VTK_RENDERER an RgbdSensor rendering with the scene
+    graph's VTK renderer, with "raster" drake_swing.stations.scene_renderer's RasterCamera (the
+    colour, 32-bit depth and label ports of the same names, the same camera description, and it
+    reads CameraInfo as VTK does)."""
     fx, fy = config.focal_px
     # The scenario's principal point is in OpenCV's pixel convention (integers at pixel
     # centres, drake_swing.math.pinhole). Drake 1.51's VTK renderer puts integers at pixel corners:

@@ -64,7 +64,7 @@ from drake_swing.math.trolley import (
 )
 from drake_swing.resources import add_package
 from drake_swing.scenario import Scenario
-from drake_swing.stations.cameras import BACKGROUND_RGB, RENDERER, add_camera, camera_model
+from drake_swing.stations.cameras import BACKGROUND_RGB, VTK_RENDERER, add_camera, camera_model
 from drake_swing.stations.ur5 import UR5_URL, add_ur5, command_limits, robot_base_pose
 from drake_swing.systems.camera_source import CameraSource
 from drake_swing.systems.servo import UrServo
@@ -202,10 +202,10 @@ def build_world(scenario: Scenario, meshcat: Meshcat | None = None, hold_home: b
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
                                        MeshcatVisualizerParams(publish_period=1 / 30))
     renderer = scenario.simulation.renderer
-    if renderer == RENDERER:
+    if renderer == VTK_RENDERER:
         params = RenderEngineVtkParams()
         params.default_clear_color = list(BACKGROUND_RGB)
-        scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(params))
+        scene_graph.AddRenderer(VTK_RENDERER, MakeRenderEngineVtk(params))
     # (The raster cameras draw from the QueryObject themselves: no SceneGraph engine.)
 
     servo_config = scenario.robot.servo

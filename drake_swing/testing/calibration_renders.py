@@ -29,7 +29,7 @@ from drake_swing.calibration.chessboard import (
 )
 from drake_swing.math.pinhole import PinholeCamera, project_opencv
 from drake_swing.scenario import Scenario
-from drake_swing.stations.cameras import BACKGROUND_RGB, RENDERER, add_camera, camera_model
+from drake_swing.stations.cameras import BACKGROUND_RGB, VTK_RENDERER, add_camera, camera_model
 from drake_swing.stations.ur5 import add_ur5, robot_base_pose
 
 RENDER_BOARD = Chessboard(cols=9, rows=6, square_m=0.04)
@@ -146,10 +146,10 @@ def render_calibration_set(scenario: Scenario, directory: str | Path, views_per_
     plant.Finalize()
     params = RenderEngineVtkParams()
     params.default_clear_color = list(BACKGROUND_RGB)
-    scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(params))
+    scene_graph.AddRenderer(VTK_RENDERER, MakeRenderEngineVtk(params))
     sensors = {}
     for config in scenario.cameras:
-        sensors[config.name] = add_camera(builder, scene_graph, config)
+        sensors[config.name] = add_camera(builder, scene_graph, config, VTK_RENDERER)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
