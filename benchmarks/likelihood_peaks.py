@@ -25,7 +25,8 @@ import numpy as np
 
 from drake_swing.estimation.observation import ObservationModel
 from drake_swing.scenario import RENDERERS, Scenario, StationCameraConfig, load_scenario
-from drake_swing.stations.simulated_world import build_world
+from drake_swing.stations.cameras import camera_model
+from drake_swing.stations.simulated_world import World, build_world
 
 POSES_DEG = ((0.249, 4.0, 0.0), (0.249, -2.0, 0.0), (1.0, 0.0, 0.5))
 SAMPLES = 61
@@ -39,9 +40,9 @@ def scaled_camera(config: StationCameraConfig, k: int) -> StationCameraConfig:
                    principal_point_px=[k * c + (k - 1) / 2 for c in config.principal_point_px])
 
 
-def render_greys(scenario: Scenario, k: int) -> list[np.ndarray]:
+def render_greys(scenario: Scenario, k: int) -> tuple[list[np.ndarray], World]:
     """Noiseless grey images of the scenario's cameras, rendered at k times their resolution
-    and area-averaged back to it (k = 1: as rendered)."""
+    and area-averaged back to it (k = 1: as rendered), and the world that rendered them."""
     rendered = replace(scenario, cameras=[scaled_camera(c, k) for c in scenario.cameras])
     world = build_world(rendered)
     context = world.diagram.CreateDefaultContext()
@@ -56,7 +57,7 @@ def render_greys(scenario: Scenario, k: int) -> list[np.ndarray]:
                               interpolation=cv2.INTER_AREA)
             grey = np.clip(np.rint(grey), 0, 255).astype(np.uint8)
         greys.append(grey)
-    return greys
+    return greys, world
 
 
 def peaks(renderer: str, phi_deg: tuple[float, float, float], robot_home: bool,
@@ -68,10 +69,10 @@ simulation: {{renderer: {renderer}}}
 camera_timing: {{noise_std: 0.0}}
 trolley: {{initial_angles_deg: {list(phi_deg)}}}
 {robot}""")
-    greys = render_greys(scenario, supersample)
-    world = build_world(scenario)
+    greys, world = render_greys(scenario, supersample)
+    # The model sees the images at the scenario's resolution: its cameras, not the world's.
     model = ObservationModel(world.geometry.segments_B, scenario.trolley.p_WP,
-                             [world.cameras[c.name] for c in scenario.cameras],
+                             [camera_model(c) for c in scenario.cameras],
                              scenario.estimator.observation)
     images = model.prepare(greys)
     d = np.linspace(-half_range_deg, half_range_deg, SAMPLES)

@@ -34,7 +34,8 @@ def test_supersampled_raster_images_are_the_raster_images_to_a_grey_level():
     render_greys = load_script(_PATH).render_greys
     scenario = load_scenario(scenario_text="{simulation: {renderer: raster}, "
                              "camera_timing: {noise_std: 0.0}}")
-    for once, twice in zip(render_greys(scenario, 1), render_greys(scenario, 2), strict=True):
+    (once_images, _), (twice_images, _) = render_greys(scenario, 1), render_greys(scenario, 2)
+    for once, twice in zip(once_images, twice_images, strict=True):
         assert twice.shape == once.shape == (768, 1024) and twice.dtype == np.uint8
         diff = np.abs(twice.astype(int) - once.astype(int))
         assert np.mean(diff) < 0.3 and np.mean(diff > 0) < 0.03, (

@@ -50,10 +50,13 @@ def _case(seed: int) -> str:
                     "initial_rates_deg_s": rates.tolist()}}, default_flow_style=True)
 
 
-def _frames_and_truth(scenario_text: str, tmp_path, renderer: str = "raster"
+def _frames_and_truth(scenario_text: str, tmp_path, renderer: str | None = None
                       ) -> tuple[object, object, list, object]:
+    """The frames and true trolley state of the scenario (rendered by `renderer`, None: the
+    scenario's default)."""
     cameras = tmp_path / "cameras.yaml"
-    cameras.write_text(small_cameras(256, 192) + f"simulation: {{renderer: {renderer}}}\n")
+    overlay = f"simulation: {{renderer: {renderer}}}\n" if renderer else ""
+    cameras.write_text(small_cameras(256, 192) + overlay)
     scenario = load_scenario([cameras], scenario_text)
     world = build_world(scenario)
     builder = DiagramBuilder()

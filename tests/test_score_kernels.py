@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 
 from drake_swing.estimation import score_kernels
-from drake_swing.estimation.score_kernels import marginal_alpha_gaussian, path_grad_gaussian
+from drake_swing.estimation.score_kernels import (
+    EXACT_CUTOFF,
+    marginal_alpha_gaussian,
+    path_grad_gaussian,
+)
 
 
 def dense_terms(x, mean, dmean, L, log_w, alpha_prev):
@@ -45,11 +49,8 @@ def peaked_problem(rng, n, N, spread=30.0, p=3):
     return x, mean, dmean, L, log_w, alpha_prev, ancestors
 
 
-# A cutoff under float64 resolution of a row sum (e^-40 = 4e-18): the pruned kernel is then the
-# dense sum to rounding, which tests the pruning itself (the default's bound: below).
-EXACT = 40.0
-
-
+# At EXACT_CUTOFF the pruned kernel is the dense sum to rounding, which tests the pruning
+# itself (the default's bound: below).
 @pytest.mark.parametrize("n", [6, 2, 3])  # 6 takes the fused pass, others the generic one
 def test_pruned_kernel_equals_the_dense_sum(n):
     rng = np.random.default_rng(n)
@@ -57,12 +58,12 @@ def test_pruned_kernel_equals_the_dense_sum(n):
     expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)
     for hint in (ancestors, None, rng.integers(0, 600, 600)):  # good, none, useless hints
         alpha, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=hint,
-                                                return_window=True, cutoff=EXACT)
+                                                return_window=True, cutoff=EXACT_CUTOFF)
         np.testing.assert_allclose(alpha, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
         assert window.shape == (600,) and np.all(window >= 1)
     if n == 6:  # the pruning is effective on a peaked 6-D cloud with the ancestor hint
         _, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors,
-                                            return_window=True, cutoff=EXACT)
+                                            return_window=True, cutoff=EXACT_CUTOFF)
         assert window.mean() < 0.5 * 600
 
 
@@ -87,7 +88,7 @@ def test_the_default_cutoff_stays_within_its_bound(spread, leaves_out):
     bound = (left_out / (1 - left_out))[:, None] * farthest + 1e-9 * scale
     assert np.all(np.abs(alpha - expected) <= bound)
     exact = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev, hint=ancestors,
-                                    cutoff=EXACT)
+                                    cutoff=EXACT_CUTOFF)
     assert (np.abs(alpha - exact).max() > 1e-9 * scale) == leaves_out
 
 
@@ -159,7 +160,7 @@ def test_the_window_changes_no_bit_of_a_full_scan(n):
     wS, lwS = np.ascontiguousarray(w[order].T), log_w[order]
     GB = rng.normal(size=(m, p + n * p))
     t = u @ axis[:-1]
-    for cutoff in (0.0, 3.0, 40.0):
+    for cutoff in (0.0, 3.0, EXACT_CUTOFF):
         expected = full_scan_alpha(u, wS, lwS, GB, cutoff)
         for hint in (ancestors, np.full(n_rows, -1)):
             alpha, window = score_kernels._windowed_alpha(
@@ -185,7 +186,7 @@ def test_a_cloud_far_from_the_origin_loses_no_accuracy():
     offset = L @ np.full(6, 1e7)
     expected = dense_alpha(x, mean, dmean, L, log_w, alpha_prev)  # r = x - m: no offset in it
     alpha = marginal_alpha_gaussian(x + offset, mean + offset, dmean, L, log_w, alpha_prev,
-                                    hint=ancestors, cutoff=EXACT)
+                                    hint=ancestors, cutoff=EXACT_CUTOFF)
     # x + offset itself is rounded to 1e7 * eps ~ 2e-9 of a noise std, so 1e-9 of the tests
     # above is below what the input carries (5.8e-9 seen on one element on some CPUs); a kernel
     # working from the origin would lose every digit (exp of 1e14).
@@ -197,7 +198,7 @@ def test_a_flat_transition_uses_every_ancestor():
     rng = np.random.default_rng(8)
     x, mean, dmean, L, log_w, alpha_prev, ancestors = peaked_problem(rng, 6, 200, spread=0.3)
     alpha, window = marginal_alpha_gaussian(x, mean, dmean, L, log_w, alpha_prev,
-                                            hint=ancestors, return_window=True, cutoff=EXACT)
+                                            hint=ancestors, return_window=True, cutoff=EXACT_CUTOFF)
     np.testing.assert_array_equal(window, 200)
     np.testing.assert_allclose(alpha, dense_alpha(x, mean, dmean, L, log_w, alpha_prev),
                                rtol=1e-9, atol=1e-12)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from drake_swing.estimation import smc
+from drake_swing.estimation.score_kernels import EXACT_CUTOFF
 
 Q, R_OBS, M0, P0 = 0.2, 0.1, 0.0, 1.0
 
@@ -318,9 +319,10 @@ def test_additive_gaussian_path_equals_the_generic_eq10(mixture, threshold):
     state = smc.initial_state(rng.standard_normal((n, 1)), THETA_EVAL,
                               log_weights=log_w - smc.logsumexp(log_w),
                               alpha=rng.standard_normal((n, 2)))
-    # At a cutoff under float64 resolution (the default leaves out terms within its bound:
-    # test_score_kernels), the fast path is the generic sum to rounding.
-    cfg = smc.FilterConfig(resample_threshold=threshold, mixture=mixture, score_cutoff=40.0)
+    # At EXACT_CUTOFF (the default leaves out terms within its bound: test_score_kernels), the
+    # fast path is the generic sum to rounding.
+    cfg = smc.FilterConfig(resample_threshold=threshold, mixture=mixture,
+                           score_cutoff=EXACT_CUTOFF)
     for _ in range(3):
         new, info = smc.filter_step(state, 0.3, model, rng, cfg)
         assert info.resampled == (threshold == 1.0)

@@ -4,7 +4,11 @@ import numpy as np
 import pytest
 
 from drake_swing.estimation import pendulum
-from drake_swing.estimation.score_kernels import marginal_alpha_gaussian, path_grad_gaussian
+from drake_swing.estimation.score_kernels import (
+    EXACT_CUTOFF,
+    marginal_alpha_gaussian,
+    path_grad_gaussian,
+)
 from drake_swing.estimation.smc import marginal_alpha
 from drake_swing.estimation.transition import PendulumTransition, cwna_covariance
 
@@ -83,16 +87,16 @@ def test_compiled_kernel_equals_the_generic_eq10(n):
     x = model.propagate(x_prev[rng.integers(0, n, n)], THETA, rng)
     generic = marginal_alpha(x, x_prev, log_w, alpha_prev, THETA, model)
     mean, dmean = model.transition_mean(x_prev, THETA)
-    # At a cutoff under float64 resolution the kernel is the dense sum to rounding (the
-    # default's bound: test_score_kernels).
+    # At EXACT_CUTOFF the kernel is the dense sum to rounding (the default's bound:
+    # test_score_kernels).
     fast = marginal_alpha_gaussian(x, mean, dmean, model.noise_cholesky(), log_w, alpha_prev,
-                                   cutoff=40.0)
+                                   cutoff=EXACT_CUTOFF)
     np.testing.assert_allclose(fast, generic, rtol=1e-8, atol=1e-8)
     # And a zero-weight ancestor is ignored by both.
     log_w[0] = -np.inf
     np.testing.assert_allclose(
         marginal_alpha_gaussian(x, mean, dmean, model.noise_cholesky(), log_w, alpha_prev,
-                                cutoff=40.0),
+                                cutoff=EXACT_CUTOFF),
         marginal_alpha(x, x_prev, log_w, alpha_prev, THETA, model), rtol=1e-8, atol=1e-8)
 
 

@@ -68,6 +68,7 @@ from numba import njit, prange
 from drake_swing.estimation.kernels import kernel_array
 
 DEFAULT_CUTOFF = 20.0  # module docstring
+EXACT_CUTOFF = 40.0  # e^-40 = 4e-18, under a row sum's float64 resolution: the dense sum
 _ROW_BLOCK = 64  # rows per parallel task; the rows are processed in the order of t
 _NEIGHBOURS = 8  # without a hint, the bound is the best of 2 x 8 neighbours in s
 _AXIS_SAMPLES = 512  # the principal axis is estimated from about this many ancestors
