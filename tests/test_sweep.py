@@ -7,6 +7,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -464,6 +466,36 @@ def test_a_trial_past_its_timeout_is_an_error(tmp_path):
                        "--jobs", "1")) == 0
     result = json.loads((out / "trials" / "0" / "result.json").read_text())
     assert result["outcome"] == "error" and result["message"].startswith("timeout")
+
+
+@dataclass
+class _Done:
+    outcome: str = "loaded"
+
+
+def _swallowing(catch: type[BaseException]) -> Callable:
+    """A run_experiment that catches `catch` for 2 s and then reports a loaded part."""
+    def run(*args: object, **kwargs: object) -> tuple[_Done, None]:
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            try:
+                time.sleep(0.01)
+            except catch:  # tqdm's monitor thread start does `except Exception`
+                pass
+        return _Done(), None
+    return run
+
+
+@pytest.mark.parametrize("catch", [Exception, BaseException], ids=["except-Exception",
+                                                                   "bare-except"])
+def test_a_timeout_a_library_catches_is_still_a_timeout(monkeypatch, catch):
+    """The alarm can land in a library's own try (CI: tqdm's); the trial is still an error."""
+    from drake_swing.apps import simulate
+    from drake_swing.sweeps.executors import TrialTask, run_trial
+
+    monkeypatch.setattr(simulate, "run_experiment", _swallowing(catch))
+    result = run_trial(TrialTask(0, "{}", timeout_s=0.2))
+    assert result.outcome == "error" and result.message.startswith("timeout"), result
 
 
 def test_unreachable_ray_address_is_one_line(tmp_path, capsys):

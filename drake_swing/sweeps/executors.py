@@ -48,8 +48,9 @@ class TrialResult:
     worker: str = field(default_factory=lambda: f"{os.uname().nodename}:{os.getpid()}")
 
 
-class TrialTimeoutError(Exception):
-    pass
+class TrialTimeoutError(BaseException):
+    """The per-trial alarm. A BaseException, like KeyboardInterrupt, so the libraries' own
+    `except Exception` (tqdm catches one while it starts its monitor thread) cannot swallow it."""
 
 
 _timed_out = threading.Event()
@@ -57,7 +58,8 @@ _timed_out = threading.Event()
 
 def _raise_timeout(signum: int, frame: object) -> None:
     # Remembered as well as raised: an extension module that the alarm interrupts (e.g. cv2
-    # while it is imported) reports it as an error of its own.
+    # while it is imported) reports it as an error of its own, and a bare `except:` would
+    # swallow it; run_trial looks at the flag whatever the trial returned.
     _timed_out.set()
     raise TrialTimeoutError("trial exceeded its timeout")
 
@@ -68,13 +70,36 @@ def run_trial(task: TrialTask) -> TrialResult:
 
     numba.set_num_threads(1)  # one core per trial: parallelism comes from the executor
     start = time.perf_counter()
+    _timed_out.clear()
     # The timeout interrupts the Python loop that steps the simulator (only the main thread
     # may take signals; Ray and the pool run tasks there).
-    alarm = threading.current_thread() is threading.main_thread()
-    _timed_out.clear()
-    if alarm:
-        previous = signal.signal(signal.SIGALRM, _raise_timeout)
+    if threading.current_thread() is threading.main_thread():
+        result = _with_alarm(task)
+    else:
+        result = _trial(task)
+    if _timed_out.is_set():
+        result = TrialResult(task.index, "error", f"timeout: no result within {task.timeout_s} s")
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+def _with_alarm(task: TrialTask) -> TrialResult:
+    """`_trial` under a one-shot SIGALRM after task.timeout_s (it fires at most once)."""
+    previous = signal.signal(signal.SIGALRM, _raise_timeout)
+    try:
         signal.setitimer(signal.ITIMER_REAL, task.timeout_s)
+        try:
+            return _trial(task)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+    except TrialTimeoutError:  # run_trial turns the flag into the result
+        return TrialResult(task.index, "error")
+    finally:
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _trial(task: TrialTask) -> TrialResult:
+    """The trial's result; any Exception is an `error` result naming where it was raised."""
     try:
         from dataclasses import asdict
 
@@ -86,24 +111,12 @@ def run_trial(task: TrialTask) -> TrialResult:
         metrics, _ = run_experiment(f"trial_{task.index}", scenario, None, progress=False,
                                     record_meshcat=False)
         m = asdict(metrics)
-        return TrialResult(task.index, outcome(m), metrics=m,
-                           wall_time_s=time.perf_counter() - start)
-    except TrialTimeoutError:
-        return TrialResult(task.index, "error", f"timeout: no result within {task.timeout_s} s",
-                           wall_time_s=time.perf_counter() - start)
+        return TrialResult(task.index, outcome(m), metrics=m)
     except Exception as e:  # a failed trial is a result, not a crash of the sweep
-        if _timed_out.is_set():
-            return TrialResult(task.index, "error",
-                               f"timeout: no result within {task.timeout_s} s",
-                               wall_time_s=time.perf_counter() - start)
         where = traceback.extract_tb(e.__traceback__)[-1]
         message = (f"{type(e).__name__}: {' '.join(str(e).split())} "
                    f"(at {os.path.basename(where.filename)}:{where.lineno})")
-        return TrialResult(task.index, "error", message, wall_time_s=time.perf_counter() - start)
-    finally:
-        if alarm:
-            signal.setitimer(signal.ITIMER_REAL, 0.0)
-            signal.signal(signal.SIGALRM, previous)
+        return TrialResult(task.index, "error", message)
 
 
 def _died(task: TrialTask, attempts: int, why: str) -> TrialResult:
