@@ -146,7 +146,9 @@ def test_a_rig_that_dies_fails_the_next_poll_naming_it() -> None:
             simulator.AdvanceTo(0.5 * TICK)
             os.kill(dut.pid, signal.SIGKILL)
             with pytest.raises(CameraRigError, match="simulated camera rig stopped"):
-                while simulator.get_context().get_time() < 30.0:
+                # Until the poll sees the death: that is a wall-clock event (the pipe
+                # closing), which hard_timeout bounds, not a simulated time.
+                while True:
                     simulator.AdvanceTo(simulator.get_context().get_time() + 0.01)
     finally:
         dut.close()

@@ -10,7 +10,9 @@ bound; no script re-uploaded after the fault; a replayable recording; no process
 """
 
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -22,6 +24,8 @@ from pathlib import Path
 import pytest
 
 from drake_swing.hardware.cameras import load_recording
+from drake_swing.scenario import load_scenario
+from drake_swing.stations.hardware_world import make_driver_config
 from drake_swing.testing.support import HOME, HOST, child_pids, is_running, small_cameras
 from drake_swing.testing.ur_emulator import Command
 from drake_swing.testing.ur_emulator_process import EMULATOR_RT_PRIORITY, UrEmulatorProcess
@@ -34,9 +38,10 @@ NAMES = ["camera_left", "camera_right"]
 SIZES = [(128, 96), (128, 96)]
 RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included; each case ends
 # servoJ that may reach the controller after a fault (README "Failing safe"): the cycle
-# under way when it happens; for a frozen clock, the cycles within link_timeout_s (100 ms: 13
-# at 125 Hz), the one under way, and one more for the test's mark preceding the freeze by up
-# to a cycle on a loaded machine (15 under `make test` in session 13, stopped 104 ms after it).
+# under way when it happens; for a frozen clock (frozen_clock_bound), the 125 Hz cycles within
+# the time the driver took to see it (its line says how long: at least link_timeout_s, 100 ms;
+# more on a loaded machine, 104 ms in session 13), the one under way, and one more for the
+# test's mark preceding the freeze by up to a cycle (15 for 104 ms, as counted then).
 # For a signal the count starts when the test sends it (the emulator's receipt times against
 # the test's clock read just before the kill; counted from the mark's reply it was once 4 under
 # `make test`, session 14): the cycle under way, and one more, since Python runs a handler
@@ -45,9 +50,17 @@ RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included
 # A safety stop reaches the driver in the next state package, which on a loaded machine can
 # come after the driver's next cycle has sent its servoJ: one more too (2 under `make test`
 # in session 11, protective and emergency stop once each; 1 alone and with a core kept busy).
-SERVOJ_BOUND = {"frozen_clock": 15, "SIGINT": 2, "SIGTERM": 2, "SIGKILL": 2,
+SERVOJ_BOUND = {"SIGINT": 2, "SIGTERM": 2, "SIGKILL": 2,
                 "protective_stop": 2, "emergency_stop": 2}
 SERVOJ_BOUND_DEFAULT = 1
+DRIVER = make_driver_config(load_scenario())  # what `drake-swing run` drives with
+
+
+def frozen_clock_bound(line: str) -> int:
+    """The servoJ bound after a frozen clock, from how long the driver saw it frozen."""
+    frozen_s = float(re.search(r"frozen at [0-9.]+ s for ([0-9]+) ms", line).group(1)) / 1e3
+    assert frozen_s >= DRIVER.link_timeout_s - 1e-3, line  # it waits the timeout, never less
+    return math.floor(frozen_s / DRIVER.period_s) + 2
 
 
 class Emulators:
@@ -144,7 +157,7 @@ def _one_line(outcome: Outcome, expected: str) -> str:
     return lines[0]
 
 
-def _common(outcome: Outcome, case: str) -> None:
+def _common(outcome: Outcome, case: str, bound: int | None = None) -> None:
     print(f"\n{case}: exit {outcome.code}, after the fault {outcome.since}; "
           f"{outcome.stderr.strip()}")
     # Nothing left running: the ur_rtde client and any other child of the run.
@@ -160,7 +173,7 @@ def _common(outcome: Outcome, case: str) -> None:
     if outcome.since is not None:
         servoj = outcome.since["servoj_sent"]
         print(f"{case}: {servoj} servoJ after the fault, {len(frames)} frames recorded")
-        assert servoj <= SERVOJ_BOUND.get(case, SERVOJ_BOUND_DEFAULT)
+        assert servoj <= (bound or SERVOJ_BOUND.get(case, SERVOJ_BOUND_DEFAULT))
         assert outcome.since["programs"] == []  # no script re-uploaded after the fault
         assert outcome.running is False  # the robot is stopped
 
@@ -182,8 +195,8 @@ def test_link_drop(emulators, tmp_path) -> None:
 def test_frozen_clock(emulators, tmp_path) -> None:
     outcome = _run_with_fault(emulators, tmp_path, lambda emu, proc: emu.freeze_clock())
     assert outcome.code == 1
-    _one_line(outcome, "controller timestamp frozen")
-    _common(outcome, "frozen_clock")
+    line = _one_line(outcome, "controller timestamp frozen")
+    _common(outcome, "frozen_clock", frozen_clock_bound(line))
 
 
 def test_protective_stop(emulators, tmp_path) -> None:

@@ -34,11 +34,20 @@ HOST = "127.0.0.1"
 HOME = np.radians(load_scenario().robot.home_q_deg)
 
 
+class HardTimeout(BaseException):
+    """`hard_timeout`'s alarm. Not a TimeoutError (an OSError) nor any Exception: the code under
+    test catches those (a socket's timeout, `except OSError` around a pipe) and would swallow
+    the alarm or re-raise it as an error of its own that a `pytest.raises` could accept."""
+
+
 @contextmanager
 def hard_timeout(seconds: float) -> Iterator[None]:
-    """TimeoutError after `seconds`; if even that cannot interrupt, kill pytest with a trace."""
+    """HardTimeout after `seconds`; if even that cannot interrupt, kill pytest with a trace."""
+    fired = []
+
     def on_alarm(signum: int, frame: object) -> None:
-        raise TimeoutError(f"no result within {seconds} s: the driver or run hangs")
+        fired.append(signum)
+        raise HardTimeout(f"no result within {seconds} s: the driver or run hangs")
 
     previous = signal.signal(signal.SIGALRM, on_alarm)
     signal.setitimer(signal.ITIMER_REAL, seconds)
@@ -49,6 +58,8 @@ def hard_timeout(seconds: float) -> Iterator[None]:
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, previous)
         faulthandler.cancel_dump_traceback_later()
+    if fired:  # the body ended normally, so something caught even a BaseException
+        raise HardTimeout(f"no result within {seconds} s (the alarm was caught and ignored)")
 
 
 def child_pids(pid: int) -> list[int]:

@@ -1,0 +1,34 @@
+"""drake_swing.testing.support's hard timeout: nothing the code under test catches hides it."""
+
+import time
+
+import pytest
+
+from drake_swing.testing.support import HardTimeout, hard_timeout
+
+
+def _wait_catching(catch: type[BaseException], seconds: float = 2.0) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            time.sleep(0.01)
+        except catch:  # e.g. a socket's `except TimeoutError`, a pipe's `except OSError`
+            pass
+
+
+@pytest.mark.parametrize("catch", [TimeoutError, OSError, Exception])
+def test_the_alarm_passes_the_code_under_tests_handlers(catch):
+    # Raised through the handlers (not the one hard_timeout raises after a body it could not
+    # interrupt, which says "caught and ignored").
+    with pytest.raises(HardTimeout, match="0.1 s: the driver or run hangs"), hard_timeout(0.1):
+        _wait_catching(catch)
+
+
+def test_an_alarm_caught_by_a_bare_except_still_fails_at_the_end():
+    with pytest.raises(HardTimeout, match="caught and ignored"), hard_timeout(0.1):
+        _wait_catching(BaseException, 0.5)
+
+
+def test_a_body_within_its_time_passes():
+    with hard_timeout(5.0):
+        time.sleep(0.01)
