@@ -72,6 +72,12 @@ class Rig:
     def advance(self, t: float) -> None:
         self.simulator.AdvanceTo(t)
 
+    def inject(self, fault: Callable[[], object]) -> None:
+        """A fault between two `advance`: the real-time pacing restarts after it, so the wall
+        time the emulator's call took is not made up by a burst of cycles (simulated time)."""
+        fault()
+        self.simulator.ResetStatistics()
+
     def status(self) -> dict[str, float]:
         values = self.driver.GetOutputPort("status").Eval(self.context)
         return dict(zip(STATUS_NAMES, values, strict=True))
@@ -184,7 +190,7 @@ def test_connection_loss_is_detected_within_a_few_cycles(make_rig, emu) -> None:
     rig = make_rig(home)
     with hard_timeout(10.0):
         rig.advance(0.5)
-        emu.drop_connections()
+        rig.inject(emu.drop_connections)
         dropped = time.monotonic()
         with pytest.raises(RobotStopped) as stop:
             rig.advance(5.0)
@@ -209,7 +215,7 @@ def test_frozen_controller_clock_is_a_connection_loss(make_rig, emu) -> None:
     rig = make_rig(home, config)
     with hard_timeout(10.0):
         rig.advance(0.5)
-        emu.freeze_clock(True)
+        rig.inject(emu.freeze_clock)
         with pytest.raises(RobotStopped, match="timestamp frozen") as stop:
             rig.advance(5.0)
     state = rig.driver.driver_state(rig.context)
@@ -237,7 +243,7 @@ def test_protective_stop_is_reported(make_rig, emu) -> None:
     rig = make_rig(home)
     with hard_timeout(10.0):
         rig.advance(0.3)
-        emu.protective_stop()
+        rig.inject(emu.protective_stop)
         with pytest.raises(RobotStopped, match="protective stop") as stop:
             rig.advance(5.0)
     assert stop.value.kind == "controller"

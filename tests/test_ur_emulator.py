@@ -258,10 +258,11 @@ def test_control_interface_servoj_follows_servo_model_then_stops(
     assert 0 < since["servoj_sent"] == since["servoj_since_mark"] <= 125
     # Counted from a time instead: all from before the mark; from the client's clock read
     # before its 25th-last servoJ (0.8 s after the mark), those 25 and any of the ones before
-    # still in flight then (at most two: 16 ms on a busy machine).
+    # still in flight then (stamped on receipt by this process's emulator thread, at normal
+    # priority: two of them in 16 ms; the bound allows the thread 25 cycles, 0.2 s, late).
     assert emulator.since_fault(after=0.0)["servoj_sent"] == since["servoj_sent"]
     assert servo["cut"] > marked, "the test took 0.8 s to mark: the cut precedes the mark"
-    assert 25 <= emulator.since_fault(after=servo["cut"])["servoj_sent"] <= 27
+    assert 25 <= emulator.since_fault(after=servo["cut"])["servoj_sent"] < 50
     assert emulator.since_fault(after=time.monotonic())["servoj_sent"] == 0
     assert stopped["stopped"]
     assert stopped["servo_stop_s"] < 1.0
