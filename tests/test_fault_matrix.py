@@ -39,9 +39,9 @@ SIZES = [(128, 96), (128, 96)]
 RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included; each case ends
 # servoJ that may reach the controller after a fault (README "Failing safe"): the cycle
 # under way when it happens; for a frozen clock (frozen_clock_bound), the 125 Hz cycles within
-# the time the driver took to see it (its line says how long: at least link_timeout_s, 100 ms;
-# more on a loaded machine, 104 ms in session 13), the one under way, and one more for the
-# test's mark preceding the freeze by up to a cycle (15 for 104 ms, as counted then).
+# the time the driver took to see it (its line says how long: at least link_timeout_s, 100 ms,
+# and at most DETECTION_SLACK_S more), the one under way, and one more for the test's mark
+# preceding the freeze by up to a cycle (15 for 97-104 ms; 15 counted in session 13, at 104).
 # For a signal the count starts when the test sends it (the emulator's receipt times against
 # the test's clock read just before the kill; counted from the mark's reply it was once 4 under
 # `make test`, session 14): the cycle under way, and one more, since Python runs a handler
@@ -53,14 +53,23 @@ RUN_TIMEOUT_S = 600.0  # start-up on a loaded machine, numba compiling, included
 SERVOJ_BOUND = {"SIGINT": 2, "SIGTERM": 2, "SIGKILL": 2,
                 "protective_stop": 2, "emergency_stop": 2}
 SERVOJ_BOUND_DEFAULT = 1
-DRIVER = make_driver_config(load_scenario())  # what `drake-swing run` drives with
+DRIVER = make_driver_config(load_scenario(scenario_text=SMALL))  # what the run drives with
+# The driver sees a frozen clock within this of its link timeout: its next cycle, 8 ms on, or
+# a late one (104 ms frozen when seen, in sessions 13 and 20).
+DETECTION_SLACK_S = 0.05
 
 
 def frozen_clock_bound(line: str) -> int:
     """The servoJ bound after a frozen clock, from how long the driver saw it frozen."""
-    frozen_s = float(re.search(r"frozen at [0-9.]+ s for ([0-9]+) ms", line).group(1)) / 1e3
-    assert frozen_s >= DRIVER.link_timeout_s - 1e-3, line  # it waits the timeout, never less
-    return math.floor(frozen_s / DRIVER.period_s) + 2
+    # The README's bound is for the default timeout; a change of it needs the README too.
+    assert DRIVER.link_timeout_s == 0.1, "README 'Failing safe': the frozen clock's bound"
+    found = re.search(r"frozen at [0-9.]+ s for ([0-9]+) ms", line)
+    assert found, line
+    frozen_s = float(found.group(1)) / 1e3
+    # It waits the timeout, never less, and stops within the slack of it.
+    assert DRIVER.link_timeout_s - 1e-3 <= frozen_s <= DRIVER.link_timeout_s + \
+        DETECTION_SLACK_S, line
+    return math.ceil(frozen_s / DRIVER.period_s) + 2
 
 
 class Emulators:

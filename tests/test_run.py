@@ -65,7 +65,7 @@ def test_cli_run_with_simulated_cameras_drives_the_emulator(sim_run) -> None:
           f"{timing['interval_std_ms']:.2f} ms, max {timing['interval_max_ms']:.1f} ms, "
           f"{timing['late_cycles']} late, controller stall max "
           f"{timing['controller_stall_max_ms']:.0f} ms; {summary['frames_delivered']} frames, "
-          f"{summary['estimates']} estimates")
+          f"{summary['estimates']} estimates, {summary['estimates_skipped']} skipped")
     assert "connected to UR controller 3.15.7.106331 (UR5) at 127.0.0.1" in result.stdout
     assert "done: 2.00 s" in result.stdout
     assert not summary["stopped"], summary["stop_cause"]
@@ -73,7 +73,11 @@ def test_cli_run_with_simulated_cameras_drives_the_emulator(sim_run) -> None:
     assert summary["commands_sent"] == 250  # every 8 ms of simulated time
     # The rig's own process delivers at 35 Hz when it has a core; on a busy machine fewer.
     assert summary["frames_delivered"] >= 20
-    assert summary["estimates"] >= 0.9 * summary["frames_delivered"]
+    # Each frame is estimated or skipped (the estimator, when free, takes the newest), but for
+    # those after the last it took; how many it skips depends on the cores it gets (33 of 74
+    # estimated once in `.ci/run`, session 20, with both cores taken by other tests).
+    assert summary["estimates"] + summary["estimates_skipped"] <= summary["frames_delivered"]
+    assert summary["estimates"] >= 10
     # The cameras came from the rig's own process, which said what it sent when it stopped.
     assert "camera rig" in summary["scheduling"]
     assert summary["camera_rig"]["frames_sent"] >= summary["frames_delivered"]

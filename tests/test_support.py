@@ -32,3 +32,14 @@ def test_an_alarm_caught_by_a_bare_except_still_fails_at_the_end():
 def test_a_body_within_its_time_passes():
     with hard_timeout(5.0):
         time.sleep(0.01)
+
+
+def test_an_alarm_turned_into_another_error_is_still_the_timeout():
+    def convert() -> None:
+        try:
+            time.sleep(2.0)
+        except BaseException as e:  # e.g. a pipe's error re-raised as the product's own
+            raise RuntimeError("camera rig stopped") from e
+
+    with pytest.raises(HardTimeout, match="the alarm became RuntimeError"), hard_timeout(0.1):
+        convert()

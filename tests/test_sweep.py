@@ -473,28 +473,54 @@ class _Done:
     outcome: str = "loaded"
 
 
-def _swallowing(catch: type[BaseException]) -> Callable:
-    """A run_experiment that catches `catch` for 2 s and then reports a loaded part."""
+def _swallowing(catch: type[BaseException], times: int, seconds: float, log: dict) -> Callable:
+    """A run_experiment that catches `catch` up to `times` times in `seconds` of waiting, then
+    reports a loaded part; `log` says whether it started and whether it finished."""
     def run(*args: object, **kwargs: object) -> tuple[_Done, None]:
-        end = time.monotonic() + 2.0
+        log["started"] = True
+        caught = 0
+        end = time.monotonic() + seconds
         while time.monotonic() < end:
             try:
                 time.sleep(0.01)
             except catch:  # tqdm's monitor thread start does `except Exception`
-                pass
+                caught += 1
+                if caught > times:
+                    raise
+        log["finished"] = True
         return _Done(), None
     return run
 
 
-@pytest.mark.parametrize("catch", [Exception, BaseException], ids=["except-Exception",
-                                                                   "bare-except"])
-def test_a_timeout_a_library_catches_is_still_a_timeout(monkeypatch, catch):
+@pytest.mark.parametrize("catch, times", [(Exception, 100), (BaseException, 100)],
+                         ids=["except-Exception", "bare-except"])
+def test_a_timeout_a_library_catches_is_still_a_timeout(monkeypatch, catch, times):
     """The alarm can land in a library's own try (CI: tqdm's); the trial is still an error."""
+    from drake_swing import scenario
     from drake_swing.apps import simulate
     from drake_swing.sweeps.executors import TrialTask, run_trial
 
-    monkeypatch.setattr(simulate, "run_experiment", _swallowing(catch))
+    log: dict = {}
+    # Nothing but the fake between the alarm's arming and its firing.
+    monkeypatch.setattr(scenario, "load_scenario", lambda **kwargs: None)
+    monkeypatch.setattr(simulate, "run_experiment", _swallowing(catch, times, 2.0, log))
     result = run_trial(TrialTask(0, "{}", timeout_s=0.2))
+    assert log["started"]
+    assert result.outcome == "error" and result.message.startswith("timeout"), result
+
+
+def test_an_alarm_swallowed_once_fires_again_and_stops_the_trial(monkeypatch):
+    from drake_swing import scenario
+    from drake_swing.apps import simulate
+    from drake_swing.sweeps.executors import ALARM_REPEAT_S, TrialTask, run_trial
+
+    log: dict = {}
+    monkeypatch.setattr(scenario, "load_scenario", lambda **kwargs: None)
+    # Waits 30 s unless interrupted; it swallows only the first alarm.
+    monkeypatch.setattr(simulate, "run_experiment",
+                        _swallowing(BaseException, 1, 30 * ALARM_REPEAT_S, log))
+    result = run_trial(TrialTask(0, "{}", timeout_s=0.2))
+    assert log["started"] and "finished" not in log  # the second alarm stopped it
     assert result.outcome == "error" and result.message.startswith("timeout"), result
 
 

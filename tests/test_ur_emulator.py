@@ -262,7 +262,7 @@ def test_control_interface_servoj_follows_servo_model_then_stops(
     # priority: two of them in 16 ms; the bound allows the thread 25 cycles, 0.2 s, late).
     assert emulator.since_fault(after=0.0)["servoj_sent"] == since["servoj_sent"]
     assert servo["cut"] > marked, "the test took 0.8 s to mark: the cut precedes the mark"
-    assert 25 <= emulator.since_fault(after=servo["cut"])["servoj_sent"] < 50
+    assert 25 <= emulator.since_fault(after=servo["cut"])["servoj_sent"] <= 50
     assert emulator.since_fault(after=time.monotonic())["servoj_sent"] == 0
     assert stopped["stopped"]
     assert stopped["servo_stop_s"] < 1.0

@@ -160,6 +160,7 @@ class RunSummary:
     frames_delivered: int = 0
     images_dropped: int = 0
     estimates: int = 0  # frames processed by the estimator
+    estimates_skipped: int = 0  # frames that came while it was busy (it takes the newest)
     stopped: bool = False
     stop_kind: str | None = None
     stop_cause: str | None = None
@@ -196,8 +197,9 @@ def _fill(summary: RunSummary, hw: HardwareWorld, station: LoadingStation,
     summary.commands_sent = int(status["commands_sent"])
     summary.frames_delivered = int(delivered)
     summary.images_dropped = int(dropped)
-    summary.estimates = int(station.estimator.GetOutputPort("stats").Eval(
-        station.estimator.GetMyContextFromRoot(context))[0])
+    processed, skipped, _ = station.estimator.GetOutputPort("stats").Eval(
+        station.estimator.GetMyContextFromRoot(context))
+    summary.estimates, summary.estimates_skipped = int(processed), int(skipped)
     summary.driver_timing = hw.driver.cycle_statistics(dc)
     state = hw.driver.driver_state(dc)
     if state.kind is not None:

@@ -54,12 +54,14 @@ class TrialTimeoutError(BaseException):
 
 
 _timed_out = threading.Event()
+ALARM_REPEAT_S = 1.0  # the alarm fires again this often until the trial has stopped
 
 
 def _raise_timeout(signum: int, frame: object) -> None:
     # Remembered as well as raised: an extension module that the alarm interrupts (e.g. cv2
-    # while it is imported) reports it as an error of its own, and a bare `except:` would
-    # swallow it; run_trial looks at the flag whatever the trial returned.
+    # while it is imported) reports it as an error of its own, and a bare `except:` or a
+    # finaliser swallows it (the alarm then fires again); run_trial looks at the flag whatever
+    # the trial returned.
     _timed_out.set()
     raise TrialTimeoutError("trial exceeded its timeout")
 
@@ -77,24 +79,31 @@ def run_trial(task: TrialTask) -> TrialResult:
         result = _with_alarm(task)
     else:
         result = _trial(task)
-    if _timed_out.is_set():
-        result = TrialResult(task.index, "error", f"timeout: no result within {task.timeout_s} s")
+    if _timed_out.is_set():  # even a result that came as the alarm fired: it ran past it
+        result = _timeout(task)
     result.wall_time_s = time.perf_counter() - start
     return result
 
 
+def _timeout(task: TrialTask) -> TrialResult:
+    return TrialResult(task.index, "error", f"timeout: the trial ran past {task.timeout_s} s")
+
+
 def _with_alarm(task: TrialTask) -> TrialResult:
-    """`_trial` under a one-shot SIGALRM after task.timeout_s (it fires at most once)."""
+    """`_trial` under SIGALRM after task.timeout_s, repeated every ALARM_REPEAT_S."""
     previous = signal.signal(signal.SIGALRM, _raise_timeout)
     try:
-        signal.setitimer(signal.ITIMER_REAL, task.timeout_s)
+        signal.setitimer(signal.ITIMER_REAL, task.timeout_s, ALARM_REPEAT_S)
         try:
             return _trial(task)
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0.0)
-    except TrialTimeoutError:  # run_trial turns the flag into the result
-        return TrialResult(task.index, "error")
+    except TrialTimeoutError:
+        return _timeout(task)
     finally:
+        # Again: the alarm can interrupt the inner `finally` before it disarmed the timer, and
+        # a timer left armed would hit the default handler (which ends the process).
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, previous)
 
 

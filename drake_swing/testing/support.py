@@ -54,6 +54,10 @@ def hard_timeout(seconds: float) -> Iterator[None]:
     faulthandler.dump_traceback_later(seconds + 20.0, exit=True)
     try:
         yield
+    except BaseException as e:
+        if fired and not isinstance(e, HardTimeout):  # caught and turned into another error
+            raise HardTimeout(f"no result within {seconds} s (the alarm became {e!r})") from e
+        raise
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, previous)
