@@ -14,7 +14,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "drake_swing"
 
 LAYERS = [
-    ("drake_swing.resources", "drake_swing.yaml_schema", "drake_swing.math"),
+    ("drake_swing.alarm", "drake_swing.resources", "drake_swing.yaml_schema", "drake_swing.math"),
     ("drake_swing.estimation", "drake_swing.control"),
     ("drake_swing.systems", "drake_swing.hardware"),
     ("drake_swing.scenario", "drake_swing.calibration.fields",

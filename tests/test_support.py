@@ -4,29 +4,21 @@ import time
 
 import pytest
 
-from drake_swing.testing.support import HardTimeout, hard_timeout
-
-
-def _wait_catching(catch: type[BaseException], seconds: float = 2.0) -> None:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        try:
-            time.sleep(0.01)
-        except catch:  # e.g. a socket's `except TimeoutError`, a pipe's `except OSError`
-            pass
+from drake_swing.alarm import Alarm
+from drake_swing.testing.support import hard_timeout, wait_catching
 
 
 @pytest.mark.parametrize("catch", [TimeoutError, OSError, Exception])
 def test_the_alarm_passes_the_code_under_tests_handlers(catch):
-    # Raised through the handlers (not the one hard_timeout raises after a body it could not
-    # interrupt, which says "caught and ignored").
-    with pytest.raises(HardTimeout, match="0.1 s: the driver or run hangs"), hard_timeout(0.1):
-        _wait_catching(catch)
+    # Raised through the handlers (not the one raised after a body it could not interrupt,
+    # which goes on: "... (the alarm was caught and ignored)").
+    with pytest.raises(Alarm, match=r"0\.1 s: the driver or run hangs$"), hard_timeout(0.1):
+        wait_catching(catch, 2.0)
 
 
 def test_an_alarm_caught_by_a_bare_except_still_fails_at_the_end():
-    with pytest.raises(HardTimeout, match="caught and ignored"), hard_timeout(0.1):
-        _wait_catching(BaseException, 0.5)
+    with pytest.raises(Alarm, match="caught and ignored"), hard_timeout(0.1):
+        wait_catching(BaseException, 0.5)
 
 
 def test_a_body_within_its_time_passes():
@@ -41,5 +33,5 @@ def test_an_alarm_turned_into_another_error_is_still_the_timeout():
         except BaseException as e:  # e.g. a pipe's error re-raised as the product's own
             raise RuntimeError("camera rig stopped") from e
 
-    with pytest.raises(HardTimeout, match="the alarm became RuntimeError"), hard_timeout(0.1):
+    with pytest.raises(Alarm, match="the alarm became RuntimeError"), hard_timeout(0.1):
         convert()

@@ -22,6 +22,7 @@ from drake_swing.scenario import load_scenario
 from drake_swing.sweeps.outcomes import OUTCOMES, flatten_metrics, outcome, wilson
 from drake_swing.sweeps.sampling import sample_trial
 from drake_swing.sweeps.space import load_space
+from drake_swing.testing.support import wait_catching
 
 ENVELOPE = scenario_file("sweeps/envelope.yaml")
 TINY = scenario_file("sweeps/tiny.yaml")
@@ -473,28 +474,21 @@ class _Done:
     outcome: str = "loaded"
 
 
-def _swallowing(catch: type[BaseException], times: int, seconds: float, log: dict) -> Callable:
-    """A run_experiment that catches `catch` up to `times` times in `seconds` of waiting, then
+def _swallowing(catch: type[BaseException], seconds: float, log: dict,
+                times: int | None = None) -> Callable:
+    """A run_experiment that waits `seconds` catching `catch` (`times` times at most), then
     reports a loaded part; `log` says whether it started and whether it finished."""
     def run(*args: object, **kwargs: object) -> tuple[_Done, None]:
         log["started"] = True
-        caught = 0
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            try:
-                time.sleep(0.01)
-            except catch:  # tqdm's monitor thread start does `except Exception`
-                caught += 1
-                if caught > times:
-                    raise
+        wait_catching(catch, seconds, times)  # as tqdm's `except Exception` does
         log["finished"] = True
         return _Done(), None
     return run
 
 
-@pytest.mark.parametrize("catch, times", [(Exception, 100), (BaseException, 100)],
+@pytest.mark.parametrize("catch, stopped", [(Exception, True), (BaseException, False)],
                          ids=["except-Exception", "bare-except"])
-def test_a_timeout_a_library_catches_is_still_a_timeout(monkeypatch, catch, times):
+def test_a_timeout_a_library_catches_is_still_a_timeout(monkeypatch, catch, stopped):
     """The alarm can land in a library's own try (CI: tqdm's); the trial is still an error."""
     from drake_swing import scenario
     from drake_swing.apps import simulate
@@ -503,9 +497,10 @@ def test_a_timeout_a_library_catches_is_still_a_timeout(monkeypatch, catch, time
     log: dict = {}
     # Nothing but the fake between the alarm's arming and its firing.
     monkeypatch.setattr(scenario, "load_scenario", lambda **kwargs: None)
-    monkeypatch.setattr(simulate, "run_experiment", _swallowing(catch, times, 2.0, log))
+    monkeypatch.setattr(simulate, "run_experiment", _swallowing(catch, 2.0, log))
     result = run_trial(TrialTask(0, "{}", timeout_s=0.2))
-    assert log["started"]
+    # `except Exception` lets the alarm through; what catches everything runs on to its end.
+    assert log["started"] and ("finished" not in log) == stopped
     assert result.outcome == "error" and result.message.startswith("timeout"), result
 
 
@@ -518,7 +513,7 @@ def test_an_alarm_swallowed_once_fires_again_and_stops_the_trial(monkeypatch):
     monkeypatch.setattr(scenario, "load_scenario", lambda **kwargs: None)
     # Waits 30 s unless interrupted; it swallows only the first alarm.
     monkeypatch.setattr(simulate, "run_experiment",
-                        _swallowing(BaseException, 1, 30 * ALARM_REPEAT_S, log))
+                        _swallowing(BaseException, 30 * ALARM_REPEAT_S, log, times=1))
     result = run_trial(TrialTask(0, "{}", timeout_s=0.2))
     assert log["started"] and "finished" not in log  # the second alarm stopped it
     assert result.outcome == "error" and result.message.startswith("timeout"), result

@@ -24,7 +24,10 @@ import time
 import traceback
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Iterator
+from contextlib import nullcontext
 from dataclasses import dataclass, field
+
+from drake_swing.alarm import Alarm, alarm
 
 MAX_ATTEMPTS = 2  # a trial whose worker dies is retried once
 
@@ -48,22 +51,7 @@ class TrialResult:
     worker: str = field(default_factory=lambda: f"{os.uname().nodename}:{os.getpid()}")
 
 
-class TrialTimeoutError(BaseException):
-    """The per-trial alarm. A BaseException, like KeyboardInterrupt, so the libraries' own
-    `except Exception` (tqdm catches one while it starts its monitor thread) cannot swallow it."""
-
-
-_timed_out = threading.Event()
-ALARM_REPEAT_S = 1.0  # the alarm fires again this often until the trial has stopped
-
-
-def _raise_timeout(signum: int, frame: object) -> None:
-    # Remembered as well as raised: an extension module that the alarm interrupts (e.g. cv2
-    # while it is imported) reports it as an error of its own, and a bare `except:` or a
-    # finaliser swallows it (the alarm then fires again); run_trial looks at the flag whatever
-    # the trial returned.
-    _timed_out.set()
-    raise TrialTimeoutError("trial exceeded its timeout")
+ALARM_REPEAT_S = 1.0  # the timeout fires again this often until the trial has stopped
 
 
 def run_trial(task: TrialTask) -> TrialResult:
@@ -72,39 +60,18 @@ def run_trial(task: TrialTask) -> TrialResult:
 
     numba.set_num_threads(1)  # one core per trial: parallelism comes from the executor
     start = time.perf_counter()
-    _timed_out.clear()
     # The timeout interrupts the Python loop that steps the simulator (only the main thread
-    # may take signals; Ray and the pool run tasks there).
-    if threading.current_thread() is threading.main_thread():
-        result = _with_alarm(task)
-    else:
-        result = _trial(task)
-    if _timed_out.is_set():  # even a result that came as the alarm fired: it ran past it
-        result = _timeout(task)
+    # may take signals; Ray and the pool run tasks there). drake_swing.alarm: whatever the
+    # trial's libraries catch, a trial past it is an error, even one that came to its end.
+    timeout = (alarm(task.timeout_s, "trial exceeded its timeout", ALARM_REPEAT_S)
+               if threading.current_thread() is threading.main_thread() else nullcontext())
+    try:
+        with timeout:
+            result = _trial(task)
+    except Alarm:
+        result = TrialResult(task.index, "error", f"timeout: the trial ran past {task.timeout_s} s")
     result.wall_time_s = time.perf_counter() - start
     return result
-
-
-def _timeout(task: TrialTask) -> TrialResult:
-    return TrialResult(task.index, "error", f"timeout: the trial ran past {task.timeout_s} s")
-
-
-def _with_alarm(task: TrialTask) -> TrialResult:
-    """`_trial` under SIGALRM after task.timeout_s, repeated every ALARM_REPEAT_S."""
-    previous = signal.signal(signal.SIGALRM, _raise_timeout)
-    try:
-        signal.setitimer(signal.ITIMER_REAL, task.timeout_s, ALARM_REPEAT_S)
-        try:
-            return _trial(task)
-        finally:
-            signal.setitimer(signal.ITIMER_REAL, 0.0)
-    except TrialTimeoutError:
-        return _timeout(task)
-    finally:
-        # Again: the alarm can interrupt the inner `finally` before it disarmed the timer, and
-        # a timer left armed would hit the default handler (which ends the process).
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 def _trial(task: TrialTask) -> TrialResult:

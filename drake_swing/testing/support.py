@@ -2,7 +2,7 @@
 
 import faulthandler
 import importlib.util
-import signal
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -11,6 +11,7 @@ from types import ModuleType
 import numpy as np
 import yaml
 
+from drake_swing.alarm import alarm
 from drake_swing.scenario import load_scenario
 
 
@@ -34,36 +35,31 @@ HOST = "127.0.0.1"
 HOME = np.radians(load_scenario().robot.home_q_deg)
 
 
-class HardTimeout(BaseException):
-    """`hard_timeout`'s alarm. Not a TimeoutError (an OSError) nor any Exception: the code under
-    test catches those (a socket's timeout, `except OSError` around a pipe) and would swallow
-    the alarm or re-raise it as an error of its own that a `pytest.raises` could accept."""
-
-
 @contextmanager
 def hard_timeout(seconds: float) -> Iterator[None]:
-    """HardTimeout after `seconds`; if even that cannot interrupt, kill pytest with a trace."""
-    fired = []
-
-    def on_alarm(signum: int, frame: object) -> None:
-        fired.append(signum)
-        raise HardTimeout(f"no result within {seconds} s: the driver or run hangs")
-
-    previous = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    """drake_swing.alarm.Alarm after `seconds`, which nothing the code under test catches hides;
+    if even that cannot interrupt, kill pytest with a trace."""
     faulthandler.dump_traceback_later(seconds + 20.0, exit=True)
     try:
-        yield
-    except BaseException as e:
-        if fired and not isinstance(e, HardTimeout):  # caught and turned into another error
-            raise HardTimeout(f"no result within {seconds} s (the alarm became {e!r})") from e
-        raise
+        with alarm(seconds, f"no result within {seconds} s: the driver or run hangs"):
+            yield
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
         faulthandler.cancel_dump_traceback_later()
-    if fired:  # the body ended normally, so something caught even a BaseException
-        raise HardTimeout(f"no result within {seconds} s (the alarm was caught and ignored)")
+
+
+def wait_catching(catch: type[BaseException], seconds: float, times: int | None = None) -> None:
+    """Sleeps `seconds` in short steps, catching `catch` (the code under an alarm that swallows
+    it: a socket's `except TimeoutError`, tqdm's `except Exception`), at most `times` times
+    (None: always)."""
+    caught = 0
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            time.sleep(0.01)
+        except catch:
+            caught += 1
+            if times is not None and caught > times:
+                raise
 
 
 def child_pids(pid: int) -> list[int]:
